@@ -1,0 +1,267 @@
+extern crate std;
+use std::vec;
+use std::vec::Vec;
+
+use super::*;
+use crate::testutil::{assert_close_f16, f16_to_f64, to_f16, values};
+
+/// Naive f64 reference of both convolutions: the definition, loop by loop.
+/// Returns the result and, per output, the sum of |terms| (for the error bound).
+fn reference(p: &Conv, x: &[f64], w: &[f64], b: Option<&[f64]>, transposed: bool) -> (Vec<f64>, Vec<f64>) {
+    let cin_g = p.c_in / p.groups;
+    let cout_g = p.c_out / p.groups;
+    let [id, ih, iw] = p.input;
+    let [od, oh, ow] = p.output;
+    let [kd, kh, kw] = p.kernel;
+    let mut y = vec![0.0; p.y_len()];
+    let mut mag = vec![0.0; p.y_len()];
+    let yi = |c: usize, z: usize, yy: usize, xx: usize| ((c * od + z) * oh + yy) * ow + xx;
+    for c in 0..p.c_out {
+        for z in 0..od {
+            for yy in 0..oh {
+                for xx in 0..ow {
+                    let v = b.map_or(0.0, |b| b[c]);
+                    y[yi(c, z, yy, xx)] = v;
+                    mag[yi(c, z, yy, xx)] = v.abs();
+                }
+            }
+        }
+    }
+    if !transposed {
+        for c in 0..p.c_out {
+            let g = c / cout_g;
+            for z in 0..od {
+                for yy in 0..oh {
+                    for xx in 0..ow {
+                        for ic in 0..cin_g {
+                            let ci = g * cin_g + ic;
+                            for a in 0..kd {
+                                for bb in 0..kh {
+                                    for cc in 0..kw {
+                                        let iz = (z * p.stride[0] + a * p.dilation[0]) as isize - p.pad[0] as isize;
+                                        let iy = (yy * p.stride[1] + bb * p.dilation[1]) as isize - p.pad[1] as isize;
+                                        let ix = (xx * p.stride[2] + cc * p.dilation[2]) as isize - p.pad[2] as isize;
+                                        if iz < 0
+                                            || iy < 0
+                                            || ix < 0
+                                            || iz >= id as isize
+                                            || iy >= ih as isize
+                                            || ix >= iw as isize
+                                        {
+                                            continue;
+                                        }
+                                        let xv = x[((ci * id + iz as usize) * ih + iy as usize) * iw + ix as usize];
+                                        let wv = w[(((c * cin_g + ic) * kd + a) * kh + bb) * kw + cc];
+                                        y[yi(c, z, yy, xx)] += xv * wv;
+                                        mag[yi(c, z, yy, xx)] += (xv * wv).abs();
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    } else {
+        // Scatter form: every input element adds w * x to the outputs it reaches.
+        for ci in 0..p.c_in {
+            let g = ci / cin_g;
+            for iz in 0..id {
+                for iy in 0..ih {
+                    for ix in 0..iw {
+                        let xv = x[((ci * id + iz) * ih + iy) * iw + ix];
+                        for oc in 0..cout_g {
+                            let c = g * cout_g + oc;
+                            for a in 0..kd {
+                                for bb in 0..kh {
+                                    for cc in 0..kw {
+                                        let z = (iz * p.stride[0] + a * p.dilation[0]) as isize - p.pad[0] as isize;
+                                        let yy = (iy * p.stride[1] + bb * p.dilation[1]) as isize - p.pad[1] as isize;
+                                        let xx = (ix * p.stride[2] + cc * p.dilation[2]) as isize - p.pad[2] as isize;
+                                        if z < 0
+                                            || yy < 0
+                                            || xx < 0
+                                            || z >= od as isize
+                                            || yy >= oh as isize
+                                            || xx >= ow as isize
+                                        {
+                                            continue;
+                                        }
+                                        let wv = w[(((ci * cout_g + oc) * kd + a) * kh + bb) * kw + cc];
+                                        let o = yi(c, z as usize, yy as usize, xx as usize);
+                                        y[o] += xv * wv;
+                                        mag[o] += (xv * wv).abs();
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    (y, mag)
+}
+
+fn out_len(i: usize, k: usize, s: usize, d: usize, pb: usize, pe: usize) -> usize {
+    (i + pb + pe - (k - 1) * d - 1) / s + 1
+}
+
+fn out_len_t(i: usize, k: usize, s: usize, d: usize, pb: usize, pe: usize) -> usize {
+    (i - 1) * s + (k - 1) * d + 1 - pb - pe
+}
+
+#[allow(clippy::too_many_arguments)]
+fn case(
+    seed: u64,
+    c_in: usize,
+    c_out: usize,
+    groups: usize,
+    input: [usize; 3],
+    kernel: [usize; 3],
+    stride: [usize; 3],
+    dilation: [usize; 3],
+    pad_b: [usize; 3],
+    pad_e: [usize; 3],
+    transposed: bool,
+    bias: bool,
+) {
+    let mut output = [0; 3];
+    for i in 0..3 {
+        output[i] = if transposed {
+            out_len_t(input[i], kernel[i], stride[i], dilation[i], pad_b[i], pad_e[i])
+        } else {
+            out_len(input[i], kernel[i], stride[i], dilation[i], pad_b[i], pad_e[i])
+        };
+    }
+    let p = Conv { c_in, c_out, groups, input, output, kernel, stride, dilation, pad: pad_b, act: Activation::None };
+    let x = to_f16(&values(seed, p.x_len()));
+    let w = to_f16(&values(seed + 1, p.w_len()));
+    let b: Vec<f32> = values(seed + 2, c_out);
+    let bias_ref: Vec<f64> = b.iter().map(|v| *v as f64).collect();
+    let mut y = vec![f16::ZERO; p.y_len()];
+    let bb = bias.then_some(&b[..]);
+    if transposed {
+        conv_transpose(&p, &x, &w, bb, &mut y).unwrap();
+    } else {
+        conv(&p, &x, &w, bb, &mut y).unwrap();
+    }
+    let (want, mag) = reference(&p, &f16_to_f64(&x), &f16_to_f64(&w), bias.then_some(&bias_ref[..]), transposed);
+    let terms = c_in / groups * kernel.iter().product::<usize>() + 1;
+    assert_close_f16(&y, &want, &mag, terms, if transposed { "conv_transpose" } else { "conv" });
+}
+
+#[test]
+fn conv2d_3x3_same() {
+    case(1, 5, 11, 1, [1, 9, 13], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, true);
+}
+
+#[test]
+fn conv2d_strided_asymmetric_padding() {
+    case(2, 3, 10, 1, [1, 17, 70], [1, 3, 3], [1, 2, 2], [1, 1, 1], [0, 1, 0], [0, 0, 1], false, true);
+}
+
+#[test]
+fn conv2d_wide_row_spans_tiles_and_channel_blocks() {
+    case(3, 4, 19, 1, [1, 3, 150], [1, 1, 5], [1, 1, 1], [1, 1, 1], [0, 0, 2], [0, 0, 2], false, false);
+}
+
+#[test]
+fn conv2d_depthwise_and_grouped() {
+    case(4, 12, 12, 12, [1, 11, 9], [1, 3, 3], [1, 2, 2], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, true);
+    case(5, 12, 18, 3, [1, 7, 8], [1, 3, 2], [1, 1, 1], [1, 1, 1], [0, 1, 0], [0, 1, 1], false, true);
+}
+
+#[test]
+fn conv2d_dilated_and_kernel_larger_than_padding() {
+    case(6, 3, 4, 1, [1, 12, 12], [1, 3, 3], [1, 1, 2], [1, 2, 3], [0, 2, 1], [0, 0, 3], false, true);
+    case(7, 2, 3, 1, [1, 5, 4], [1, 5, 5], [1, 1, 1], [1, 1, 1], [0, 4, 4], [0, 4, 4], false, false);
+}
+
+#[test]
+fn conv1d() {
+    case(8, 3, 5, 1, [1, 1, 40], [1, 1, 4], [1, 1, 3], [1, 1, 1], [0, 0, 2], [0, 0, 1], false, true);
+}
+
+#[test]
+fn conv3d_like_the_hourglass() {
+    case(9, 8, 16, 1, [6, 5, 7], [3, 3, 3], [2, 2, 2], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, false);
+    case(10, 8, 8, 1, [4, 6, 9], [1, 5, 5], [1, 1, 1], [1, 1, 1], [0, 2, 2], [0, 2, 2], false, true);
+}
+
+#[test]
+fn conv_transpose2d_4x4_s2_p1() {
+    case(11, 6, 5, 1, [1, 5, 7], [1, 4, 4], [1, 2, 2], [1, 1, 1], [0, 1, 1], [0, 1, 1], true, true);
+}
+
+#[test]
+fn conv_transpose_odd_strides_groups_dilation() {
+    case(12, 4, 6, 2, [1, 4, 5], [1, 3, 2], [1, 3, 2], [1, 1, 2], [0, 1, 0], [0, 0, 1], true, false);
+    case(13, 3, 2, 1, [1, 1, 70], [1, 1, 3], [1, 1, 1], [1, 1, 1], [0, 0, 0], [0, 0, 0], true, true);
+}
+
+#[test]
+fn conv_transpose_spans_channel_blocks_and_tiles() {
+    case(15, 3, 19, 1, [1, 3, 40], [1, 4, 4], [1, 2, 2], [1, 1, 1], [0, 1, 1], [0, 1, 1], true, true);
+}
+
+#[test]
+fn conv_transpose3d_like_the_hourglass() {
+    case(14, 8, 4, 1, [3, 4, 5], [4, 4, 4], [2, 2, 2], [1, 1, 1], [1, 1, 1], [1, 1, 1], true, false);
+}
+
+#[test]
+fn activations_in_epilogue() {
+    let p = Conv {
+        c_in: 1,
+        c_out: 4,
+        groups: 1,
+        input: [1, 1, 3],
+        output: [1, 1, 3],
+        kernel: [1, 1, 1],
+        stride: [1; 3],
+        dilation: [1; 3],
+        pad: [0; 3],
+        act: Activation::None,
+    };
+    let x = to_f16(&[-2.0, 0.5, 8.0]);
+    let w = to_f16(&[1.0, 1.0, 1.0, 1.0]);
+    for (act, want) in [
+        (Activation::Relu, [0.0, 0.5, 8.0]),
+        (Activation::LeakyRelu(0.01), [-0.02, 0.5, 8.0]),
+        (Activation::Clip(0.0, 6.0), [0.0, 0.5, 6.0]),
+        (Activation::Sigmoid, [0.11920292, 0.62245935, 0.99966466]),
+    ] {
+        let mut y = vec![0f32; 12];
+        conv(&Conv { act, ..p }, &x, &w, None, &mut y).unwrap();
+        for c in 0..4 {
+            for i in 0..3 {
+                assert!((y[c * 3 + i] - want[i]).abs() < 1e-6, "{act:?}: {:?}", &y[..3]);
+            }
+        }
+    }
+}
+
+#[test]
+fn mismatched_lengths_are_errors() {
+    let p = Conv {
+        c_in: 2,
+        c_out: 2,
+        groups: 1,
+        input: [1, 2, 2],
+        output: [1, 2, 2],
+        kernel: [1, 1, 1],
+        stride: [1; 3],
+        dilation: [1; 3],
+        pad: [0; 3],
+        act: Activation::None,
+    };
+    let x = vec![f16::ZERO; 8];
+    let w = vec![f16::ZERO; 4];
+    let mut y = vec![f16::ZERO; 7];
+    assert_eq!(conv(&p, &x, &w, None, &mut y), Err(Error::Shape { kernel: "conv" }));
+    let mut y = vec![f16::ZERO; 8];
+    assert!(conv(&p, &x, &w, Some(&[0.0]), &mut y).is_err());
+    assert!(conv(&Conv { groups: 0, ..p }, &x, &w, None, &mut y).is_err());
+    assert!(conv(&Conv { stride: [1, 0, 1], ..p }, &x, &w, None, &mut y).is_err());
+}

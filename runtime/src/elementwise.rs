@@ -1,0 +1,267 @@
+//! Element-wise unary and broadcasting binary operations.
+
+use crate::conv::Activation;
+use crate::error::ensure;
+use crate::shape::{self, Shape, MAX_RANK};
+use crate::{Element, Error};
+
+/// A binary operation, computed in f32.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BinaryOp {
+    /// `a + b`
+    Add,
+    /// `a - b`
+    Sub,
+    /// `a * b`
+    Mul,
+    /// `a / b` (IEEE: x/0 is ±inf or NaN, never a trap)
+    Div,
+    /// `max(a, b)`
+    Max,
+    /// `min(a, b)`
+    Min,
+    /// `a ^ b`
+    Pow,
+}
+
+impl BinaryOp {
+    /// Apply to one pair.
+    #[inline(always)]
+    pub fn apply(self, a: f32, b: f32) -> f32 {
+        match self {
+            BinaryOp::Add => a + b,
+            BinaryOp::Sub => a - b,
+            BinaryOp::Mul => a * b,
+            BinaryOp::Div => a / b,
+            BinaryOp::Max => a.max(b),
+            BinaryOp::Min => a.min(b),
+            BinaryOp::Pow => libm::powf(a, b),
+        }
+    }
+}
+
+/// `y = op(a, b)` with numpy broadcasting: every axis of `a` and `b` is either
+/// the output's size or 1.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Binary {
+    /// The operation.
+    pub op: BinaryOp,
+    /// Output shape.
+    pub out: Shape,
+    /// Shape of `a`.
+    pub a: Shape,
+    /// Shape of `b`.
+    pub b: Shape,
+}
+
+const fn broadcasts(x: &Shape, out: &Shape) -> bool {
+    let mut i = 0;
+    while i < MAX_RANK {
+        if x[i] != out[i] && x[i] != 1 {
+            return false;
+        }
+        i += 1;
+    }
+    true
+}
+
+impl Binary {
+    /// True when the shapes broadcast and the slice lengths match.
+    pub const fn check(&self, a_len: usize, b_len: usize, y_len: usize) -> bool {
+        broadcasts(&self.a, &self.out)
+            && broadcasts(&self.b, &self.out)
+            && a_len == shape::numel(&self.a)
+            && b_len == shape::numel(&self.b)
+            && y_len == shape::numel(&self.out)
+    }
+}
+
+/// Strides of `x` read as `out`-shaped (0 on broadcast axes).
+fn broadcast_strides(x: &Shape, out: &Shape) -> [isize; MAX_RANK] {
+    let st = shape::strides(x);
+    let mut r = [0isize; MAX_RANK];
+    for i in 0..MAX_RANK {
+        r[i] = if x[i] == out[i] && x[i] != 1 { st[i] as isize } else { 0 };
+    }
+    r
+}
+
+/// Broadcasting binary operation.
+pub fn binary<A: Element, B: Element, O: Element>(p: &Binary, a: &[A], b: &[B], y: &mut [O]) -> Result<(), Error> {
+    ensure(p.check(a.len(), b.len(), y.len()), "binary")?;
+    if shape::numel(&p.out) == 0 {
+        return Ok(());
+    }
+    let sa = broadcast_strides(&p.a, &p.out);
+    let sb = broadcast_strides(&p.b, &p.out);
+    let inner = p.out[MAX_RANK - 1];
+    let (ia, ib) = (sa[MAX_RANK - 1] as usize, sb[MAX_RANK - 1] as usize);
+    let mut idx = [0usize; MAX_RANK];
+    let mut rows = y.chunks_exact_mut(inner);
+    loop {
+        let oa = shape::offset(&idx, &sa) as usize;
+        let ob = shape::offset(&idx, &sb) as usize;
+        let row = rows.next().ok_or(Error::Shape { kernel: "binary" })?;
+        let ra = a.get(oa..oa + if ia == 1 { inner } else { 1 }).ok_or(Error::Shape { kernel: "binary" })?;
+        let rb = b.get(ob..ob + if ib == 1 { inner } else { 1 }).ok_or(Error::Shape { kernel: "binary" })?;
+        match (ia, ib) {
+            (1, 1) => {
+                for ((d, x), z) in row.iter_mut().zip(ra).zip(rb) {
+                    *d = O::from_f32(p.op.apply(x.to_f32(), z.to_f32()));
+                }
+            }
+            (1, _) => {
+                let z = rb.first().map_or(0.0, |v| v.to_f32());
+                for (d, x) in row.iter_mut().zip(ra) {
+                    *d = O::from_f32(p.op.apply(x.to_f32(), z));
+                }
+            }
+            (_, 1) => {
+                let x = ra.first().map_or(0.0, |v| v.to_f32());
+                for (d, z) in row.iter_mut().zip(rb) {
+                    *d = O::from_f32(p.op.apply(x, z.to_f32()));
+                }
+            }
+            _ => {
+                let v = p.op.apply(ra.first().map_or(0.0, |v| v.to_f32()), rb.first().map_or(0.0, |v| v.to_f32()));
+                row.iter_mut().for_each(|d| *d = O::from_f32(v));
+            }
+        }
+        if !shape::next_outer(&mut idx, &p.out) {
+            return Ok(());
+        }
+    }
+}
+
+/// A unary operation, computed in f32.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum UnaryOp {
+    /// Identity: a pure type conversion (ONNX Cast, Identity).
+    Cast,
+    /// One of the epilogue activations.
+    Act(Activation),
+    /// `-x`
+    Neg,
+    /// `|x|`
+    Abs,
+    /// `e^x`
+    Exp,
+    /// `ln x`
+    Log,
+    /// `sqrt x`
+    Sqrt,
+    /// `1 / x`
+    Reciprocal,
+    /// `tanh x`
+    Tanh,
+    /// `floor x`
+    Floor,
+    /// `ceil x`
+    Ceil,
+}
+
+impl UnaryOp {
+    /// Apply to one value.
+    #[inline(always)]
+    pub fn apply(self, v: f32) -> f32 {
+        match self {
+            UnaryOp::Cast => v,
+            UnaryOp::Act(a) => a.apply(v),
+            UnaryOp::Neg => -v,
+            UnaryOp::Abs => v.abs(),
+            UnaryOp::Exp => libm::expf(v),
+            UnaryOp::Log => libm::logf(v),
+            UnaryOp::Sqrt => libm::sqrtf(v),
+            UnaryOp::Reciprocal => 1.0 / v,
+            UnaryOp::Tanh => libm::tanhf(v),
+            UnaryOp::Floor => libm::floorf(v),
+            UnaryOp::Ceil => libm::ceilf(v),
+        }
+    }
+}
+
+/// `y[i] = op(x[i])` over `len` elements.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Unary {
+    /// The operation.
+    pub op: UnaryOp,
+    /// Number of elements.
+    pub len: usize,
+}
+
+impl Unary {
+    /// True when both slices have `len` elements.
+    pub const fn check(&self, x_len: usize, y_len: usize) -> bool {
+        x_len == self.len && y_len == self.len
+    }
+}
+
+/// Element-wise unary operation (also the type conversion of Cast).
+pub fn unary<I: Element, O: Element>(p: &Unary, x: &[I], y: &mut [O]) -> Result<(), Error> {
+    ensure(p.check(x.len(), y.len()), "unary")?;
+    for (d, s) in y.iter_mut().zip(x) {
+        *d = O::from_f32(p.op.apply(s.to_f32()));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use std::vec;
+
+    use super::*;
+    use crate::testutil::{to_f16, values};
+    use half::f16;
+
+    #[test]
+    fn broadcasting_matches_explicit_indexing() {
+        // a: [2, 1, 4], b: [1, 3, 1] -> [2, 3, 4]
+        let p = Binary { op: BinaryOp::Sub, out: [1, 1, 1, 2, 3, 4], a: [1, 1, 1, 2, 1, 4], b: [1, 1, 1, 1, 3, 1] };
+        let a = to_f16(&values(1, 8));
+        let b = values(2, 3);
+        let mut y = vec![0f32; 24];
+        binary(&p, &a, &b, &mut y).unwrap();
+        for i in 0..2 {
+            for j in 0..3 {
+                for k in 0..4 {
+                    let want = a[i * 4 + k].to_f32() - b[j];
+                    assert_eq!(y[(i * 3 + j) * 4 + k], want);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn scalar_operands_on_both_sides() {
+        let p = Binary { op: BinaryOp::Div, out: [1, 1, 1, 1, 2, 3], a: [1; 6], b: [1, 1, 1, 1, 2, 3] };
+        let a = [2.0f32];
+        let b = to_f16(&[1.0, 2.0, 4.0, 8.0, 0.5, -1.0]);
+        let mut y = vec![f16::ZERO; 6];
+        binary(&p, &a, &b, &mut y).unwrap();
+        let got: std::vec::Vec<f32> = y.iter().map(|v| v.to_f32()).collect();
+        assert_eq!(got, [2.0, 1.0, 0.5, 0.25, 4.0, -2.0]);
+        let p2 = Binary { op: BinaryOp::Max, out: [1; 6], a: [1; 6], b: [1; 6] };
+        let mut y = [0f32];
+        binary(&p2, &[3.0f32], &[5.0f32], &mut y).unwrap();
+        assert_eq!(y, [5.0]);
+    }
+
+    #[test]
+    fn bad_broadcast_is_an_error() {
+        let p = Binary { op: BinaryOp::Add, out: [1, 1, 1, 1, 2, 3], a: [1, 1, 1, 1, 2, 2], b: [1; 6] };
+        let mut y = [0f32; 6];
+        assert!(binary(&p, &[0f32; 4], &[0f32], &mut y).is_err());
+    }
+
+    #[test]
+    fn unary_ops_and_cast() {
+        let x: [i64; 3] = [0, 7, 46];
+        let mut y = [f16::ZERO; 3];
+        unary(&Unary { op: UnaryOp::Cast, len: 3 }, &x, &mut y).unwrap();
+        assert_eq!(y.map(|v| v.to_f32()), [0.0, 7.0, 46.0]);
+        let mut z = [0f32; 3];
+        unary(&Unary { op: UnaryOp::Sqrt, len: 3 }, &[4.0f32, 9.0, 2.25], &mut z).unwrap();
+        assert_eq!(z, [2.0, 3.0, 1.5]);
+    }
+}

@@ -1,0 +1,237 @@
+//! Data movement: concatenation into slices, strided copies (Slice, Transpose,
+//! Expand) and constant padding.
+
+use crate::error::ensure;
+use crate::shape::{self, Shape, MAX_RANK};
+use crate::{Element, Error};
+
+/// Copy one input of a concatenation into its slice of the output:
+/// `y[o, offset .. offset + chunk] = x[o, ..]` for each of `outer` rows of
+/// `out_chunk` output elements.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Place {
+    /// Product of the axes before the concatenation axis.
+    pub outer: usize,
+    /// Elements of the input per outer index.
+    pub chunk: usize,
+    /// Elements of the output per outer index.
+    pub out_chunk: usize,
+    /// Where the input's chunk starts inside the output's.
+    pub offset: usize,
+}
+
+impl Place {
+    /// True when the input fits its slice and the lengths match.
+    pub const fn check(&self, x_len: usize, y_len: usize) -> bool {
+        self.offset + self.chunk <= self.out_chunk
+            && x_len == self.outer * self.chunk
+            && y_len == self.outer * self.out_chunk
+    }
+}
+
+/// Concatenation placement (one input).
+pub fn place<I: Element, O: Element>(p: &Place, x: &[I], y: &mut [O]) -> Result<(), Error> {
+    ensure(p.check(x.len(), y.len()), "place")?;
+    for o in 0..p.outer {
+        let src = x.get(o * p.chunk..(o + 1) * p.chunk).ok_or(Error::Shape { kernel: "place" })?;
+        let at = o * p.out_chunk + p.offset;
+        let dst = y.get_mut(at..at + p.chunk).ok_or(Error::Shape { kernel: "place" })?;
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = O::from_f32(s.to_f32());
+        }
+    }
+    Ok(())
+}
+
+/// `y[idx] = x[start + sum(idx[k] * strides[k])]`: Slice (any steps), Transpose
+/// and Expand (stride 0) are all this copy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Strided {
+    /// Output shape.
+    pub out: Shape,
+    /// Input elements.
+    pub x_len: usize,
+    /// Input offset of output index 0.
+    pub start: isize,
+    /// Input stride per output axis (may be 0 or negative).
+    pub strides: [isize; MAX_RANK],
+}
+
+impl Strided {
+    /// True when every addressed input element is in bounds and lengths match.
+    pub const fn check(&self, x_len: usize, y_len: usize) -> bool {
+        if shape::numel(&self.out) == 0 {
+            return x_len == self.x_len && y_len == 0;
+        }
+        let (mut lo, mut hi) = (self.start, self.start);
+        let mut i = 0;
+        while i < MAX_RANK {
+            let span = (self.out[i] as isize - 1) * self.strides[i];
+            if span < 0 {
+                lo += span;
+            } else {
+                hi += span;
+            }
+            i += 1;
+        }
+        lo >= 0 && hi < self.x_len as isize && x_len == self.x_len && y_len == shape::numel(&self.out)
+    }
+}
+
+/// Strided copy.
+pub fn strided<I: Element, O: Element>(p: &Strided, x: &[I], y: &mut [O]) -> Result<(), Error> {
+    ensure(p.check(x.len(), y.len()), "strided")?;
+    if y.is_empty() {
+        return Ok(());
+    }
+    let bad = Error::Shape { kernel: "strided" };
+    let inner = p.out[MAX_RANK - 1];
+    let step = p.strides[MAX_RANK - 1];
+    let mut idx = [0usize; MAX_RANK];
+    let mut rows = y.chunks_exact_mut(inner);
+    loop {
+        let base = p.start + shape::offset(&idx, &p.strides);
+        let row = rows.next().ok_or(bad)?;
+        if step == 1 {
+            let src = x.get(base as usize..base as usize + inner).ok_or(bad)?;
+            for (d, s) in row.iter_mut().zip(src) {
+                *d = O::from_f32(s.to_f32());
+            }
+        } else {
+            for (t, d) in row.iter_mut().enumerate() {
+                let at = base + t as isize * step;
+                *d = O::from_f32(x.get(at as usize).ok_or(bad)?.to_f32());
+            }
+        }
+        if !shape::next_outer(&mut idx, &p.out) {
+            return Ok(());
+        }
+    }
+}
+
+/// Constant padding: `y[o] = x[o - begin]` inside the input, `value` elsewhere.
+/// Negative `begin` (or a smaller output) crops.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pad {
+    /// Input shape.
+    pub inp: Shape,
+    /// Output shape.
+    pub out: Shape,
+    /// Padding before each axis (negative crops).
+    pub begin: [isize; MAX_RANK],
+    /// Fill value.
+    pub value: f32,
+}
+
+impl Pad {
+    /// True when the lengths match.
+    pub const fn check(&self, x_len: usize, y_len: usize) -> bool {
+        x_len == shape::numel(&self.inp) && y_len == shape::numel(&self.out)
+    }
+}
+
+/// Constant pad.
+pub fn pad<I: Element, O: Element>(p: &Pad, x: &[I], y: &mut [O]) -> Result<(), Error> {
+    ensure(p.check(x.len(), y.len()), "pad")?;
+    if y.is_empty() {
+        return Ok(());
+    }
+    let bad = Error::Shape { kernel: "pad" };
+    let st = shape::strides(&p.inp);
+    let inner = p.out[MAX_RANK - 1];
+    let in_w = p.inp[MAX_RANK - 1] as isize;
+    let b = p.begin[MAX_RANK - 1];
+    let fill = O::from_f32(p.value);
+    let mut idx = [0usize; MAX_RANK];
+    let mut rows = y.chunks_exact_mut(inner);
+    loop {
+        let row = rows.next().ok_or(bad)?;
+        // Input row of this output row, if every outer coordinate is inside.
+        let mut base = Some(0usize);
+        for axis in 0..MAX_RANK - 1 {
+            let i = idx[axis] as isize - p.begin[axis];
+            base = match base {
+                Some(acc) if i >= 0 && i < p.inp[axis] as isize => Some(acc + i as usize * st[axis]),
+                _ => None,
+            };
+        }
+        match base {
+            None => row.fill(fill),
+            Some(base) => {
+                // Output columns [lo, hi) map to input columns [lo - b, hi - b).
+                let lo = b.clamp(0, inner as isize) as usize;
+                let hi = (in_w + b).clamp(lo as isize, inner as isize) as usize;
+                let (head, rest) = row.split_at_mut(lo);
+                head.fill(fill);
+                let (mid, tail) = rest.split_at_mut(hi - lo);
+                let src0 = base + (lo as isize - b) as usize;
+                let src = x.get(src0..src0 + mid.len()).ok_or(bad)?;
+                for (d, s) in mid.iter_mut().zip(src) {
+                    *d = O::from_f32(s.to_f32());
+                }
+                tail.fill(fill);
+            }
+        }
+        if !shape::next_outer(&mut idx, &p.out) {
+            return Ok(());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use std::vec;
+    use std::vec::Vec;
+
+    use super::*;
+
+    fn iota(n: usize) -> Vec<f32> {
+        (0..n).map(|v| v as f32).collect()
+    }
+
+    #[test]
+    fn concat_by_placing_each_input() {
+        let a = iota(2 * 2 * 3);
+        let b: Vec<f32> = iota(2 * 1 * 3).iter().map(|v| 100.0 + v).collect();
+        let mut y = vec![0f32; 2 * 3 * 3];
+        place(&Place { outer: 2, chunk: 6, out_chunk: 9, offset: 0 }, &a, &mut y).unwrap();
+        place(&Place { outer: 2, chunk: 3, out_chunk: 9, offset: 6 }, &b, &mut y).unwrap();
+        assert_eq!(&y[..9], &[0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 100.0, 101.0, 102.0]);
+        assert_eq!(&y[9..], &[6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 103.0, 104.0, 105.0]);
+    }
+
+    #[test]
+    fn slice_with_negative_step_and_transpose() {
+        // x: [3, 4]; y = x[2:0:-1, 1:4:2] -> [[9, 11], [5, 7]]
+        let x = iota(12);
+        let p = Strided { out: [1, 1, 1, 1, 2, 2], x_len: 12, start: 9, strides: [0, 0, 0, 0, -4, 2] };
+        let mut y = vec![0f32; 4];
+        strided(&p, &x, &mut y).unwrap();
+        assert_eq!(y, [9.0, 11.0, 5.0, 7.0]);
+        // Transpose [3, 4] -> [4, 3]
+        let p = Strided { out: [1, 1, 1, 1, 4, 3], x_len: 12, start: 0, strides: [0, 0, 0, 0, 1, 4] };
+        let mut y = vec![0f32; 12];
+        strided(&p, &x, &mut y).unwrap();
+        assert_eq!(&y[..6], &[0.0, 4.0, 8.0, 1.0, 5.0, 9.0]);
+        // Out-of-bounds strides are refused.
+        let p = Strided { out: [1, 1, 1, 1, 4, 4], x_len: 12, start: 0, strides: [0, 0, 0, 0, 4, 1] };
+        assert!(strided(&p, &x, &mut vec![0f32; 16]).is_err());
+    }
+
+    #[test]
+    fn pad_and_crop() {
+        // x: [2, 3] padded by (1 row before, 2 cols before, 1 col after), then cropped.
+        let x = iota(6);
+        let p = Pad { inp: [1, 1, 1, 1, 2, 3], out: [1, 1, 1, 1, 3, 6], begin: [0, 0, 0, 0, 1, 2], value: -1.0 };
+        let mut y = vec![0f32; 18];
+        pad(&p, &x, &mut y).unwrap();
+        assert_eq!(&y[..6], &[-1.0; 6]);
+        assert_eq!(&y[6..12], &[-1.0, -1.0, 0.0, 1.0, 2.0, -1.0]);
+        assert_eq!(&y[12..], &[-1.0, -1.0, 3.0, 4.0, 5.0, -1.0]);
+        let p = Pad { inp: [1, 1, 1, 1, 2, 3], out: [1, 1, 1, 1, 2, 1], begin: [0, 0, 0, 0, 0, -2], value: 0.0 };
+        let mut y = vec![0f32; 2];
+        pad(&p, &x, &mut y).unwrap();
+        assert_eq!(y, [2.0, 5.0]);
+    }
+}

@@ -1,0 +1,58 @@
+//! Fixed-rank shapes for the general (broadcasting, strided) kernels.
+
+/// Every general kernel works on 6-d shapes; lower ranks are padded with
+/// leading 1s by the generator.
+pub const MAX_RANK: usize = 6;
+
+/// A shape padded to [`MAX_RANK`] dimensions.
+pub type Shape = [usize; MAX_RANK];
+
+/// Number of elements of `s`.
+pub const fn numel(s: &Shape) -> usize {
+    let mut n = 1;
+    let mut i = 0;
+    while i < MAX_RANK {
+        n *= s[i];
+        i += 1;
+    }
+    n
+}
+
+/// Row-major strides of `s`.
+pub const fn strides(s: &Shape) -> Shape {
+    let mut st = [0; MAX_RANK];
+    let mut acc = 1;
+    let mut i = MAX_RANK;
+    while i > 0 {
+        i -= 1;
+        st[i] = acc;
+        acc *= s[i];
+    }
+    st
+}
+
+/// Advance the multi-index `idx` over the first `MAX_RANK - 1` axes of `s`
+/// (the last axis is the kernels' inner loop). Returns false when done.
+#[inline]
+pub(crate) fn next_outer(idx: &mut Shape, s: &Shape) -> bool {
+    let mut axis = MAX_RANK - 1;
+    while axis > 0 {
+        axis -= 1;
+        idx[axis] += 1;
+        if idx[axis] < s[axis] {
+            return true;
+        }
+        idx[axis] = 0;
+    }
+    false
+}
+
+/// Dot product of an index with strides (signed).
+#[inline]
+pub(crate) fn offset(idx: &Shape, strides: &[isize; MAX_RANK]) -> isize {
+    let mut o = 0;
+    for (i, s) in idx.iter().zip(strides) {
+        o += *i as isize * *s;
+    }
+    o
+}

@@ -1,0 +1,138 @@
+//! Top-k selection along one axis (ONNX TopK with `sorted = 1`).
+
+use crate::error::ensure;
+use crate::{Element, Error};
+
+/// Select the `k` largest (or smallest) values along the middle axis of
+/// `[outer, len, inner]`; values and indices are `[outer, k, inner]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopK {
+    /// Product of the axes before the selection axis.
+    pub outer: usize,
+    /// Length of the selection axis.
+    pub len: usize,
+    /// Product of the axes after it.
+    pub inner: usize,
+    /// How many to select (at most [`MAX_K`]).
+    pub k: usize,
+    /// Largest (true) or smallest (false).
+    pub largest: bool,
+}
+
+/// The largest `k` supported (the selection buffer lives on the stack).
+pub const MAX_K: usize = 64;
+
+impl TopK {
+    /// True when `k` is supported and the slice lengths match.
+    pub const fn check(&self, x_len: usize, values_len: usize, indices_len: usize) -> bool {
+        self.k > 0
+            && self.k <= MAX_K
+            && self.k <= self.len
+            && x_len == self.outer * self.len * self.inner
+            && values_len == self.outer * self.k * self.inner
+            && indices_len == values_len
+    }
+}
+
+/// Top-k, sorted best first; equal values keep the lower index first (as ONNX
+/// specifies). NaN never ranks above a number.
+pub fn topk<I: Element, V: Element>(p: &TopK, x: &[I], values: &mut [V], indices: &mut [i64]) -> Result<(), Error> {
+    ensure(p.check(x.len(), values.len(), indices.len()), "topk")?;
+    let mut store = [(0f32, 0usize); MAX_K];
+    let best = store.get_mut(..p.k).ok_or(Error::Shape { kernel: "topk" })?;
+    // `a` ranks strictly before `b`; NaN ranks after every number.
+    let better = |a: f32, b: f32| !a.is_nan() && (b.is_nan() || if p.largest { a > b } else { a < b });
+    for o in 0..p.outer {
+        for i in 0..p.inner {
+            let base = o * p.len * p.inner + i;
+            let mut n = 0usize;
+            for j in 0..p.len {
+                let v = x.get(base + j * p.inner).map_or(0.0, |v| v.to_f32());
+                let pos = if n < best.len() {
+                    n += 1;
+                    n - 1
+                } else if best.last().is_some_and(|last| better(v, last.0)) {
+                    n - 1
+                } else {
+                    continue;
+                };
+                if let Some(slot) = best.get_mut(pos) {
+                    *slot = (v, j);
+                }
+                // Bubble up past strictly worse entries only, so ties keep index order.
+                let mut q = pos;
+                while q > 0 && q < best.len() && better(best[q].0, best[q - 1].0) {
+                    best.swap(q, q - 1);
+                    q -= 1;
+                }
+            }
+            for (r, (v, j)) in best.iter().enumerate() {
+                let at = (o * p.k + r) * p.inner + i;
+                if let (Some(dv), Some(di)) = (values.get_mut(at), indices.get_mut(at)) {
+                    *dv = V::from_f32(*v);
+                    *di = *j as i64;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use std::vec;
+    use std::vec::Vec;
+
+    use super::*;
+    use crate::testutil::values;
+
+    fn reference(col: &[f32], k: usize, largest: bool) -> Vec<usize> {
+        let mut idx: Vec<usize> = (0..col.len()).collect();
+        // Stable sort: ties keep index order.
+        idx.sort_by(|a, b| {
+            let (x, y) = (col[*a], col[*b]);
+            if largest {
+                y.partial_cmp(&x).unwrap()
+            } else {
+                x.partial_cmp(&y).unwrap()
+            }
+        });
+        idx.truncate(k);
+        idx
+    }
+
+    #[test]
+    fn topk_against_sorting_with_ties() {
+        let (outer, len, inner) = (2, 48, 5);
+        // Quantised values create many ties.
+        let x: Vec<f32> = values(9, outer * len * inner).iter().map(|v| (v * 4.0).round()).collect();
+        for (k, largest) in [(1, true), (2, true), (5, false), (48, true)] {
+            let p = TopK { outer, len, inner, k, largest };
+            let mut v = vec![0f32; outer * k * inner];
+            let mut ix = vec![0i64; outer * k * inner];
+            topk(&p, &x, &mut v, &mut ix).unwrap();
+            for o in 0..outer {
+                for i in 0..inner {
+                    let col: Vec<f32> = (0..len).map(|j| x[(o * len + j) * inner + i]).collect();
+                    let want = reference(&col, k, largest);
+                    for (r, w) in want.iter().enumerate() {
+                        let at = (o * k + r) * inner + i;
+                        assert_eq!(ix[at] as usize, *w, "k={k} rank {r}");
+                        assert_eq!(v[at], col[*w]);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn nan_does_not_win() {
+        let x = [f32::NAN, 1.0, 3.0, f32::NAN, 2.0];
+        let p = TopK { outer: 1, len: 5, inner: 1, k: 2, largest: true };
+        let mut v = [0f32; 2];
+        let mut ix = [0i64; 2];
+        topk(&p, &x, &mut v, &mut ix).unwrap();
+        assert_eq!(ix, [2, 4]);
+    }
+}
