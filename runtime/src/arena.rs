@@ -7,7 +7,7 @@
 //! output. Views are cast with `bytemuck`, which checks alignment; the
 //! generator aligns every offset to [`ALIGN`] bytes.
 
-use crate::{Element, Error};
+use crate::Error;
 
 /// Alignment of every tensor in the arena and the weight blob (bytes).
 pub const ALIGN: usize = 64;
@@ -37,7 +37,7 @@ impl<'a> Shared<'a> {
     }
 
     /// `len` elements of type `T` starting at byte `offset`.
-    pub fn get<T: Element>(&self, offset: usize, len: usize) -> Result<&'a [T], Error> {
+    pub fn get<T: bytemuck::Pod>(&self, offset: usize, len: usize) -> Result<&'a [T], Error> {
         let bytes = len.checked_mul(core::mem::size_of::<T>());
         for (start, piece) in self.pieces.iter() {
             if let (Some(rel), Some(nbytes)) = (offset.checked_sub(*start), bytes) {
@@ -105,7 +105,7 @@ pub fn carve<const M: usize>(
 }
 
 /// Cast a carved byte view to `len` elements of `T`.
-pub fn typed<T: Element>(bytes: &mut [u8], len: usize) -> Result<&mut [T], Error> {
+pub fn typed<T: bytemuck::Pod>(bytes: &mut [u8], len: usize) -> Result<&mut [T], Error> {
     let nbytes = len.saturating_mul(core::mem::size_of::<T>());
     let n = bytes.len();
     let view = bytes.get_mut(..nbytes).ok_or(Error::View { offset: 0, len: n })?;
@@ -113,7 +113,7 @@ pub fn typed<T: Element>(bytes: &mut [u8], len: usize) -> Result<&mut [T], Error
 }
 
 /// `len` elements of `T` at byte `offset` of a read-only blob (the weights).
-pub fn blob<T: Element>(bytes: &[u8], offset: usize, len: usize) -> Result<&[T], Error> {
+pub fn blob<T: bytemuck::Pod>(bytes: &[u8], offset: usize, len: usize) -> Result<&[T], Error> {
     Shared::whole(bytes).get(offset, len)
 }
 

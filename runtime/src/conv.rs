@@ -1,4 +1,6 @@
 //! Convolution and transposed convolution, 1-3 spatial dimensions, grouped.
+//! Weights are fp16 in generated code (any [`Element`] is accepted, so an
+//! all-f32 reference build uses the same kernel).
 //!
 //! One kernel serves 1D, 2D and 3D: spatial shapes are `[d, h, w]` with unused
 //! leading dimensions set to 1. Output is computed in tiles of
@@ -6,8 +8,6 @@
 //! stack (2 KiB); each gathered input row segment is converted to f32 once and
 //! reused for the whole channel block. Bias and activation are applied in the
 //! epilogue before the single rounding to the output type.
-
-use half::f16;
 
 use crate::error::ensure;
 use crate::{Element, Error};
@@ -112,7 +112,7 @@ impl Conv {
     /// True when the parameters are well formed and the slice lengths match
     /// (`b_len` is 0 without bias, else `c_out`).
     pub const fn check(&self, x_len: usize, w_len: usize, b_len: usize, y_len: usize) -> bool {
-        let mut ok = self.groups > 0 && self.c_in % self.groups == 0 && self.c_out % self.groups == 0;
+        let mut ok = self.groups > 0 && self.c_in.is_multiple_of(self.groups) && self.c_out.is_multiple_of(self.groups);
         let mut i = 0;
         while i < 3 {
             ok = ok && self.stride[i] > 0 && self.dilation[i] > 0 && self.kernel[i] > 0;
@@ -222,16 +222,22 @@ fn in_coord_transposed(o: usize, k: usize, stride: usize, dilation: usize, pad: 
 }
 
 /// Convolution `y = act(conv(x, w) + b)`; f32 accumulation, one rounding on store.
-pub fn conv<I: Element, O: Element>(p: &Conv, x: &[I], w: &[f16], b: Option<&[f32]>, y: &mut [O]) -> Result<(), Error> {
+pub fn conv<I: Element, W: Element, O: Element>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut [O],
+) -> Result<(), Error> {
     ensure(p.check(x.len(), w.len(), b.map_or(0, <[f32]>::len), y.len()), "conv")?;
     run(p, x, w, b, y, false)
 }
 
 /// Transposed convolution `y = act(conv_transpose(x, w) + b)`.
-pub fn conv_transpose<I: Element, O: Element>(
+pub fn conv_transpose<I: Element, W: Element, O: Element>(
     p: &Conv,
     x: &[I],
-    w: &[f16],
+    w: &[W],
     b: Option<&[f32]>,
     y: &mut [O],
 ) -> Result<(), Error> {
@@ -239,10 +245,10 @@ pub fn conv_transpose<I: Element, O: Element>(
     run(p, x, w, b, y, true)
 }
 
-fn run<I: Element, O: Element>(
+fn run<I: Element, W: Element, O: Element>(
     p: &Conv,
     x: &[I],
-    w: &[f16],
+    w: &[W],
     b: Option<&[f32]>,
     y: &mut [O],
     transposed: bool,

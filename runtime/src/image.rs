@@ -36,6 +36,72 @@ pub fn rgb8_to_planar<O: Element>(p: &Rgb8, lut: &[f32], x: &[u8], y: &mut [O]) 
     Ok(())
 }
 
+/// The two input images of one inference, in one of the supported formats.
+#[derive(Debug, Clone, Copy)]
+pub enum Images<'a> {
+    /// Normalised planar f32, `[3, H, W]` each.
+    F32 {
+        /// Left (reference) view.
+        left: &'a [f32],
+        /// Right view.
+        right: &'a [f32],
+    },
+    /// Normalised planar f16, `[3, H, W]` each.
+    F16 {
+        /// Left (reference) view.
+        left: &'a [half::f16],
+        /// Right view.
+        right: &'a [half::f16],
+    },
+    /// Interleaved 8-bit RGB, `[H, W, 3]` each; normalised through the table.
+    Rgb8 {
+        /// Left (reference) view.
+        left: &'a [u8],
+        /// Right view.
+        right: &'a [u8],
+    },
+}
+
+/// Convert image `index` (0 = left, 1 = right) of `images`, `h x w` pixels,
+/// into the network's normalised planar input `y` (`3 * h * w`).
+pub fn convert<O: Element>(
+    images: &Images<'_>,
+    index: usize,
+    h: usize,
+    w: usize,
+    lut: &[f32],
+    y: &mut [O],
+) -> Result<(), Error> {
+    let n = 3 * h * w;
+    ensure(y.len() == n, "input")?;
+    fn pick<T>(index: usize, left: T, right: T) -> T {
+        if index == 0 {
+            left
+        } else {
+            right
+        }
+    }
+    match *images {
+        Images::F32 { left, right } => {
+            let x = pick(index, left, right);
+            ensure(x.len() == n, "input")?;
+            for (d, s) in y.iter_mut().zip(x) {
+                *d = O::from_f32(*s);
+            }
+            Ok(())
+        }
+        Images::F16 { left, right } => {
+            let x = pick(index, left, right);
+            ensure(x.len() == n, "input")?;
+            for (d, s) in y.iter_mut().zip(x) {
+                *d = O::from_f32(s.to_f32());
+            }
+            Ok(())
+        }
+        Images::Rgb8 { left, right } => rgb8_to_planar(&Rgb8 { h, w }, lut, pick(index, left, right), y),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     extern crate std;

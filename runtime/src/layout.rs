@@ -193,7 +193,7 @@ mod tests {
     #[test]
     fn concat_by_placing_each_input() {
         let a = iota(2 * 2 * 3);
-        let b: Vec<f32> = iota(2 * 1 * 3).iter().map(|v| 100.0 + v).collect();
+        let b: Vec<f32> = iota(2 * 3).iter().map(|v| 100.0 + v).collect();
         let mut y = vec![0f32; 2 * 3 * 3];
         place(&Place { outer: 2, chunk: 6, out_chunk: 9, offset: 0 }, &a, &mut y).unwrap();
         place(&Place { outer: 2, chunk: 3, out_chunk: 9, offset: 6 }, &b, &mut y).unwrap();
@@ -216,7 +216,7 @@ mod tests {
         assert_eq!(&y[..6], &[0.0, 4.0, 8.0, 1.0, 5.0, 9.0]);
         // Out-of-bounds strides are refused.
         let p = Strided { out: [1, 1, 1, 1, 4, 4], x_len: 12, start: 0, strides: [0, 0, 0, 0, 4, 1] };
-        assert!(strided(&p, &x, &mut vec![0f32; 16]).is_err());
+        assert!(strided(&p, &x, &mut [0f32; 16]).is_err());
     }
 
     #[test]

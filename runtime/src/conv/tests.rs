@@ -4,6 +4,7 @@ use std::vec::Vec;
 
 use super::*;
 use crate::testutil::{assert_close_f16, f16_to_f64, to_f16, values};
+use half::f16;
 
 /// Naive f64 reference of both convolutions: the definition, loop by loop.
 /// Returns the result and, per output, the sum of |terms| (for the error bound).
