@@ -1,0 +1,107 @@
+//! The build-script API, in the manner of prost-build and bindgen.
+//!
+//! ```no_run
+//! // In build.rs:
+//! let out = std::env::var("OUT_DIR").expect("run from a build script");
+//! if let Err(e) = cgi_stereo_codegen::Builder::new("models/cgi_stereo_synth.onnx").resolution(256, 512).generate(&out) {
+//!     eprintln!("{e}");
+//!     std::process::exit(1);
+//! }
+//! // In src/main.rs: include!(concat!(env!("OUT_DIR"), "/cgi_stereo.rs"));
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use crate::compile::{self, Compiled, Options};
+use crate::emit;
+use crate::error::Result;
+use crate::lower::Normalisation;
+
+/// Configures and runs the generator for one model and resolution.
+#[derive(Debug, Clone)]
+pub struct Builder {
+    model: PathBuf,
+    options: Options,
+    name: String,
+}
+
+/// What [`Builder::generate`] wrote, plus the compiled plan for reports.
+#[derive(Debug, Clone)]
+pub struct Generated {
+    /// The Rust module source (`<name>.rs`).
+    pub source: PathBuf,
+    /// Its weight blob (`<name>.weights.bin`).
+    pub weights: PathBuf,
+    /// The compiled model (plan, program, totals).
+    pub compiled: Compiled,
+}
+
+impl Builder {
+    /// Start from an ONNX file (default resolution 256x512, module `cgi_stereo`).
+    pub fn new(model: impl AsRef<Path>) -> Self {
+        Builder { model: model.as_ref().to_path_buf(), options: Options::new(256, 512), name: "cgi_stereo".into() }
+    }
+
+    /// Image size to specialise to (multiples of 32).
+    pub fn resolution(mut self, height: usize, width: usize) -> Self {
+        self.options.height = height;
+        self.options.width = width;
+        self
+    }
+
+    /// Name of the generated module (and of its files).
+    pub fn module_name(mut self, name: impl Into<String>) -> Self {
+        self.name = name.into();
+        self
+    }
+
+    /// Fold BatchNorm into convolutions (default on; off runs them as Mul + Add).
+    pub fn fold_batchnorm(mut self, on: bool) -> Self {
+        self.options.passes.fold_batchnorm = on;
+        self
+    }
+
+    /// Fuse activations into convolution epilogues (default on).
+    pub fn fuse_activations(mut self, on: bool) -> Self {
+        self.options.passes.fuse_activations = on;
+        self
+    }
+
+    /// Keep these tensors (ONNX names) in f32 instead of fp16.
+    pub fn keep_f32<I: IntoIterator<Item = S>, S: Into<String>>(mut self, names: I) -> Self {
+        self.options.keep_f32.extend(names.into_iter().map(Into::into));
+        self
+    }
+
+    /// Per-channel mean and std the model expects (default: ImageNet), used
+    /// for the RGB8 entry point.
+    pub fn normalisation(mut self, mean: [f32; 3], std: [f32; 3]) -> Self {
+        self.options.normalisation = Normalisation { mean, std };
+        self
+    }
+
+    /// Reference build: all weights and activations in f32 (default off).
+    /// Verification builds this next to the fp16 build: the f32 build must
+    /// match an fp32 runtime to f32 precision, which isolates kernel logic
+    /// from fp16 rounding.
+    pub fn f32_reference(mut self, on: bool) -> Self {
+        self.options.f32_reference = on;
+        self
+    }
+
+    /// Compile without writing anything (for inspection and tests).
+    pub fn compile(&self) -> Result<Compiled> {
+        compile::compile(&self.model, &self.options)
+    }
+
+    /// Compile and write `<name>.rs` and `<name>.weights.bin` into `out_dir`.
+    /// Inside a build script it also prints `cargo:rerun-if-changed` for the model.
+    pub fn generate(&self, out_dir: impl AsRef<Path>) -> Result<Generated> {
+        if std::env::var_os("OUT_DIR").is_some() && std::env::var_os("CARGO_MANIFEST_DIR").is_some() {
+            println!("cargo:rerun-if-changed={}", self.model.display());
+        }
+        let compiled = self.compile()?;
+        let emitted = emit::write(&compiled, &self.name, out_dir.as_ref())?;
+        Ok(Generated { source: emitted.source, weights: emitted.weights, compiled })
+    }
+}

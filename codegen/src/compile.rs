@@ -1,0 +1,152 @@
+//! The whole pipeline for one model and resolution:
+//! parse -> import -> passes -> precision -> lower -> plan (+ validate).
+
+use std::path::PathBuf;
+
+use crate::error::{Error, Result};
+use crate::lower::{self, Normalisation, Program};
+use crate::parse::{self, Source};
+use crate::passes::{self, precision, PassOptions};
+use crate::plan::{self, Buffers, Plan};
+use crate::weights::{Format, Fp16Issue};
+use crate::{import, ir};
+
+/// What to build.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// Image height (a multiple of 32).
+    pub height: usize,
+    /// Image width (a multiple of 32).
+    pub width: usize,
+    /// Optional passes.
+    pub passes: PassOptions,
+    /// Tensors (ONNX names) to keep in f32.
+    pub keep_f32: Vec<String>,
+    /// Input normalisation folded into the RGB8 lookup table.
+    pub normalisation: Normalisation,
+    /// Reference build: every weight and activation in f32 (same kernels),
+    /// to separate logic errors from fp16 precision when verifying.
+    pub f32_reference: bool,
+}
+
+impl Options {
+    /// Defaults for `height x width`.
+    pub fn new(height: usize, width: usize) -> Self {
+        Options {
+            height,
+            width,
+            passes: PassOptions::default(),
+            keep_f32: Vec::new(),
+            normalisation: Normalisation::default(),
+            f32_reference: false,
+        }
+    }
+}
+
+/// Largest supported side (pixels).
+pub const MAX_SIDE: usize = 8192;
+
+/// A model compiled for one resolution, ready to emit or inspect.
+#[derive(Debug, Clone)]
+pub struct Compiled {
+    /// The options it was built with.
+    pub options: Options,
+    /// The model file.
+    pub source: PathBuf,
+    /// The optimised graph.
+    pub graph: ir::Graph,
+    /// Kernel calls and weights.
+    pub program: Program,
+    /// Arena buffers.
+    pub buffers: Buffers,
+    /// Their placement.
+    pub plan: Plan,
+    /// Arena offset of every tensor's buffer (alias roots and views alike).
+    pub offsets: Vec<Option<usize>>,
+    /// The schedule's peak of live bytes.
+    pub lower_bound: usize,
+    /// Arena bytes without reuse.
+    pub naive: usize,
+    /// Weights that do not survive fp16 intact.
+    pub fp16_issues: Vec<Fp16Issue>,
+}
+
+/// Check the resolution: positive multiples of 32, at most [`MAX_SIDE`].
+pub fn check_resolution(height: usize, width: usize) -> Result<()> {
+    for (what, v) in [("height", height), ("width", width)] {
+        if v == 0 || v % 32 != 0 || v > MAX_SIDE {
+            return Err(Error::Config(format!(
+                "{what} {v} is not supported: CGI-Stereo needs H and W to be positive multiples of 32 (up to {MAX_SIDE}); pad or crop the images"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Compile the model at `path`.
+pub fn compile(path: &std::path::Path, options: &Options) -> Result<Compiled> {
+    check_resolution(options.height, options.width)?;
+    compile_source(&parse::read(path)?, options)
+}
+
+/// Compile an already decoded model.
+pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
+    check_resolution(options.height, options.width)?;
+    let mut graph = import::import(src)?;
+    passes::run_all(&mut graph, options.height, options.width, options.passes)?;
+    let storage = precision::run(&graph, &options.keep_f32, options.f32_reference)?;
+    let weight_format = if options.f32_reference { Format::F32 } else { Format::F16 };
+    let program = lower::lower(&graph, &storage, options.normalisation, weight_format)?;
+    let buffers = plan::lifetimes(&program);
+    let placed = plan::greedy_by_size(&buffers.requests);
+    plan::validate::validate(&buffers.requests, &placed)
+        .map_err(|m| Error::Config(format!("internal error: the memory plan is invalid: {m}")))?;
+    let mut offsets = vec![None; program.tensors.len()];
+    for (i, t) in buffers.tensor.iter().enumerate() {
+        offsets[*t] = Some(placed.offsets[i]);
+    }
+    for (t, r) in program.roots.iter().enumerate() {
+        offsets[t] = offsets[*r];
+    }
+    Ok(Compiled {
+        options: options.clone(),
+        source: src.path.clone(),
+        lower_bound: plan::lower_bound(&buffers.requests),
+        naive: plan::naive(&buffers.requests),
+        fp16_issues: program.weights.fp16_issues(),
+        graph,
+        program,
+        buffers,
+        plan: placed,
+        offsets,
+    })
+}
+
+/// The tensor a top-k selection ranks (for CGI-Stereo: the cost volume
+/// before the top-2 disparity regression).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RankedTensor {
+    /// ONNX name.
+    pub name: String,
+    /// Shape.
+    pub shape: Vec<usize>,
+    /// Length of the ranked axis (disparity levels).
+    pub levels: usize,
+}
+
+impl Compiled {
+    /// Total multiply-accumulates.
+    pub fn macs(&self) -> u64 {
+        self.program.steps.iter().map(|s| s.kernel.macs()).sum()
+    }
+
+    /// Input of the first TopK node, if the graph has one.
+    pub fn topk_input(&self) -> Option<RankedTensor> {
+        let node = self.graph.nodes.iter().find(|n| matches!(n.op, ir::Op::TopK { .. }))?;
+        let ir::Op::TopK { axis, .. } = node.op else { return None };
+        let t = node.input(0)?;
+        let shape = self.graph.shape(t).to_vec();
+        let ax = crate::resolve::axis(node, axis, shape.len()).ok()?;
+        Some(RankedTensor { name: self.graph.tensor(t).name.clone(), levels: shape[ax], shape })
+    }
+}

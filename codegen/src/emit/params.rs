@@ -1,0 +1,150 @@
+//! Rust literals of the runtime's parameter structs, for generated code.
+
+use cgi_stereo_runtime as rt;
+use rt::conv::Activation;
+use rt::elementwise::{BinaryOp, UnaryOp};
+use rt::reduce::ReduceOp;
+
+use crate::lower::Kernel;
+
+/// An f32 literal (infinities and NaN by name).
+pub fn f32_lit(v: f32) -> String {
+    if v.is_nan() {
+        "f32::NAN".into()
+    } else if v == f32::INFINITY {
+        "f32::INFINITY".into()
+    } else if v == f32::NEG_INFINITY {
+        "f32::NEG_INFINITY".into()
+    } else {
+        format!("{v:?}")
+    }
+}
+
+fn arr<T: std::fmt::Display>(v: &[T]) -> String {
+    let items: Vec<String> = v.iter().map(|x| x.to_string()).collect();
+    format!("[{}]", items.join(", "))
+}
+
+fn act(a: Activation) -> String {
+    match a {
+        Activation::None => "rt::conv::Activation::None".into(),
+        Activation::Relu => "rt::conv::Activation::Relu".into(),
+        Activation::Sigmoid => "rt::conv::Activation::Sigmoid".into(),
+        Activation::LeakyRelu(s) => format!("rt::conv::Activation::LeakyRelu({})", f32_lit(s)),
+        Activation::Clip(lo, hi) => format!("rt::conv::Activation::Clip({}, {})", f32_lit(lo), f32_lit(hi)),
+    }
+}
+
+fn unary(op: UnaryOp) -> String {
+    let name = match op {
+        UnaryOp::Act(a) => return format!("rt::elementwise::UnaryOp::Act({})", act(a)),
+        UnaryOp::Cast => "Cast",
+        UnaryOp::Neg => "Neg",
+        UnaryOp::Abs => "Abs",
+        UnaryOp::Exp => "Exp",
+        UnaryOp::Log => "Log",
+        UnaryOp::Sqrt => "Sqrt",
+        UnaryOp::Reciprocal => "Reciprocal",
+        UnaryOp::Tanh => "Tanh",
+        UnaryOp::Floor => "Floor",
+        UnaryOp::Ceil => "Ceil",
+    };
+    format!("rt::elementwise::UnaryOp::{name}")
+}
+
+/// `(type path, struct literal)` of a kernel's parameters; `None` for the input step.
+pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
+    Some(match k {
+        Kernel::Input { .. } => return None,
+        Kernel::Conv(p) | Kernel::ConvTranspose(p) => (
+            "rt::conv::Conv",
+            format!(
+                "rt::conv::Conv {{ c_in: {}, c_out: {}, groups: {}, input: {}, output: {}, kernel: {}, stride: {}, dilation: {}, pad: {}, act: {} }}",
+                p.c_in,
+                p.c_out,
+                p.groups,
+                arr(&p.input),
+                arr(&p.output),
+                arr(&p.kernel),
+                arr(&p.stride),
+                arr(&p.dilation),
+                arr(&p.pad),
+                act(p.act)
+            ),
+        ),
+        Kernel::Binary(p) => {
+            let op = match p.op {
+                BinaryOp::Add => "Add",
+                BinaryOp::Sub => "Sub",
+                BinaryOp::Mul => "Mul",
+                BinaryOp::Div => "Div",
+                BinaryOp::Max => "Max",
+                BinaryOp::Min => "Min",
+                BinaryOp::Pow => "Pow",
+            };
+            (
+                "rt::elementwise::Binary",
+                format!(
+                    "rt::elementwise::Binary {{ op: rt::elementwise::BinaryOp::{op}, out: {}, a: {}, b: {} }}",
+                    arr(&p.out),
+                    arr(&p.a),
+                    arr(&p.b)
+                ),
+            )
+        }
+        Kernel::Unary(p) => ("rt::elementwise::Unary", format!("rt::elementwise::Unary {{ op: {}, len: {} }}", unary(p.op), p.len)),
+        Kernel::Reduce(p) => {
+            let op = match p.op {
+                ReduceOp::Sum => "Sum",
+                ReduceOp::Mean => "Mean",
+                ReduceOp::L2 => "L2",
+                ReduceOp::SumSquare => "SumSquare",
+                ReduceOp::Max => "Max",
+                ReduceOp::Min => "Min",
+            };
+            (
+                "rt::reduce::Reduce",
+                format!("rt::reduce::Reduce {{ op: rt::reduce::ReduceOp::{op}, outer: {}, len: {}, inner: {} }}", p.outer, p.len, p.inner),
+            )
+        }
+        Kernel::Softmax(p) => (
+            "rt::softmax::Softmax",
+            format!("rt::softmax::Softmax {{ outer: {}, len: {}, inner: {}, log: {} }}", p.outer, p.len, p.inner, p.log),
+        ),
+        Kernel::TopK(p) => (
+            "rt::topk::TopK",
+            format!("rt::topk::TopK {{ outer: {}, len: {}, inner: {}, k: {}, largest: {} }}", p.outer, p.len, p.inner, p.k, p.largest),
+        ),
+        Kernel::Resize(p) => ("rt::resize::Resize", format!("rt::resize::Resize {{ inp: {}, out: {} }}", arr(&p.inp), arr(&p.out))),
+        Kernel::Place(p) => (
+            "rt::layout::Place",
+            format!("rt::layout::Place {{ outer: {}, chunk: {}, out_chunk: {}, offset: {} }}", p.outer, p.chunk, p.out_chunk, p.offset),
+        ),
+        Kernel::Strided(p) => (
+            "rt::layout::Strided",
+            format!("rt::layout::Strided {{ out: {}, x_len: {}, start: {}, strides: {} }}", arr(&p.out), p.x_len, p.start, arr(&p.strides)),
+        ),
+        Kernel::Pad(p) => (
+            "rt::layout::Pad",
+            format!("rt::layout::Pad {{ inp: {}, out: {}, begin: {}, value: {} }}", arr(&p.inp), arr(&p.out), arr(&p.begin), f32_lit(p.value)),
+        ),
+    })
+}
+
+/// The kernel function a step calls.
+pub fn function(k: &Kernel) -> &'static str {
+    match k {
+        Kernel::Input { .. } => "rt::image::convert",
+        Kernel::Conv(_) => "rt::conv::conv",
+        Kernel::ConvTranspose(_) => "rt::conv::conv_transpose",
+        Kernel::Binary(_) => "rt::elementwise::binary",
+        Kernel::Unary(_) => "rt::elementwise::unary",
+        Kernel::Reduce(_) => "rt::reduce::reduce",
+        Kernel::Softmax(_) => "rt::softmax::softmax",
+        Kernel::TopK(_) => "rt::topk::topk",
+        Kernel::Resize(_) => "rt::resize::resize_nearest",
+        Kernel::Place(_) => "rt::layout::place",
+        Kernel::Strided(_) => "rt::layout::strided",
+        Kernel::Pad(_) => "rt::layout::pad",
+    }
+}

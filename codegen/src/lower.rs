@@ -1,0 +1,532 @@
+//! Lowering: the optimised graph to a program of runtime kernel calls.
+//!
+//! Every node becomes one step (a Concat becomes one placement step per
+//! input; views become no step at all and share their source's buffer). Each
+//! step carries the runtime's own parameter struct, so the lengths the
+//! generator plans are checked by the same `const fn check` the kernel uses.
+
+use cgi_stereo_runtime as rt;
+use rt::shape::MAX_RANK;
+
+use crate::error::{Diagnostic, Diagnostics, Result};
+use crate::ir::{Graph, Node, Op, TensorId, UnaryOp};
+use crate::passes::precision::Storage;
+use crate::resolve;
+use crate::weights::{Format, Weights};
+
+/// A kernel input: a runtime tensor or a blob entry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Operand {
+    /// A runtime tensor (its alias root's buffer).
+    Tensor(TensorId),
+    /// A weight blob entry.
+    Weight(usize),
+}
+
+/// The kernel a step calls, with its parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Kernel {
+    /// Convert graph input `index` (left = 0, right = 1) from the caller's
+    /// image into the arena.
+    Input {
+        /// Which image.
+        index: usize,
+        /// Image height.
+        h: usize,
+        /// Image width.
+        w: usize,
+    },
+    /// Convolution.
+    Conv(rt::conv::Conv),
+    /// Transposed convolution.
+    ConvTranspose(rt::conv::Conv),
+    /// Broadcasting binary op.
+    Binary(rt::elementwise::Binary),
+    /// Unary op or cast.
+    Unary(rt::elementwise::Unary),
+    /// Reduction.
+    Reduce(rt::reduce::Reduce),
+    /// Softmax.
+    Softmax(rt::softmax::Softmax),
+    /// Top-k (values and indices).
+    TopK(rt::topk::TopK),
+    /// Nearest resize (index table in the blob).
+    Resize(rt::resize::Resize),
+    /// One input of a concatenation.
+    Place(rt::layout::Place),
+    /// Slice / Transpose / Expand.
+    Strided(rt::layout::Strided),
+    /// Constant pad.
+    Pad(rt::layout::Pad),
+}
+
+impl Kernel {
+    /// Short name for tables.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Kernel::Input { .. } => "input",
+            Kernel::Conv(_) => "conv",
+            Kernel::ConvTranspose(_) => "conv_transpose",
+            Kernel::Binary(_) => "binary",
+            Kernel::Unary(_) => "unary",
+            Kernel::Reduce(_) => "reduce",
+            Kernel::Softmax(_) => "softmax",
+            Kernel::TopK(_) => "topk",
+            Kernel::Resize(_) => "resize",
+            Kernel::Place(_) => "place",
+            Kernel::Strided(_) => "strided",
+            Kernel::Pad(_) => "pad",
+        }
+    }
+
+    /// Multiply-accumulates (convolutions only, by the `totals:` contract).
+    pub fn macs(&self) -> u64 {
+        match self {
+            Kernel::Conv(p) => p.macs(false) as u64,
+            Kernel::ConvTranspose(p) => p.macs(true) as u64,
+            _ => 0,
+        }
+    }
+}
+
+/// One kernel call.
+#[derive(Debug, Clone)]
+pub struct Step {
+    /// ONNX node name (or `input:<name>`).
+    pub node: String,
+    /// ONNX operator.
+    pub op_type: String,
+    /// Kernel and parameters.
+    pub kernel: Kernel,
+    /// Inputs in kernel argument order (weights included).
+    pub inputs: Vec<Operand>,
+    /// Output tensors (alias roots).
+    pub outputs: Vec<TensorId>,
+}
+
+/// Facts about a runtime tensor the later stages need.
+#[derive(Debug, Clone)]
+pub struct TensorInfo {
+    /// ONNX name.
+    pub name: String,
+    /// Shape.
+    pub shape: Vec<usize>,
+    /// Storage type (`None` for constants).
+    pub storage: Option<Storage>,
+}
+
+impl TensorInfo {
+    /// Elements.
+    pub fn numel(&self) -> usize {
+        self.shape.iter().product()
+    }
+}
+
+/// A lowered model.
+#[derive(Debug, Clone)]
+pub struct Program {
+    /// Steps in execution order.
+    pub steps: Vec<Step>,
+    /// Every tensor of the graph, by id.
+    pub tensors: Vec<TensorInfo>,
+    /// The weight blob.
+    pub weights: Weights,
+    /// Alias root of every tensor.
+    pub roots: Vec<TensorId>,
+    /// Root of the disparity output (written into the caller's buffer).
+    pub output: TensorId,
+    /// Blob entry of the RGB8 lookup table.
+    pub rgb_lut: usize,
+}
+
+/// Input normalisation (per channel, on [0, 1] values).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Normalisation {
+    /// Mean.
+    pub mean: [f32; 3],
+    /// Standard deviation.
+    pub std: [f32; 3],
+}
+
+impl Default for Normalisation {
+    /// ImageNet statistics, as CGI-Stereo is trained with.
+    fn default() -> Self {
+        Normalisation { mean: [0.485, 0.456, 0.406], std: [0.229, 0.224, 0.225] }
+    }
+}
+
+/// Lower `g` (after the passes) with the given storage types.
+/// `weight_format` is the storage of convolution weights (fp16, or f32 for the reference build).
+pub fn lower(g: &Graph, storage: &[Option<Storage>], norm: Normalisation, weight_format: Format) -> Result<Program> {
+    let mut diags = Diagnostics::default();
+    let roots = g.alias_roots();
+    let tensors: Vec<TensorInfo> = g
+        .tensors
+        .iter()
+        .enumerate()
+        .map(|(i, t)| TensorInfo {
+            name: t.name.clone(),
+            shape: t.shape.clone().unwrap_or_default(),
+            storage: storage[i],
+        })
+        .collect();
+    let mut weights = Weights::default();
+    let lut = (0..768).map(|i| (((i % 256) as f32 / 255.0 - norm.mean[i / 256]) / norm.std[i / 256]) as f64).collect();
+    let rgb_lut = weights.table("input normalisation lookup (RGB8)".into(), Format::F32, lut);
+    let mut steps = Vec::new();
+    for input in &g.inputs {
+        let s = g.shape(input.tensor);
+        steps.push(Step {
+            node: format!("input:{}", g.tensor(input.tensor).name),
+            op_type: "Input".into(),
+            kernel: Kernel::Input { index: steps.len(), h: s[2], w: s[3] },
+            inputs: vec![],
+            outputs: vec![input.tensor],
+        });
+    }
+    let mut ctx = Ctx { g, roots: &roots, weights: &mut weights, weight_format };
+    for node in &g.nodes {
+        if node.op.is_view() {
+            continue;
+        }
+        if let Some(mut s) = diags.take(ctx.node(node)) {
+            steps.append(&mut s);
+        }
+    }
+    let output = roots[g.outputs[0]];
+    let (h, w) = g.inputs.first().map(|i| (g.shape(i.tensor)[2], g.shape(i.tensor)[3])).unwrap_or((0, 0));
+    if tensors[output].numel() != h * w || storage[output] != Some(Storage::F32) {
+        diags.push(Diagnostic::model(format!(
+            "the first output '{}' has shape {:?}; expected {h}x{w} disparity values",
+            g.tensor(g.outputs[0]).name,
+            g.shape(g.outputs[0])
+        )));
+    }
+    if g.inputs.iter().any(|i| i.tensor == output) {
+        diags.push(Diagnostic::model("the first output is an input"));
+    }
+    diags.finish(Program { steps, tensors, weights, roots, output, rgb_lut })
+}
+
+struct Ctx<'a> {
+    g: &'a Graph,
+    roots: &'a [TensorId],
+    weights: &'a mut Weights,
+    weight_format: Format,
+}
+
+/// Pad a shape with leading 1s to the runtime's fixed rank.
+fn shape6(node: &Node, s: &[usize]) -> std::result::Result<[usize; MAX_RANK], Diagnostic> {
+    if s.len() > MAX_RANK {
+        return Err(Diagnostic::node(
+            &node.name,
+            &node.op_type,
+            format!("rank {} exceeds the supported {MAX_RANK}", s.len()),
+        ));
+    }
+    let mut out = [1; MAX_RANK];
+    out[MAX_RANK - s.len()..].copy_from_slice(s);
+    Ok(out)
+}
+
+/// Left-pad a per-axis vector to the runtime's fixed rank.
+fn pad6<T: Copy>(v: &[T], fill: T) -> [T; MAX_RANK] {
+    let mut out = [fill; MAX_RANK];
+    out[MAX_RANK - v.len()..].copy_from_slice(v);
+    out
+}
+
+/// Row-major strides.
+fn strides(s: &[usize]) -> Vec<usize> {
+    let mut st = vec![1; s.len()];
+    for i in (0..s.len().saturating_sub(1)).rev() {
+        st[i] = st[i + 1] * s[i + 1];
+    }
+    st
+}
+
+impl Ctx<'_> {
+    fn err(node: &Node, m: impl Into<String>) -> Diagnostic {
+        Diagnostic::node(&node.name, &node.op_type, m)
+    }
+
+    /// A runtime tensor operand, or a constant stored as f32.
+    fn operand(&mut self, node: &Node, i: usize) -> std::result::Result<Operand, Diagnostic> {
+        let t = node.input(i).ok_or_else(|| Self::err(node, format!("input {i} is missing")))?;
+        Ok(match self.g.value(t) {
+            Some(_) => Operand::Weight(self.weights.tensor(self.g, t, Format::F32)),
+            None => Operand::Tensor(self.roots[t]),
+        })
+    }
+
+    fn runtime(&self, node: &Node, i: usize) -> std::result::Result<Operand, Diagnostic> {
+        let t = node.input(i).ok_or_else(|| Self::err(node, format!("input {i} is missing")))?;
+        if self.g.value(t).is_some() {
+            return Err(Self::err(
+                node,
+                format!("input {i} ('{}') is a constant; this operator needs a computed input", self.g.tensor(t).name),
+            ));
+        }
+        Ok(Operand::Tensor(self.roots[t]))
+    }
+
+    fn weight(&mut self, node: &Node, i: usize, format: Format) -> std::result::Result<Operand, Diagnostic> {
+        let t = node.input(i).ok_or_else(|| Self::err(node, format!("input {i} is missing")))?;
+        if self.g.value(t).is_none() {
+            return Err(Self::err(node, format!("input {i} ('{}') must be a constant weight", self.g.tensor(t).name)));
+        }
+        Ok(Operand::Weight(self.weights.tensor(self.g, t, format)))
+    }
+
+    fn step(&self, node: &Node, kernel: Kernel, inputs: Vec<Operand>) -> Step {
+        let outputs = node.outputs.iter().map(|o| self.roots[*o]).collect();
+        Step { node: node.name.clone(), op_type: node.op_type.clone(), kernel, inputs, outputs }
+    }
+
+    fn node(&mut self, node: &Node) -> std::result::Result<Vec<Step>, Diagnostic> {
+        let g = self.g;
+        let x_shape = |i: usize| node.input(i).map(|t| g.shape(t).to_vec()).unwrap_or_default();
+        let out_shape = node.outputs.first().map(|t| g.shape(*t).to_vec()).unwrap_or_default();
+        let numel = out_shape.iter().product::<usize>();
+        Ok(match &node.op {
+            Op::Conv(a) | Op::ConvTranspose(a) => {
+                let transposed = matches!(node.op, Op::ConvTranspose(_));
+                let geom = resolve::conv(node, a, &x_shape(0), &x_shape(1), transposed)?;
+                let n = geom.input.len();
+                let lead = |v: &[usize], fill: usize| -> [usize; 3] {
+                    let mut o = [fill; 3];
+                    o[3 - n..].copy_from_slice(v);
+                    o
+                };
+                let p = rt::conv::Conv {
+                    c_in: geom.c_in,
+                    c_out: geom.c_out,
+                    groups: geom.groups,
+                    input: lead(&geom.input, 1),
+                    output: lead(&geom.out_shape[2..], 1),
+                    kernel: lead(&geom.kernel, 1),
+                    stride: lead(&geom.strides, 1),
+                    dilation: lead(&geom.dilations, 1),
+                    pad: lead(&geom.pad_begin, 0),
+                    act: a.act,
+                };
+                let mut inputs = vec![self.runtime(node, 0)?, self.weight(node, 1, self.weight_format)?];
+                if node.input(2).is_some() {
+                    inputs.push(self.weight(node, 2, Format::F32)?);
+                }
+                let k = if transposed { Kernel::ConvTranspose(p) } else { Kernel::Conv(p) };
+                vec![self.step(node, k, inputs)]
+            }
+            Op::Unary(op) => vec![self.step(
+                node,
+                Kernel::Unary(rt::elementwise::Unary { op: *op, len: numel }),
+                vec![self.runtime(node, 0)?],
+            )],
+            Op::Cast { .. } => {
+                vec![self.step(
+                    node,
+                    Kernel::Unary(rt::elementwise::Unary { op: UnaryOp::Cast, len: numel }),
+                    vec![self.runtime(node, 0)?],
+                )]
+            }
+            Op::Clip { .. } => {
+                let (lo, hi) = resolve::clip_bounds(g, node)?;
+                let op = UnaryOp::Act(rt::conv::Activation::Clip(lo, hi));
+                vec![self.step(
+                    node,
+                    Kernel::Unary(rt::elementwise::Unary { op, len: numel }),
+                    vec![self.runtime(node, 0)?],
+                )]
+            }
+            Op::Binary(op) => {
+                let (a, b) = collapse_broadcast(node, &x_shape(0), &x_shape(1), &out_shape)?;
+                let p = rt::elementwise::Binary { op: *op, out: a.0, a: a.1, b };
+                let inputs = vec![self.operand(node, 0)?, self.operand(node, 1)?];
+                vec![self.step(node, Kernel::Binary(p), inputs)]
+            }
+            Op::Softmax { log, .. } => {
+                let (outer, len, inner) = resolve::softmax_split(node, &x_shape(0))?;
+                let p = rt::softmax::Softmax { outer, len, inner, log: *log };
+                vec![self.step(node, Kernel::Softmax(p), vec![self.runtime(node, 0)?])]
+            }
+            Op::Reduce { op, .. } => {
+                let x = x_shape(0);
+                let axes = resolve::reduce_axes(g, node, x.len())?;
+                let input = self.runtime(node, 0)?;
+                let (Some(first), Some(last)) = (axes.first().copied(), axes.last().copied()) else {
+                    let p = rt::elementwise::Unary { op: UnaryOp::Cast, len: numel };
+                    return Ok(vec![self.step(node, Kernel::Unary(p), vec![input])]);
+                };
+                if (first..=last).any(|a| !axes.contains(&a) && x[a] != 1) {
+                    return Err(Self::err(
+                        node,
+                        format!("reduction over non-adjacent axes {axes:?} of {x:?} is not supported"),
+                    ));
+                }
+                let p = rt::reduce::Reduce {
+                    op: *op,
+                    outer: x[..first].iter().product(),
+                    len: x[first..=last].iter().product(),
+                    inner: x[last + 1..].iter().product(),
+                };
+                vec![self.step(node, Kernel::Reduce(p), vec![input])]
+            }
+            Op::Concat { axis } => {
+                let ax = resolve::axis(node, *axis, out_shape.len())?;
+                let outer = out_shape[..ax].iter().product();
+                let out_chunk = out_shape[ax..].iter().product();
+                let mut offset = 0;
+                let mut steps = Vec::new();
+                for i in 0..node.inputs.len() {
+                    let chunk: usize = x_shape(i)[ax..].iter().product();
+                    let p = rt::layout::Place { outer, chunk, out_chunk, offset };
+                    offset += chunk;
+                    let input = self.operand(node, i)?;
+                    let mut s = self.step(node, Kernel::Place(p), vec![input]);
+                    s.outputs.truncate(1);
+                    steps.push(s);
+                }
+                steps
+            }
+            Op::Slice { .. } | Op::Transpose { .. } | Op::Expand => {
+                let x = x_shape(0);
+                let st = strides(&x);
+                let (start, per_axis): (isize, Vec<isize>) = match &node.op {
+                    Op::Slice { .. } => {
+                        let geom = resolve::slice(g, node, &x)?;
+                        let start = geom.starts.iter().zip(&st).map(|(s, k)| *s as isize * *k as isize).sum();
+                        (start, geom.steps.iter().zip(&st).map(|(s, k)| *s as isize * *k as isize).collect())
+                    }
+                    Op::Transpose { .. } => {
+                        let perm = resolve::transpose_perm(node, x.len())?;
+                        (0, perm.iter().map(|p| st[*p] as isize).collect())
+                    }
+                    _ => {
+                        // Expand: right-aligned broadcast, stride 0 on expanded axes.
+                        let off = out_shape.len() - x.len();
+                        let v = (0..out_shape.len())
+                            .map(|i| if i < off || x[i - off] == 1 { 0 } else { st[i - off] as isize })
+                            .collect();
+                        (0, v)
+                    }
+                };
+                let p = rt::layout::Strided {
+                    out: shape6(node, &out_shape)?,
+                    x_len: x.iter().product(),
+                    start,
+                    strides: pad6(&per_axis, 0),
+                };
+                vec![self.step(node, Kernel::Strided(p), vec![self.runtime(node, 0)?])]
+            }
+            Op::Pad { .. } => {
+                let x = x_shape(0);
+                let geom = resolve::pad(g, node, &x)?;
+                let begin: Vec<isize> = geom.begin.iter().map(|v| *v as isize).collect();
+                let p = rt::layout::Pad {
+                    inp: shape6(node, &x)?,
+                    out: shape6(node, &geom.out_shape)?,
+                    begin: pad6(&begin, 0),
+                    value: geom.value,
+                };
+                vec![self.step(node, Kernel::Pad(p), vec![self.runtime(node, 0)?])]
+            }
+            Op::TopK { axis, largest, .. } => {
+                let x = x_shape(0);
+                let ax = resolve::axis(node, *axis, x.len())?;
+                let k = resolve::topk_k(g, node)?;
+                if k > rt::topk::MAX_K {
+                    return Err(Self::err(node, format!("k = {k} exceeds the supported {}", rt::topk::MAX_K)));
+                }
+                let p = rt::topk::TopK {
+                    outer: x[..ax].iter().product(),
+                    len: x[ax],
+                    inner: x[ax + 1..].iter().product(),
+                    k,
+                    largest: *largest,
+                };
+                vec![self.step(node, Kernel::TopK(p), vec![self.runtime(node, 0)?])]
+            }
+            Op::Resize { .. } => {
+                let x = x_shape(0);
+                let geom = resolve::resize(g, node, &x)?;
+                let inp = shape6(node, &x)?;
+                let out = shape6(node, &geom.out_shape)?;
+                // Leading padded axes have length 1: source index 0.
+                let mut table: Vec<f64> = vec![0.0; MAX_RANK - x.len()];
+                for m in &geom.maps {
+                    table.extend(m.iter().map(|v| *v as f64));
+                }
+                let entry = self.weights.table(format!("{} index table", node.name), Format::I32, table);
+                vec![self.step(
+                    node,
+                    Kernel::Resize(rt::resize::Resize { inp, out }),
+                    vec![self.runtime(node, 0)?, Operand::Weight(entry)],
+                )]
+            }
+            Op::BatchNorm { .. } => return Err(Self::err(node, "BatchNormalization must have been folded or lowered")),
+            Op::Compare(_)
+            | Op::Not
+            | Op::Where
+            | Op::Gather { .. }
+            | Op::Range
+            | Op::ConstantOfShape(_)
+            | Op::Shape { .. }
+            | Op::Constant(_) => {
+                return Err(Self::err(
+                    node,
+                    "is only supported on constant inputs (shape arithmetic); here it depends on the images",
+                ));
+            }
+            Op::Reshape { .. } | Op::Flatten { .. } | Op::Squeeze { .. } | Op::Unsqueeze { .. } | Op::Identity => {
+                vec![]
+            }
+        })
+    }
+}
+
+type Shape6 = [usize; MAX_RANK];
+
+/// Broadcast shapes of a binary op, right-aligned and with adjacent axes merged
+/// where both operands are either full or broadcast alike, padded to the
+/// runtime rank: `((out, a), b)`.
+fn collapse_broadcast(
+    node: &Node,
+    a: &[usize],
+    b: &[usize],
+    out: &[usize],
+) -> std::result::Result<((Shape6, Shape6), Shape6), Diagnostic> {
+    let r = out.len();
+    let align = |s: &[usize]| -> Vec<usize> {
+        let mut v = vec![1; r - s.len()];
+        v.extend_from_slice(s);
+        v
+    };
+    let (a, b) = (align(a), align(b));
+    let mut groups: Vec<(usize, usize, usize)> = Vec::new(); // (out, a, b) extents
+    let mut kind_prev: Option<(bool, bool)> = None;
+    for i in 0..r {
+        if out[i] == 1 {
+            continue;
+        }
+        let kind = (a[i] == out[i], b[i] == out[i]);
+        match (kind_prev, groups.last_mut()) {
+            (Some(k), Some(gp)) if k == kind => {
+                gp.0 *= out[i];
+                gp.1 *= a[i];
+                gp.2 *= b[i];
+            }
+            _ => groups.push((out[i], a[i], b[i])),
+        }
+        kind_prev = Some(kind);
+    }
+    if groups.len() > MAX_RANK {
+        return Err(Diagnostic::node(
+            &node.name,
+            &node.op_type,
+            format!("broadcast of {a:?} and {b:?} needs more than {MAX_RANK} axes"),
+        ));
+    }
+    let pick =
+        |f: fn(&(usize, usize, usize)) -> usize| -> Shape6 { pad6(&groups.iter().map(f).collect::<Vec<_>>(), 1) };
+    Ok(((pick(|g| g.0), pick(|g| g.1)), pick(|g| g.2)))
+}

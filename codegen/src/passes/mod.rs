@@ -1,0 +1,40 @@
+//! Graph passes, each in its own file, run in this order by [`run_all`]:
+//! specialise (bind the resolution, infer shapes, fold constants), prune,
+//! fold_batchnorm, fuse_activation, prune again. Precision assignment runs
+//! after them, on the final graph.
+
+pub mod fold_batchnorm;
+pub mod fuse_activation;
+pub mod precision;
+pub mod prune;
+pub mod specialise;
+
+use crate::error::Result;
+use crate::ir::Graph;
+
+/// Which optional passes run.
+#[derive(Debug, Clone, Copy)]
+pub struct PassOptions {
+    /// Fold BatchNorm into convolutions (else it runs as Mul + Add).
+    pub fold_batchnorm: bool,
+    /// Fuse activations into convolution epilogues.
+    pub fuse_activations: bool,
+}
+
+impl Default for PassOptions {
+    fn default() -> Self {
+        PassOptions { fold_batchnorm: true, fuse_activations: true }
+    }
+}
+
+/// Run the graph passes for a `height x width` build.
+pub fn run_all(g: &mut Graph, height: usize, width: usize, opts: PassOptions) -> Result<()> {
+    specialise::run(g, height, width)?;
+    prune::run(g);
+    fold_batchnorm::run(g, opts.fold_batchnorm)?;
+    if opts.fuse_activations {
+        fuse_activation::run(g)?;
+    }
+    prune::run(g);
+    Ok(())
+}

@@ -1,0 +1,176 @@
+//! Static memory planning. The planner sees only buffer sizes and lifetimes
+//! (step intervals), never the IR: [`lifetimes`] derives the requests from a
+//! lowered program, [`greedy_by_size`] places them, and
+//! [`validate`](validate::validate) checks the result independently.
+
+pub mod validate;
+
+use crate::lower::{Operand, Program};
+
+/// Alignment of every arena buffer (bytes): SIMD-friendly and a multiple of
+/// every element type.
+pub const ALIGN: usize = 64;
+
+/// One buffer to place: live from step `first` through step `last` inclusive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Request {
+    /// Bytes (before alignment).
+    pub size: usize,
+    /// First step that writes it.
+    pub first: usize,
+    /// Last step that reads it.
+    pub last: usize,
+}
+
+impl Request {
+    /// True when the two buffers are live at a common step.
+    pub fn overlaps_in_time(&self, other: &Request) -> bool {
+        self.first <= other.last && other.first <= self.last
+    }
+}
+
+/// A placed plan: byte offset of each request and the arena size.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Plan {
+    /// Offset of request `i`.
+    pub offsets: Vec<usize>,
+    /// Arena bytes.
+    pub arena_bytes: usize,
+}
+
+/// Greedy by size (as TFLite Micro's planner): largest buffer first, each at
+/// the lowest aligned offset that does not collide with an already placed
+/// buffer whose lifetime overlaps.
+pub fn greedy_by_size(reqs: &[Request]) -> Plan {
+    let mut order: Vec<usize> = (0..reqs.len()).collect();
+    order.sort_by(|a, b| reqs[*b].size.cmp(&reqs[*a].size).then(reqs[*a].first.cmp(&reqs[*b].first)));
+    let mut offsets = vec![0usize; reqs.len()];
+    let mut placed: Vec<usize> = Vec::new();
+    let mut arena_bytes = 0;
+    for i in order {
+        let r = reqs[i];
+        let mut busy: Vec<(usize, usize)> = placed
+            .iter()
+            .filter(|j| reqs[**j].overlaps_in_time(&r))
+            .map(|j| (offsets[*j], offsets[*j] + reqs[*j].size.next_multiple_of(ALIGN)))
+            .collect();
+        busy.sort_unstable();
+        let size = r.size.next_multiple_of(ALIGN);
+        let mut at = 0;
+        for (lo, hi) in busy {
+            if at + size <= lo {
+                break;
+            }
+            at = at.max(hi);
+        }
+        offsets[i] = at;
+        arena_bytes = arena_bytes.max(at + size);
+        placed.push(i);
+    }
+    Plan { offsets, arena_bytes }
+}
+
+/// Largest sum of (aligned) live bytes at any step: no plan can be smaller.
+pub fn lower_bound(reqs: &[Request]) -> usize {
+    let steps = reqs.iter().map(|r| r.last + 1).max().unwrap_or(0);
+    (0..steps)
+        .map(|s| reqs.iter().filter(|r| r.first <= s && s <= r.last).map(|r| r.size.next_multiple_of(ALIGN)).sum())
+        .max()
+        .unwrap_or(0)
+}
+
+/// Arena size without any reuse.
+pub fn naive(reqs: &[Request]) -> usize {
+    reqs.iter().map(|r| r.size.next_multiple_of(ALIGN)).sum()
+}
+
+/// Arena buffers of a program: for each, the tensor (alias root) it holds.
+#[derive(Debug, Clone)]
+pub struct Buffers {
+    /// Requests, one per arena tensor.
+    pub requests: Vec<Request>,
+    /// Tensor held by each request.
+    pub tensor: Vec<usize>,
+}
+
+/// Lifetimes of every arena tensor of `p` (every computed alias root except
+/// the disparity output, which lives in the caller's buffer).
+pub fn lifetimes(p: &Program) -> Buffers {
+    let n = p.tensors.len();
+    let mut first = vec![usize::MAX; n];
+    let mut last = vec![0usize; n];
+    for (s, step) in p.steps.iter().enumerate() {
+        for o in &step.outputs {
+            first[*o] = first[*o].min(s);
+            last[*o] = last[*o].max(s);
+        }
+        for i in &step.inputs {
+            if let Operand::Tensor(t) = i {
+                last[*t] = last[*t].max(s);
+            }
+        }
+    }
+    let mut buffers = Buffers { requests: Vec::new(), tensor: Vec::new() };
+    for t in 0..n {
+        if first[t] == usize::MAX || t == p.output {
+            continue;
+        }
+        let Some(storage) = p.tensors[t].storage else { continue };
+        buffers.requests.push(Request {
+            size: p.tensors[t].numel() * storage.bytes(),
+            first: first[t],
+            last: last[t].max(first[t]),
+        });
+        buffers.tensor.push(t);
+    }
+    buffers
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn r(size: usize, first: usize, last: usize) -> Request {
+        Request { size, first, last }
+    }
+
+    #[test]
+    fn reuses_memory_of_dead_buffers() {
+        // a (0-1), b (1-2), c (2-3): a and c can share.
+        let reqs = [r(1000, 0, 1), r(500, 1, 2), r(1000, 2, 3)];
+        let plan = greedy_by_size(&reqs);
+        validate::validate(&reqs, &plan).unwrap();
+        assert_eq!(plan.arena_bytes, 1024 + 512);
+        assert_eq!(lower_bound(&reqs), 1024 + 512);
+        assert_eq!(naive(&reqs), 1024 + 512 + 1024);
+    }
+
+    #[test]
+    fn fills_gaps_between_live_buffers() {
+        let reqs = [r(128, 0, 5), r(64, 0, 1), r(128, 0, 5), r(64, 2, 3)];
+        let plan = greedy_by_size(&reqs);
+        validate::validate(&reqs, &plan).unwrap();
+        assert_eq!(plan.arena_bytes, 128 * 2 + 64);
+    }
+
+    #[test]
+    fn random_plans_validate_and_respect_the_bound() {
+        let mut s = 12345u64;
+        let mut next = |m: u64| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 33) % m
+        };
+        for _ in 0..200 {
+            let reqs: Vec<Request> = (0..30)
+                .map(|_| {
+                    let first = next(40) as usize;
+                    r(1 + next(5000) as usize, first, first + next(10) as usize)
+                })
+                .collect();
+            let plan = greedy_by_size(&reqs);
+            validate::validate(&reqs, &plan).unwrap();
+            assert!(plan.arena_bytes >= lower_bound(&reqs));
+            assert!(plan.arena_bytes <= naive(&reqs));
+        }
+    }
+}

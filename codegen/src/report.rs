@@ -1,0 +1,116 @@
+//! The plan as a table (for `inspect` and the generated file's doc comment)
+//! and the one-line `totals:` summary.
+
+use std::fmt::Write;
+
+use crate::compile::Compiled;
+use crate::lower::Operand;
+
+/// One row per step.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Row {
+    /// Step index.
+    pub step: usize,
+    /// ONNX node.
+    pub node: String,
+    /// ONNX operator.
+    pub op: String,
+    /// Runtime kernel.
+    pub kernel: String,
+    /// Output tensor (first output).
+    pub output: String,
+    /// Its shape.
+    pub shape: String,
+    /// Its storage type.
+    pub dtype: String,
+    /// Multiply-accumulates.
+    pub macs: u64,
+    /// Weight elements the step reads.
+    pub params: usize,
+    /// Arena offset of the output (`-` = caller's buffer).
+    pub offset: String,
+    /// Output bytes.
+    pub bytes: usize,
+}
+
+/// Rows of the plan.
+pub fn rows(c: &Compiled) -> Vec<Row> {
+    let p = &c.program;
+    p.steps
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let out = s.outputs.first().copied().unwrap_or(0);
+            let t = &p.tensors[out];
+            let storage = t.storage;
+            let params = s
+                .inputs
+                .iter()
+                .filter_map(|o| match o {
+                    Operand::Weight(w) if !p.weights.entries[*w].table => Some(p.weights.entries[*w].len()),
+                    _ => None,
+                })
+                .sum();
+            Row {
+                step: i,
+                node: s.node.clone(),
+                op: s.op_type.clone(),
+                kernel: s.kernel.name().to_string(),
+                output: t.name.clone(),
+                shape: format!("{:?}", t.shape),
+                dtype: storage.map_or("-".into(), |s| format!("{s:?}").to_lowercase()),
+                macs: s.kernel.macs(),
+                params,
+                offset: c.offsets[out].map_or("-".into(), |o| o.to_string()),
+                bytes: t.numel() * storage.map_or(0, |s| s.bytes()),
+            }
+        })
+        .collect()
+}
+
+/// The plan as an aligned text table, one line per step.
+pub fn table(c: &Compiled) -> String {
+    let rows = rows(c);
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:>4}  {:<44} {:<18} {:<14} {:<22} {:<4} {:>12} {:>9} {:>10} {:>10}",
+        "step", "node", "op", "kernel", "shape", "type", "MACs", "params", "offset", "bytes"
+    );
+    for r in rows {
+        let node: String =
+            if r.node.chars().count() > 44 { r.node.chars().take(43).chain(['…']).collect() } else { r.node.clone() };
+        let _ = writeln!(
+            s,
+            "{:>4}  {:<44} {:<18} {:<14} {:<22} {:<4} {:>12} {:>9} {:>10} {:>10}",
+            r.step, node, r.op, r.kernel, r.shape, r.dtype, r.macs, r.params, r.offset, r.bytes
+        );
+    }
+    s
+}
+
+/// `totals: macs=<int> params=<int> weight_bytes=<int> arena_bytes=<int> arena_lower_bound_bytes=<int> arena_naive_bytes=<int>`
+pub fn totals(c: &Compiled) -> String {
+    format!(
+        "totals: macs={} params={} weight_bytes={} arena_bytes={} arena_lower_bound_bytes={} arena_naive_bytes={}",
+        c.macs(),
+        c.program.weights.params(),
+        c.program.weights.size(),
+        c.plan.arena_bytes,
+        c.lower_bound,
+        c.naive
+    )
+}
+
+/// fp16 conversion problems of weights, one line each (empty when none).
+pub fn fp16_report(c: &Compiled) -> String {
+    let mut s = String::new();
+    for i in &c.fp16_issues {
+        let _ = writeln!(
+            s,
+            "fp16: weight '{}': {} overflow, {} flushed to zero, {} subnormal",
+            i.name, i.overflow, i.flushed, i.subnormal
+        );
+    }
+    s
+}

@@ -1,0 +1,167 @@
+//! The weight blob: every constant a kernel reads, converted to its storage
+//! format (fp16 convolution weights; f32 biases, element-wise constants and
+//! the input lookup table; i32 index tables) and packed with 64-byte alignment.
+
+use std::collections::HashMap;
+
+use half::f16;
+
+use crate::ir::{Graph, TensorId};
+
+/// Storage format of one blob entry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Format {
+    /// fp16.
+    F16,
+    /// f32.
+    F32,
+    /// i32.
+    I32,
+}
+
+impl Format {
+    /// Bytes per element.
+    pub fn bytes(self) -> usize {
+        match self {
+            Format::F16 => 2,
+            Format::F32 | Format::I32 => 4,
+        }
+    }
+
+    /// Rust element type in generated code.
+    pub fn rust(self) -> &'static str {
+        match self {
+            Format::F16 => "rt::f16",
+            Format::F32 => "f32",
+            Format::I32 => "i32",
+        }
+    }
+}
+
+/// One blob entry.
+#[derive(Debug, Clone)]
+pub struct Entry {
+    /// Name (the ONNX tensor it comes from, or what it is).
+    pub name: String,
+    /// Format.
+    pub format: Format,
+    /// Values (exact for i32 tables below 2^24).
+    pub values: Vec<f64>,
+    /// Byte offset in the blob.
+    pub offset: usize,
+    /// A table the generator computed (not a model parameter).
+    pub table: bool,
+}
+
+impl Entry {
+    /// Elements.
+    pub fn len(&self) -> usize {
+        self.values.len()
+    }
+
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+}
+
+/// fp16 conversion problems of one weight tensor.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Fp16Issue {
+    /// Tensor name.
+    pub name: String,
+    /// Values above the fp16 range (become infinite).
+    pub overflow: usize,
+    /// Non-zero values that become zero.
+    pub flushed: usize,
+    /// Values that become subnormal (lose relative precision).
+    pub subnormal: usize,
+}
+
+/// All blob entries, deduplicated by source tensor and format.
+#[derive(Debug, Default, Clone)]
+pub struct Weights {
+    /// Entries in blob order.
+    pub entries: Vec<Entry>,
+    index: HashMap<(TensorId, Format), usize>,
+    size: usize,
+}
+
+/// Blob alignment of every entry (bytes).
+pub const ALIGN: usize = 64;
+
+impl Weights {
+    /// The entry for constant tensor `t` in `format`, added on first use.
+    pub fn tensor(&mut self, g: &Graph, t: TensorId, format: Format) -> usize {
+        if let Some(i) = self.index.get(&(t, format)) {
+            return *i;
+        }
+        let values = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
+        let i = self.push(g.tensor(t).name.clone(), format, values, false);
+        self.index.insert((t, format), i);
+        i
+    }
+
+    /// A new entry for a table computed by the generator (lookup or index table).
+    pub fn table(&mut self, name: String, format: Format, values: Vec<f64>) -> usize {
+        self.push(name, format, values, true)
+    }
+
+    fn push(&mut self, name: String, format: Format, values: Vec<f64>, table: bool) -> usize {
+        let offset = self.size;
+        self.size = (offset + values.len() * format.bytes()).next_multiple_of(ALIGN);
+        self.entries.push(Entry { name, format, values, offset, table });
+        self.entries.len() - 1
+    }
+
+    /// Blob size in bytes (a multiple of [`ALIGN`]).
+    pub fn size(&self) -> usize {
+        self.size
+    }
+
+    /// Model parameters stored (each used constant once; generator tables excluded).
+    pub fn params(&self) -> usize {
+        self.entries.iter().filter(|e| !e.table).map(Entry::len).sum()
+    }
+
+    /// The packed little-endian blob.
+    pub fn pack(&self) -> Vec<u8> {
+        let mut blob = vec![0u8; self.size];
+        for e in &self.entries {
+            let mut at = e.offset;
+            for v in &e.values {
+                let w = e.format.bytes();
+                let dst = &mut blob[at..at + w];
+                match e.format {
+                    Format::F16 => dst.copy_from_slice(&f16::from_f64(*v).to_le_bytes()),
+                    Format::F32 => dst.copy_from_slice(&(*v as f32).to_le_bytes()),
+                    Format::I32 => dst.copy_from_slice(&(*v as i32).to_le_bytes()),
+                }
+                at += w;
+            }
+        }
+        blob
+    }
+
+    /// Every fp16 entry with values that overflow, flush to zero or become subnormal.
+    pub fn fp16_issues(&self) -> Vec<Fp16Issue> {
+        self.entries
+            .iter()
+            .filter(|e| e.format == Format::F16)
+            .filter_map(|e| {
+                let mut issue = Fp16Issue { name: e.name.clone(), overflow: 0, flushed: 0, subnormal: 0 };
+                for v in &e.values {
+                    let h = f16::from_f64(*v);
+                    if h.is_infinite() && v.is_finite() {
+                        issue.overflow += 1;
+                    } else if h == f16::ZERO && *v != 0.0 {
+                        issue.flushed += 1;
+                    } else if h != f16::ZERO && !h.is_normal() && h.is_finite() {
+                        issue.subnormal += 1;
+                    }
+                }
+                (issue.overflow + issue.flushed + issue.subnormal > 0).then_some(issue)
+            })
+            .collect()
+    }
+}
