@@ -1,0 +1,39 @@
+//! tract running the same ONNX file in fp32: the reference every generated
+//! kernel is compared with.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use tract_onnx::prelude::*;
+
+/// A tract plan for one resolution with chosen outputs.
+pub struct Reference {
+    plan: std::sync::Arc<TypedRunnableModel>,
+    shape: [usize; 4],
+}
+
+impl Reference {
+    /// Load `model` for `h x w` inputs; `outputs` are ONNX tensor names (empty = the model's outputs).
+    pub fn new(model: &Path, h: usize, w: usize, outputs: &[String]) -> Result<Self> {
+        let shape = [1, 3, h, w];
+        let mut m = tract_onnx::onnx()
+            .with_ignore_value_info(true)
+            .model_for_path(model)
+            .with_context(|| format!("tract: loading {}", model.display()))?
+            .with_input_fact(0, f32::fact(shape).into())?
+            .with_input_fact(1, f32::fact(shape).into())?;
+        if !outputs.is_empty() {
+            m = m.with_outputs_by_name(outputs)?;
+        }
+        let plan = m.into_optimized()?.into_runnable()?;
+        Ok(Reference { plan, shape })
+    }
+
+    /// Run on normalised planar f32 images; returns every output flattened.
+    pub fn run(&self, left: &[f32], right: &[f32]) -> Result<Vec<Vec<f32>>> {
+        let l = Tensor::from_shape(&self.shape, left)?;
+        let r = Tensor::from_shape(&self.shape, right)?;
+        let outs = self.plan.run(tvec!(l.into(), r.into()))?;
+        outs.iter().map(|t| Ok(t.to_plain_array_view::<f32>()?.iter().copied().collect())).collect()
+    }
+}
