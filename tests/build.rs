@@ -1,0 +1,58 @@
+//! Generates the kernels the suite checks: every shipped model at 64x128 and
+//! 256x512, plus variants of the random model at 64x128 with BatchNorm
+//! folding and activation fusion turned off, so each pass is checked too.
+
+use std::fmt::Write;
+use std::path::PathBuf;
+
+fn fail(msg: String) -> ! {
+    eprintln!("cgi-stereo-tests build: {msg}");
+    std::process::exit(1);
+}
+
+fn main() {
+    let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| fail("no manifest dir".into())))
+        .join("..");
+    let out = PathBuf::from(std::env::var("OUT_DIR").unwrap_or_else(|_| fail("no OUT_DIR".into())));
+    println!("cargo:rerun-if-changed=build.rs");
+    let mut index = String::new();
+    let mut kernels = Vec::new();
+    // (module, model file, h, w, fold BN + fuse activations, all-f32 reference build)
+    let mut variants: Vec<(&str, &str, usize, usize, bool, bool)> = vec![
+        ("random_64x128", "cgi_stereo_random.onnx", 64, 128, true, false),
+        ("random_256x512", "cgi_stereo_random.onnx", 256, 512, true, false),
+        ("random_64x128_unfused", "cgi_stereo_random.onnx", 64, 128, false, false),
+        ("random_64x128_f32", "cgi_stereo_random.onnx", 64, 128, true, true),
+        ("random_64x128_unfused_f32", "cgi_stereo_random.onnx", 64, 128, false, true),
+    ];
+    if root.join("models/cgi_stereo_synth.onnx").exists() {
+        variants.push(("synth_64x128", "cgi_stereo_synth.onnx", 64, 128, true, false));
+        variants.push(("synth_256x512", "cgi_stereo_synth.onnx", 256, 512, true, false));
+    }
+    for (name, file, h, w, fold, f32_reference) in variants {
+        let model = root.join("models").join(file);
+        let g = cgi_stereo_codegen::Builder::new(&model)
+            .resolution(h, w)
+            .module_name(name)
+            .fold_batchnorm(fold)
+            .fuse_activations(fold)
+            .f32_reference(f32_reference)
+            .generate(&out)
+            .unwrap_or_else(|e| fail(format!("{}: {e}", model.display())));
+        let cost = g.compiled.topk_input().unwrap_or_else(|| fail(format!("{file} has no TopK")));
+        let model = model.canonicalize().unwrap_or(model);
+        let _ = writeln!(index, "include!(concat!(env!(\"OUT_DIR\"), \"/{name}.rs\"));");
+        kernels.push(format!(
+            "crate::kernel!({name}, {:?}, {:?}, {}, {fold}, {f32_reference})",
+            model.display().to_string(),
+            cost.name,
+            cost.levels
+        ));
+    }
+    let _ = writeln!(
+        index,
+        "/// Every generated kernel.\npub fn all() -> Vec<Kernel> {{\n    vec![\n        {}\n    ]\n}}",
+        kernels.join(",\n        ")
+    );
+    std::fs::write(out.join("models.rs"), index).unwrap_or_else(|e| fail(format!("writing models.rs: {e}")));
+}
