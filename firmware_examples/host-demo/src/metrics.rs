@@ -137,11 +137,12 @@ mod tests {
 
     #[test]
     fn top2_pairs_and_gap() {
-        // 4 levels, 2 pixels.
+        // 4 levels x 2 pixels, level-major: pixel 0 sees 0.1 0.9 0.5 0.2, pixel 1 sees 5 1 3 3.
         let cost = [0.1, 5.0, 0.9, 1.0, 0.5, 3.0, 0.2, 3.0];
         let t = top2(&cost, 4);
         assert_eq!(t[0].0, [1, 2]);
-        assert!((t[0].1 - 0.4).abs() < 1e-6);
-        assert_eq!(t[1].0, [2, 3]);
+        assert!((t[0].1 - 0.3).abs() < 1e-6);
+        // A tie for second place goes to the lower index; the gap to the third is 0.
+        assert_eq!(t[1], ([0, 2], 0.0));
     }
 }

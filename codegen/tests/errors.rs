@@ -1,0 +1,125 @@
+//! The generator reports problems as errors naming the node and op, all at
+//! once, and never panics on bad input.
+
+mod common;
+
+use cgi_stereo_codegen::Error;
+use common::{compile, minimal, Model, A};
+
+fn messages(e: Error) -> Vec<String> {
+    match e {
+        Error::Model(d) => d.iter().map(|d| d.to_string()).collect(),
+        other => vec![other.to_string()],
+    }
+}
+
+#[test]
+fn minimal_model_compiles() {
+    let c = compile(&minimal().bytes(), 64, 128).expect("compiles");
+    assert_eq!(c.program.steps.len(), 4, "two inputs, add, reduce");
+    assert_eq!(c.plan.arena_bytes, 3 * 64 * 128 * 2 * 3);
+}
+
+#[test]
+fn every_unsupported_op_and_attribute_is_listed_at_once() {
+    let mut m = Model::new();
+    m.images()
+        .node("gru_1", "GRU", &["left"], &["a"], vec![])
+        .node("pad_reflect", "Pad", &["left"], &["b"], vec![("mode", A::S("reflect"))])
+        .node("resize_linear", "Resize", &["left"], &["c"], vec![("mode", A::S("linear"))])
+        .node("conv_odd", "Conv", &["left"], &["d"], vec![("frobnicate", A::I(1))])
+        .output("a");
+    let msgs = messages(compile(&m.bytes(), 64, 128).unwrap_err());
+    assert_eq!(msgs.len(), 4, "{msgs:#?}");
+    assert!(msgs[0].contains("'gru_1' (GRU)") && msgs[0].contains("not supported"));
+    assert!(msgs[1].contains("'pad_reflect' (Pad)") && msgs[1].contains("reflect"));
+    assert!(msgs[2].contains("'resize_linear' (Resize)") && msgs[2].contains("linear"));
+    assert!(msgs[3].contains("'conv_odd' (Conv)") && msgs[3].contains("frobnicate"));
+}
+
+#[test]
+fn resolution_must_be_a_multiple_of_32() {
+    for (h, w) in [(250, 512), (256, 500), (0, 64), (16, 32)] {
+        let e = compile(&minimal().bytes(), h, w).unwrap_err();
+        assert!(matches!(e, Error::Config(ref m) if m.contains("multiples of 32")), "{h}x{w}: {e}");
+    }
+}
+
+#[test]
+fn truncated_and_garbage_files_are_errors() {
+    let bytes = minimal().bytes();
+    for n in [0, 1, 7, bytes.len() / 2, bytes.len() - 1] {
+        let r = compile(&bytes[..n], 64, 128);
+        assert!(r.is_err(), "prefix of {n} bytes was accepted");
+    }
+    assert!(compile(b"not an onnx file at all", 64, 128).is_err());
+}
+
+#[test]
+fn inputs_must_be_two_images_of_the_requested_shape() {
+    let mut one = Model::new();
+    one.input("left", &[Some(1), Some(3), None, None]).output("left");
+    assert!(messages(compile(&one.bytes(), 64, 128).unwrap_err())[0].contains("expected exactly two"));
+
+    let mut rank3 = Model::new();
+    rank3.input("left", &[Some(3), None, None]).input("right", &[Some(3), None, None]).output("left");
+    assert!(messages(compile(&rank3.bytes(), 64, 128).unwrap_err()).iter().any(|m| m.contains("rank 3")));
+
+    let mut fixed = minimal();
+    for i in 0..2 {
+        let dims = &mut fixed.graph.input[i]
+            .r#type
+            .as_mut()
+            .unwrap()
+            .tensor_type
+            .as_mut()
+            .unwrap()
+            .shape
+            .as_mut()
+            .unwrap()
+            .dim;
+        dims[2].dim_value = Some(64);
+        dims[3].dim_value = Some(128);
+    }
+    assert!(compile(&fixed.bytes(), 64, 128).is_ok(), "a fixed-size export compiles at its size");
+    let msgs = messages(compile(&fixed.bytes(), 256, 512).unwrap_err());
+    assert!(msgs[0].contains("fixed height 64"), "{msgs:?}");
+}
+
+#[test]
+fn the_first_output_must_be_a_disparity_map() {
+    let mut m = Model::new();
+    m.images().node("sum", "Add", &["left", "right"], &["s"], vec![]).output("s");
+    let msgs = messages(compile(&m.bytes(), 64, 128).unwrap_err());
+    assert!(msgs[0].contains("expected 64x128 disparity"), "{msgs:?}");
+}
+
+#[test]
+fn dangling_inputs_and_bad_shapes_name_the_node() {
+    let mut m = minimal();
+    m.node("bad", "Add", &["left", "nowhere"], &["x"], vec![]);
+    assert!(messages(compile(&m.bytes(), 64, 128).unwrap_err())[0].contains("'bad' (Add): input 'nowhere'"));
+
+    let mut m = Model::new();
+    m.images()
+        .init_f32("w", &[4, 5, 3, 3], vec![0.0; 180])
+        .node("conv", "Conv", &["left", "w"], &["c"], vec![])
+        .output("c");
+    let msgs = messages(compile(&m.bytes(), 64, 128).unwrap_err());
+    assert!(msgs[0].contains("'conv' (Conv)") && msgs[0].contains("do not fit"), "{msgs:?}");
+}
+
+#[test]
+fn fp16_overflow_and_underflow_are_reported_by_tensor_name() {
+    let mut m = Model::new();
+    m.images()
+        .init_f32("big_weight", &[1, 3, 1, 1], vec![1.0e6, 1.0e-9, 0.5])
+        .init_i64("axes", &[1], vec![1])
+        .node("conv", "Conv", &["left", "big_weight"], &["c"], vec![])
+        .node("sq", "Squeeze", &["c", "axes"], &["disparity"], vec![])
+        .output("disparity");
+    let c = compile(&m.bytes(), 64, 128).expect("compiles");
+    assert_eq!(c.fp16_issues.len(), 1);
+    let i = &c.fp16_issues[0];
+    assert_eq!((i.name.as_str(), i.overflow, i.flushed), ("big_weight", 1, 1));
+}

@@ -1,0 +1,70 @@
+//! Shape arithmetic of plain exports folds to constants at the chosen
+//! resolution, and BatchNorm / activations fold into convolutions.
+
+mod common;
+
+use cgi_stereo_codegen::lower::Kernel;
+use common::{compile, Model, A};
+
+/// disparity = Reshape(ReduceMean(left), Concat(Shape(left)[0], Shape(left)[2:4]))
+/// written the way torch.onnx.export writes size-dependent code.
+fn shape_arithmetic_model() -> Model {
+    let mut m = Model::new();
+    m.images()
+        .init_i64("axes1", &[1], vec![1])
+        .init_i64("i0", &[1], vec![0])
+        .init_i64("s2", &[1], vec![2])
+        .init_i64("e4", &[1], vec![4])
+        .node("mean", "ReduceMean", &["left", "axes1"], &["m"], vec![("keepdims", A::I(1))])
+        .node("shape", "Shape", &["left"], &["shp"], vec![])
+        .node("batch", "Gather", &["shp", "i0"], &["b"], vec![("axis", A::I(0))])
+        .node("hw", "Slice", &["shp", "s2", "e4"], &["hw"], vec![])
+        .node("h_times_1", "Mul", &["hw", "hw"], &["hw2"], vec![])
+        .node("cat", "Concat", &["b", "hw"], &["target"], vec![("axis", A::I(0))])
+        .node("reshape", "Reshape", &["m", "target"], &["disparity"], vec![])
+        .output("disparity");
+    m
+}
+
+#[test]
+fn shape_ops_fold_and_leave_only_compute() {
+    let c = compile(&shape_arithmetic_model().bytes(), 64, 128).expect("compiles");
+    let kinds: Vec<&str> = c.program.steps.iter().map(|s| s.kernel.name()).collect();
+    assert_eq!(kinds, ["input", "input", "reduce"], "Shape/Gather/Slice/Concat/Reshape leave no step");
+    let out = c.graph.outputs[0];
+    assert_eq!(c.graph.shape(out), [1, 64, 128]);
+    // The same file specialises to another resolution.
+    let c2 = compile(&shape_arithmetic_model().bytes(), 96, 160).expect("compiles");
+    assert_eq!(c2.graph.shape(c2.graph.outputs[0]), [1, 96, 160]);
+}
+
+#[test]
+fn batchnorm_and_activation_fold_into_the_convolution() {
+    let mut m = Model::new();
+    m.images()
+        .init_f32("w", &[2, 3, 3, 3], (0..54).map(|i| i as f32 * 0.01).collect())
+        .init_f32("gamma", &[2], vec![1.5, 0.5])
+        .init_f32("beta", &[2], vec![0.1, -0.2])
+        .init_f32("mean", &[2], vec![0.3, 0.4])
+        .init_f32("var", &[2], vec![4.0, 0.25])
+        .init_f32("wd", &[1, 2, 1, 1], vec![1.0, 1.0])
+        .init_i64("axes", &[1], vec![1])
+        .node("conv", "Conv", &["left", "w"], &["c"], vec![("pads", A::Is(vec![1, 1, 1, 1]))])
+        .node("bn", "BatchNormalization", &["c", "gamma", "beta", "mean", "var"], &["n"], vec![("epsilon", A::F(0.0))])
+        .node("act", "LeakyRelu", &["n"], &["a"], vec![("alpha", A::F(0.1))])
+        .node("head", "Conv", &["a", "wd"], &["d"], vec![])
+        .node("sq", "Squeeze", &["d", "axes"], &["disparity"], vec![])
+        .output("disparity");
+    let c = compile(&m.bytes(), 64, 128).expect("compiles");
+    let convs: Vec<&cgi_stereo_runtime::conv::Conv> =
+        c.program.steps.iter().filter_map(|s| if let Kernel::Conv(p) = &s.kernel { Some(p) } else { None }).collect();
+    assert_eq!(convs.len(), 2, "BatchNorm and LeakyRelu leave no step of their own");
+    assert_eq!(convs[0].act, cgi_stereo_runtime::conv::Activation::LeakyRelu(0.1));
+    // Folded weight of output channel 1: w * gamma / sqrt(var) = w * 0.5 / 0.5.
+    let w = c.program.weights.entries.iter().find(|e| e.name.starts_with("w+bn")).expect("folded weight");
+    assert!((w.values[27] - 0.27).abs() < 1e-6, "{}", w.values[27]);
+    assert!((w.values[0] - 0.0).abs() < 1e-9 && (w.values[1] - 0.01 * 0.75).abs() < 1e-6);
+    let b = c.program.weights.entries.iter().find(|e| e.name.contains("bias+bn")).expect("folded bias");
+    // beta - mean * gamma / sqrt(var)
+    assert!((b.values[0] - (0.1 - 0.3 * 0.75)).abs() < 1e-6 && (b.values[1] - (-0.2 - 0.4)).abs() < 1e-6);
+}
