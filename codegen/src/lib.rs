@@ -17,6 +17,7 @@ pub mod builder;
 pub mod compile;
 pub mod emit;
 pub mod error;
+pub mod execute;
 pub mod fold;
 pub mod import;
 pub mod infer;

@@ -139,6 +139,22 @@ pub struct Program {
     pub rgb_lut: usize,
 }
 
+impl Program {
+    /// Tensors sharing a step output's buffer (views: Reshape, Squeeze, ...),
+    /// by that output; probes report them with the output.
+    pub fn views(&self) -> std::collections::HashMap<TensorId, Vec<TensorId>> {
+        let written: std::collections::HashSet<TensorId> =
+            self.steps.iter().flat_map(|s| s.outputs.iter().copied()).collect();
+        let mut views: std::collections::HashMap<TensorId, Vec<TensorId>> = std::collections::HashMap::new();
+        for (t, info) in self.tensors.iter().enumerate() {
+            if info.storage.is_some() && self.roots[t] != t && !written.contains(&t) {
+                views.entry(self.roots[t]).or_default().push(t);
+            }
+        }
+        views
+    }
+}
+
 /// Input normalisation (per channel, on [0, 1] values).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Normalisation {

@@ -53,19 +53,10 @@ pub fn render(c: &Compiled, name: &str, weights_file: &str) -> Result<String> {
     {
         return Err(Error::Config(format!("module name '{name}' is not a Rust identifier")));
     }
-    // Views (tensors sharing a step output's buffer) are reported with it.
     let p = &c.program;
-    let written: std::collections::HashSet<usize> = p.steps.iter().flat_map(|s| s.outputs.iter().copied()).collect();
-    let mut views: std::collections::HashMap<usize, Vec<usize>> = std::collections::HashMap::new();
-    for (t, info) in p.tensors.iter().enumerate() {
-        if info.storage.is_some() && p.roots[t] != t && !written.contains(&t) {
-            views.entry(p.roots[t]).or_default().push(t);
-        }
-    }
+    let views = p.views();
     let steps: Vec<StepView> = p.steps.iter().enumerate().map(|(i, s)| step(c, i, s, &views)).collect();
     let mut ctx = tera::Context::new();
-    ctx.insert("version", env!("CARGO_PKG_VERSION"));
-    ctx.insert("source", &c.source.file_name().map_or("model".into(), |f| f.to_string_lossy().into_owned()));
     ctx.insert("doc", &doc(c, name));
     ctx.insert("name", name);
     ctx.insert("height", &c.options.height);

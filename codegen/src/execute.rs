@@ -1,0 +1,251 @@
+//! Run a compiled program in-process with the runtime's kernels.
+//!
+//! The executor makes exactly the calls the generated module makes (same
+//! kernels, parameters, element types and arena offsets), so its output is
+//! bit-identical to the generated code's on any target where the kernels
+//! compute the same f32 arithmetic. Build scripts use it to embed the host's
+//! expected output into firmware images; tests use it to check the passes
+//! without compiling generated code.
+
+use cgi_stereo_runtime as rt;
+use rt::f16;
+
+use crate::compile::Compiled;
+use crate::error::{Error, Result};
+use crate::lower::{Kernel, Operand};
+use crate::passes::precision::Storage;
+use crate::weights::Format;
+
+/// A read-only typed view.
+#[derive(Clone, Copy)]
+enum View<'a> {
+    F16(&'a [f16]),
+    F32(&'a [f32]),
+    I64(&'a [i64]),
+    I32(&'a [i32]),
+}
+
+/// A mutable typed view.
+enum ViewMut<'a> {
+    F16(&'a mut [f16]),
+    F32(&'a mut [f32]),
+    I64(&'a mut [i64]),
+}
+
+impl ViewMut<'_> {
+    fn probe_data(&self) -> rt::TensorData<'_> {
+        match self {
+            ViewMut::F16(v) => rt::TensorData::F16(v),
+            ViewMut::F32(v) => rt::TensorData::F32(v),
+            ViewMut::I64(v) => rt::TensorData::I64(v),
+        }
+    }
+}
+
+fn runtime(e: rt::Error) -> Error {
+    Error::Config(format!("execution failed: {e}"))
+}
+
+/// Execute `c` on `images`, reporting every tensor to `probe` as the
+/// generated `infer_probed` does; returns the disparity (`H * W`).
+pub fn run(c: &Compiled, images: rt::image::Images<'_>, probe: &mut dyn rt::Probe) -> Result<Vec<f32>> {
+    let p = &c.program;
+    let mut arena_words = vec![0u64; c.plan.arena_bytes.div_ceil(8)];
+    let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena_words);
+    let blob_bytes = p.weights.pack();
+    let mut blob_words = vec![0u64; blob_bytes.len().div_ceil(8)];
+    let blob: &mut [u8] = bytemuck::cast_slice_mut(&mut blob_words);
+    blob[..blob_bytes.len()].copy_from_slice(&blob_bytes);
+    let blob: &[u8] = blob;
+    let mut disparity = vec![0f32; c.options.height * c.options.width];
+    let views = p.views();
+
+    for step in &p.steps {
+        let mut carve_idx = Vec::new();
+        let mut ranges = Vec::new();
+        for (k, o) in step.outputs.iter().enumerate() {
+            if let (Some(off), Some(st), false) = (c.offsets[*o], p.tensors[*o].storage, *o == p.output) {
+                carve_idx.push(k);
+                ranges.push((off, p.tensors[*o].numel() * st.bytes()));
+            }
+        }
+        let (shared, carved): (rt::arena::Shared<'_>, Vec<&mut [u8]>) = match ranges.len() {
+            0 => (rt::arena::Shared::whole(arena), Vec::new()),
+            1 => {
+                let (s, [a]) = rt::arena::carve(arena, [ranges[0]]).map_err(runtime)?;
+                (s, vec![a])
+            }
+            2 => {
+                let (s, [a, b]) = rt::arena::carve(arena, [ranges[0], ranges[1]]).map_err(runtime)?;
+                (s, vec![a, b])
+            }
+            n => return Err(Error::Config(format!("a step with {n} arena outputs is not supported"))),
+        };
+        let mut carved = carved.into_iter();
+        let disparity_ro: Vec<f32> =
+            if step.inputs.iter().any(|i| *i == Operand::Tensor(p.output)) { disparity.clone() } else { Vec::new() };
+        let mut outs: Vec<ViewMut<'_>> = Vec::new();
+        let mut disp_slot = Some(&mut disparity[..]);
+        for o in &step.outputs {
+            let info = &p.tensors[*o];
+            if *o == p.output {
+                outs.push(ViewMut::F32(disp_slot.take().ok_or_else(|| Error::Config("output written twice".into()))?));
+                continue;
+            }
+            let bytes = carved.next().ok_or_else(|| Error::Config("missing carved view".into()))?;
+            let n = info.numel();
+            outs.push(match info.storage {
+                Some(Storage::F16) => ViewMut::F16(rt::arena::typed(bytes, n).map_err(runtime)?),
+                Some(Storage::F32) => ViewMut::F32(rt::arena::typed(bytes, n).map_err(runtime)?),
+                Some(Storage::I64) => ViewMut::I64(rt::arena::typed(bytes, n).map_err(runtime)?),
+                None => return Err(Error::Config(format!("tensor '{}' has no storage", info.name))),
+            });
+        }
+        let mut ins: Vec<View<'_>> = Vec::new();
+        for op in &step.inputs {
+            ins.push(match op {
+                Operand::Tensor(t) if *t == p.output => View::F32(&disparity_ro),
+                Operand::Tensor(t) => {
+                    let (info, off) = (&p.tensors[*t], c.offsets[*t].unwrap_or(0));
+                    let n = info.numel();
+                    match info.storage {
+                        Some(Storage::F16) => View::F16(shared.get(off, n).map_err(runtime)?),
+                        Some(Storage::F32) => View::F32(shared.get(off, n).map_err(runtime)?),
+                        Some(Storage::I64) => View::I64(shared.get(off, n).map_err(runtime)?),
+                        None => return Err(Error::Config(format!("tensor '{}' has no storage", info.name))),
+                    }
+                }
+                Operand::Weight(w) => {
+                    let e = &p.weights.entries[*w];
+                    match e.format {
+                        Format::F16 => View::F16(rt::arena::blob(blob, e.offset, e.len()).map_err(runtime)?),
+                        Format::F32 => View::F32(rt::arena::blob(blob, e.offset, e.len()).map_err(runtime)?),
+                        Format::I32 => View::I32(rt::arena::blob(blob, e.offset, e.len()).map_err(runtime)?),
+                    }
+                }
+            });
+        }
+        let lut: &[f32] = rt::arena::blob(blob, p.weights.entries[p.rgb_lut].offset, 768).map_err(runtime)?;
+        dispatch(&step.kernel, &ins, &mut outs, &images, lut)
+            .map_err(|e| Error::Config(format!("step {}: {e}", step.node)))?;
+        for (o, view) in step.outputs.iter().zip(&outs) {
+            for t in std::iter::once(o).chain(views.get(o).into_iter().flatten()) {
+                probe.tensor(&p.tensors[*t].name, &p.tensors[*t].shape, view.probe_data());
+            }
+        }
+    }
+    Ok(disparity)
+}
+
+/// Call a float-to-float kernel `$f(&$p, x, y)` for every storage combination.
+macro_rules! float_xy {
+    ($f:path, $p:expr, $x:expr, $y:expr) => {
+        match ($x, $y) {
+            (View::F16(x), ViewMut::F16(y)) => $f($p, x, y),
+            (View::F16(x), ViewMut::F32(y)) => $f($p, x, y),
+            (View::F32(x), ViewMut::F16(y)) => $f($p, x, y),
+            (View::F32(x), ViewMut::F32(y)) => $f($p, x, y),
+            (View::I64(x), ViewMut::F16(y)) => $f($p, x, y),
+            (View::I64(x), ViewMut::F32(y)) => $f($p, x, y),
+            (View::F16(x), ViewMut::I64(y)) => $f($p, x, y),
+            (View::F32(x), ViewMut::I64(y)) => $f($p, x, y),
+            (View::I64(x), ViewMut::I64(y)) => $f($p, x, y),
+            _ => Err(rt::Error::Shape { kernel: "executor: element types" }),
+        }
+    };
+}
+
+fn dispatch(
+    k: &Kernel,
+    ins: &[View<'_>],
+    outs: &mut [ViewMut<'_>],
+    images: &rt::image::Images<'_>,
+    lut: &[f32],
+) -> std::result::Result<(), rt::Error> {
+    let bad = rt::Error::Shape { kernel: "executor: operands" };
+    let x = ins.first().copied();
+    let (y, rest) = outs.split_first_mut().ok_or(bad)?;
+    match k {
+        Kernel::Input { index, h, w } => match y {
+            ViewMut::F16(y) => rt::image::convert(images, *index, *h, *w, lut, y),
+            ViewMut::F32(y) => rt::image::convert(images, *index, *h, *w, lut, y),
+            ViewMut::I64(_) => Err(bad),
+        },
+        Kernel::Conv(p) | Kernel::ConvTranspose(p) => {
+            let t = matches!(k, Kernel::ConvTranspose(_));
+            let b = match ins.get(2) {
+                Some(View::F32(b)) => Some(*b),
+                None => None,
+                _ => return Err(bad),
+            };
+            macro_rules! go {
+                ($x:expr, $w:expr, $y:expr) => {
+                    if t {
+                        rt::conv::conv_transpose(p, $x, $w, b, $y)
+                    } else {
+                        rt::conv::conv(p, $x, $w, b, $y)
+                    }
+                };
+            }
+            match (x.ok_or(bad)?, ins.get(1).copied().ok_or(bad)?, y) {
+                (View::F16(x), View::F16(w), ViewMut::F16(y)) => go!(x, w, y),
+                (View::F16(x), View::F16(w), ViewMut::F32(y)) => go!(x, w, y),
+                (View::F32(x), View::F16(w), ViewMut::F16(y)) => go!(x, w, y),
+                (View::F32(x), View::F16(w), ViewMut::F32(y)) => go!(x, w, y),
+                (View::F16(x), View::F32(w), ViewMut::F16(y)) => go!(x, w, y),
+                (View::F16(x), View::F32(w), ViewMut::F32(y)) => go!(x, w, y),
+                (View::F32(x), View::F32(w), ViewMut::F16(y)) => go!(x, w, y),
+                (View::F32(x), View::F32(w), ViewMut::F32(y)) => go!(x, w, y),
+                _ => Err(bad),
+            }
+        }
+        Kernel::Binary(p) => {
+            macro_rules! go {
+                ($a:expr, $y:expr) => {
+                    match ins.get(1).copied().ok_or(bad)? {
+                        View::F16(b) => rt::elementwise::binary(p, $a, b, $y),
+                        View::F32(b) => rt::elementwise::binary(p, $a, b, $y),
+                        View::I64(b) => rt::elementwise::binary(p, $a, b, $y),
+                        View::I32(_) => Err(bad),
+                    }
+                };
+            }
+            match (x.ok_or(bad)?, y) {
+                (View::F16(a), ViewMut::F16(y)) => go!(a, y),
+                (View::F16(a), ViewMut::F32(y)) => go!(a, y),
+                (View::F32(a), ViewMut::F16(y)) => go!(a, y),
+                (View::F32(a), ViewMut::F32(y)) => go!(a, y),
+                (View::I64(a), ViewMut::F16(y)) => go!(a, y),
+                (View::I64(a), ViewMut::F32(y)) => go!(a, y),
+                (View::I64(a), ViewMut::I64(y)) => go!(a, y),
+                _ => Err(bad),
+            }
+        }
+        Kernel::Unary(p) => float_xy!(rt::elementwise::unary, p, x.ok_or(bad)?, y),
+        Kernel::Reduce(p) => float_xy!(rt::reduce::reduce, p, x.ok_or(bad)?, y),
+        Kernel::Softmax(p) => float_xy!(rt::softmax::softmax, p, x.ok_or(bad)?, y),
+        Kernel::Place(p) => float_xy!(rt::layout::place, p, x.ok_or(bad)?, y),
+        Kernel::Strided(p) => float_xy!(rt::layout::strided, p, x.ok_or(bad)?, y),
+        Kernel::Pad(p) => float_xy!(rt::layout::pad, p, x.ok_or(bad)?, y),
+        Kernel::TopK(p) => {
+            let Some(ViewMut::I64(idx)) = rest.first_mut() else { return Err(bad) };
+            match (x.ok_or(bad)?, y) {
+                (View::F16(x), ViewMut::F16(v)) => rt::topk::topk(p, x, v, idx),
+                (View::F16(x), ViewMut::F32(v)) => rt::topk::topk(p, x, v, idx),
+                (View::F32(x), ViewMut::F16(v)) => rt::topk::topk(p, x, v, idx),
+                (View::F32(x), ViewMut::F32(v)) => rt::topk::topk(p, x, v, idx),
+                _ => Err(bad),
+            }
+        }
+        Kernel::Resize(p) => {
+            let Some(View::I32(table)) = ins.get(1).copied() else { return Err(bad) };
+            match (x.ok_or(bad)?, y) {
+                (View::F16(x), ViewMut::F16(y)) => rt::resize::resize_nearest(p, x, table, y),
+                (View::F16(x), ViewMut::F32(y)) => rt::resize::resize_nearest(p, x, table, y),
+                (View::F32(x), ViewMut::F16(y)) => rt::resize::resize_nearest(p, x, table, y),
+                (View::F32(x), ViewMut::F32(y)) => rt::resize::resize_nearest(p, x, table, y),
+                _ => Err(bad),
+            }
+        }
+    }
+}
