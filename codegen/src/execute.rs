@@ -83,7 +83,7 @@ pub fn run(c: &Compiled, images: rt::image::Images<'_>, probe: &mut dyn rt::Prob
         };
         let mut carved = carved.into_iter();
         let disparity_ro: Vec<f32> =
-            if step.inputs.iter().any(|i| *i == Operand::Tensor(p.output)) { disparity.clone() } else { Vec::new() };
+            if step.inputs.contains(&Operand::Tensor(p.output)) { disparity.clone() } else { Vec::new() };
         let mut outs: Vec<ViewMut<'_>> = Vec::new();
         let mut disp_slot = Some(&mut disparity[..]);
         for o in &step.outputs {
