@@ -89,6 +89,13 @@ impl Builder {
         self
     }
 
+    /// Put the weight blob in this linker section (e.g. `.weights`, placed by
+    /// the firmware's linker script in external RAM or flash). Default: `.rodata`.
+    pub fn weights_link_section(mut self, section: impl Into<String>) -> Self {
+        self.options.weights_section = Some(section.into());
+        self
+    }
+
     /// Compile without writing anything (for inspection and tests).
     pub fn compile(&self) -> Result<Compiled> {
         compile::compile(&self.model, &self.options)

@@ -27,6 +27,8 @@ pub struct Options {
     /// Reference build: every weight and activation in f32 (same kernels),
     /// to separate logic errors from fp16 precision when verifying.
     pub f32_reference: bool,
+    /// Linker section for the weight blob (firmware places it in a memory region).
+    pub weights_section: Option<String>,
 }
 
 impl Options {
@@ -39,6 +41,7 @@ impl Options {
             keep_f32: Vec::new(),
             normalisation: Normalisation::default(),
             f32_reference: false,
+            weights_section: None,
         }
     }
 }

@@ -133,7 +133,10 @@ impl Weights {
                 let w = e.format.bytes();
                 let dst = &mut blob[at..at + w];
                 match e.format {
-                    Format::F16 => dst.copy_from_slice(&f16::from_f64(*v).to_le_bytes()),
+                    // Values are f32 (ONNX data, f32 folding): one rounding f32 -> f16, the
+                    // same in software and in hardware (F16C, FEAT_FP16). f64 -> f16
+                    // is not: F16C goes through f32, so it rounds twice.
+                    Format::F16 => dst.copy_from_slice(&f16::from_f32(*v as f32).to_le_bytes()),
                     Format::F32 => dst.copy_from_slice(&(*v as f32).to_le_bytes()),
                     Format::I32 => dst.copy_from_slice(&(*v as i32).to_le_bytes()),
                 }
@@ -151,7 +154,7 @@ impl Weights {
             .filter_map(|e| {
                 let mut issue = Fp16Issue { name: e.name.clone(), overflow: 0, flushed: 0, subnormal: 0 };
                 for v in &e.values {
-                    let h = f16::from_f64(*v);
+                    let h = f16::from_f32(*v as f32);
                     if h.is_infinite() && v.is_finite() {
                         issue.overflow += 1;
                     } else if h == f16::ZERO && *v != 0.0 {

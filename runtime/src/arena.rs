@@ -85,8 +85,8 @@ pub fn carve<const M: usize>(
         if rel.checked_add(len).is_none_or(|end| end > rest.len()) {
             return Err(bad);
         }
-        let (gap, tail) = rest.split_at_mut(rel);
-        let (view, tail) = tail.split_at_mut(len);
+        let (gap, tail) = rest.split_at_mut_checked(rel).ok_or(bad)?;
+        let (view, tail) = tail.split_at_mut_checked(len).ok_or(bad)?;
         pieces.push((base, &*gap)).map_err(|_| bad)?;
         views.push((k, view)).map_err(|_| bad)?;
         base = off + len;

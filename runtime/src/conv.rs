@@ -9,6 +9,8 @@
 //! reused for the whole channel block. Bias and activation are applied in the
 //! epilogue before the single rounding to the output type.
 
+use core::num::NonZeroUsize;
+
 use crate::error::ensure;
 use crate::{Element, Error};
 
@@ -132,9 +134,9 @@ fn gather<I: Element>(row: &[I], buf: &mut [f32; TILE], start: isize, step: usiz
     if step == 1 {
         let lo = (-start).clamp(0, n as isize) as usize;
         let hi = (len - start).clamp(lo as isize, n as isize) as usize;
-        let (head, rest) = buf.split_at_mut(lo);
+        let Some((head, rest)) = buf.split_at_mut_checked(lo) else { return };
         head.fill(0.0);
-        let (mid, tail) = rest.split_at_mut(hi - lo);
+        let Some((mid, tail)) = rest.split_at_mut_checked(hi - lo) else { return };
         let src_lo = (start + lo as isize) as usize;
         if let Some(src) = row.get(src_lo..src_lo + mid.len()) {
             I::load(src, mid);
@@ -151,15 +153,19 @@ fn gather<I: Element>(row: &[I], buf: &mut [f32; TILE], start: isize, step: usiz
 /// Fill `buf[..n]` for output columns `x0 + t` of a transposed convolution:
 /// input column `(x0 + t + pad - k) / stride` when that divides exactly.
 #[inline]
-fn gather_transposed<I: Element>(row: &[I], buf: &mut [f32; TILE], x0: usize, shift: isize, stride: usize, n: usize) {
-    let len = row.len() as isize;
-    let s = stride as isize;
+fn gather_transposed<I: Element>(
+    row: &[I],
+    buf: &mut [f32; TILE],
+    x0: usize,
+    shift: isize,
+    stride: NonZeroUsize,
+    n: usize,
+) {
     for (t, b) in buf.iter_mut().enumerate().take(n) {
         let q = (x0 + t) as isize + shift;
-        *b = if q >= 0 && q % s == 0 && q / s < len {
-            row.get((q / s) as usize).map_or(0.0, |v| v.to_f32())
-        } else {
-            0.0
+        *b = match usize::try_from(q) {
+            Ok(q) if q % stride == 0 => row.get(q / stride).map_or(0.0, |v| v.to_f32()),
+            _ => 0.0,
         };
     }
 }
@@ -207,18 +213,24 @@ fn store_block<O: Element>(
 
 /// Input coordinate `o * stride + k * dilation - pad`, if inside `0..len`.
 #[inline(always)]
-fn in_coord(o: usize, k: usize, stride: usize, dilation: usize, pad: usize, len: usize) -> Option<usize> {
-    let i = (o * stride + k * dilation) as isize - pad as isize;
+fn in_coord(o: usize, k: usize, stride: NonZeroUsize, dilation: usize, pad: usize, len: usize) -> Option<usize> {
+    let i = (o * stride.get() + k * dilation) as isize - pad as isize;
     (i >= 0 && (i as usize) < len).then_some(i as usize)
 }
 
 /// Input coordinate of a transposed convolution: `(o + pad - k * dilation) / stride`
 /// when it divides exactly and is inside `0..len`.
 #[inline(always)]
-fn in_coord_transposed(o: usize, k: usize, stride: usize, dilation: usize, pad: usize, len: usize) -> Option<usize> {
-    let q = (o + pad) as isize - (k * dilation) as isize;
-    let s = stride as isize;
-    (q >= 0 && q % s == 0 && q / s < len as isize).then_some((q / s) as usize)
+fn in_coord_transposed(
+    o: usize,
+    k: usize,
+    stride: NonZeroUsize,
+    dilation: usize,
+    pad: usize,
+    len: usize,
+) -> Option<usize> {
+    let q = usize::try_from((o + pad) as isize - (k * dilation) as isize).ok()?;
+    (q % stride == 0 && q / stride < len).then_some(q / stride)
 }
 
 /// Convolution `y = act(conv(x, w) + b)`; f32 accumulation, one rounding on store.
@@ -253,8 +265,11 @@ fn run<I: Element, W: Element, O: Element>(
     y: &mut [O],
     transposed: bool,
 ) -> Result<(), Error> {
-    let cin_g = p.c_in / p.groups;
-    let cout_g = p.c_out / p.groups;
+    let bad = Error::Shape { kernel: "conv" };
+    let groups = NonZeroUsize::new(p.groups).ok_or(bad)?;
+    let stride = [NonZeroUsize::new(p.stride[0]), NonZeroUsize::new(p.stride[1]), NonZeroUsize::new(p.stride[2])];
+    let [Some(sz), Some(sy), Some(sx)] = stride else { return Err(bad) };
+    let (cin_g, cout_g) = (p.c_in / groups, p.c_out / groups);
     let [id, ih, iw] = p.input;
     let [od, oh, ow] = p.output;
     let [kd, kh, kw] = p.kernel;
@@ -276,11 +291,11 @@ fn run<I: Element, W: Element, O: Element>(
                         for ic in 0..cin_g {
                             let ci = g * cin_g + ic;
                             for kz in 0..kd {
-                                let Some(iz) = coord(oz, kz, p.stride[0], p.dilation[0], p.pad[0], id) else {
+                                let Some(iz) = coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else {
                                     continue;
                                 };
                                 for ky in 0..kh {
-                                    let Some(iy) = coord(oy, ky, p.stride[1], p.dilation[1], p.pad[1], ih) else {
+                                    let Some(iy) = coord(oy, ky, sy, p.dilation[1], p.pad[1], ih) else {
                                         continue;
                                     };
                                     let start = ci * in_plane + (iz * ih + iy) * iw;
@@ -288,11 +303,11 @@ fn run<I: Element, W: Element, O: Element>(
                                     for kx in 0..kw {
                                         if transposed {
                                             let shift = p.pad[2] as isize - (kx * p.dilation[2]) as isize;
-                                            gather_transposed(row, &mut buf, ox0, shift, p.stride[2], n);
+                                            gather_transposed(row, &mut buf, ox0, shift, sx, n);
                                         } else {
                                             let start =
                                                 (ox0 * p.stride[2] + kx * p.dilation[2]) as isize - p.pad[2] as isize;
-                                            gather(row, &mut buf, start, p.stride[2], n);
+                                            gather(row, &mut buf, start, sx.get(), n);
                                         }
                                         let tap = (kz * kh + ky) * kw + kx;
                                         for (o, a) in acc.iter_mut().enumerate().take(nb) {

@@ -94,10 +94,12 @@ pub fn binary<A: Element, B: Element, O: Element>(p: &Binary, a: &[A], b: &[B], 
     }
     let sa = broadcast_strides(&p.a, &p.out);
     let sb = broadcast_strides(&p.b, &p.out);
-    let inner = p.out[MAX_RANK - 1];
+    // Non-zero so the row split provably cannot panic.
+    let Some(inner_nz) = core::num::NonZeroUsize::new(p.out[MAX_RANK - 1]) else { return Ok(()) };
+    let inner = inner_nz.get();
     let (ia, ib) = (sa[MAX_RANK - 1] as usize, sb[MAX_RANK - 1] as usize);
     let mut idx = [0usize; MAX_RANK];
-    let mut rows = y.chunks_exact_mut(inner);
+    let mut rows = y.chunks_exact_mut(inner_nz.get());
     loop {
         let oa = shape::offset(&idx, &sa) as usize;
         let ob = shape::offset(&idx, &sb) as usize;

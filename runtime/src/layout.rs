@@ -85,10 +85,12 @@ pub fn strided<I: Element, O: Element>(p: &Strided, x: &[I], y: &mut [O]) -> Res
         return Ok(());
     }
     let bad = Error::Shape { kernel: "strided" };
-    let inner = p.out[MAX_RANK - 1];
+    // Non-zero so the row split provably cannot panic.
+    let Some(inner_nz) = core::num::NonZeroUsize::new(p.out[MAX_RANK - 1]) else { return Ok(()) };
+    let inner = inner_nz.get();
     let step = p.strides[MAX_RANK - 1];
     let mut idx = [0usize; MAX_RANK];
-    let mut rows = y.chunks_exact_mut(inner);
+    let mut rows = y.chunks_exact_mut(inner_nz.get());
     loop {
         let base = p.start + shape::offset(&idx, &p.strides);
         let row = rows.next().ok_or(bad)?;
@@ -138,12 +140,14 @@ pub fn pad<I: Element, O: Element>(p: &Pad, x: &[I], y: &mut [O]) -> Result<(), 
     }
     let bad = Error::Shape { kernel: "pad" };
     let st = shape::strides(&p.inp);
-    let inner = p.out[MAX_RANK - 1];
+    // Non-zero so the row split provably cannot panic.
+    let Some(inner_nz) = core::num::NonZeroUsize::new(p.out[MAX_RANK - 1]) else { return Ok(()) };
+    let inner = inner_nz.get();
     let in_w = p.inp[MAX_RANK - 1] as isize;
     let b = p.begin[MAX_RANK - 1];
     let fill = O::from_f32(p.value);
     let mut idx = [0usize; MAX_RANK];
-    let mut rows = y.chunks_exact_mut(inner);
+    let mut rows = y.chunks_exact_mut(inner_nz.get());
     loop {
         let row = rows.next().ok_or(bad)?;
         // Input row of this output row, if every outer coordinate is inside.
@@ -161,9 +165,9 @@ pub fn pad<I: Element, O: Element>(p: &Pad, x: &[I], y: &mut [O]) -> Result<(), 
                 // Output columns [lo, hi) map to input columns [lo - b, hi - b).
                 let lo = b.clamp(0, inner as isize) as usize;
                 let hi = (in_w + b).clamp(lo as isize, inner as isize) as usize;
-                let (head, rest) = row.split_at_mut(lo);
+                let (head, rest) = row.split_at_mut_checked(lo).ok_or(bad)?;
                 head.fill(fill);
-                let (mid, tail) = rest.split_at_mut(hi - lo);
+                let (mid, tail) = rest.split_at_mut_checked(hi - lo).ok_or(bad)?;
                 let src0 = base + (lo as isize - b) as usize;
                 let src = x.get(src0..src0 + mid.len()).ok_or(bad)?;
                 for (d, s) in mid.iter_mut().zip(src) {

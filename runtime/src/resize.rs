@@ -57,9 +57,10 @@ pub fn resize_nearest<I: Element, O: Element>(p: &Resize, x: &[I], table: &[i32]
         }
         Ok(v as usize * st[axis])
     };
-    let inner = p.out[MAX_RANK - 1];
+    // Non-zero so the row split provably cannot panic.
+    let Some(inner_nz) = core::num::NonZeroUsize::new(p.out[MAX_RANK - 1]) else { return Ok(()) };
     let mut idx = [0usize; MAX_RANK];
-    let mut rows = y.chunks_exact_mut(inner);
+    let mut rows = y.chunks_exact_mut(inner_nz.get());
     loop {
         let mut base = 0;
         for (axis, i) in idx.iter().enumerate().take(MAX_RANK - 1) {

@@ -47,6 +47,11 @@ pub fn write(c: &Compiled, name: &str, dir: &Path) -> Result<Emitted> {
 
 /// Render the module source.
 pub fn render(c: &Compiled, name: &str, weights_file: &str) -> Result<String> {
+    if let Some(s) = &c.options.weights_section {
+        if s.is_empty() || !s.chars().all(|ch| ch.is_ascii_alphanumeric() || "._$".contains(ch)) {
+            return Err(Error::Config(format!("weights link section '{s}' is not a valid section name")));
+        }
+    }
     if !name.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
         || name.starts_with(|ch: char| ch.is_ascii_digit())
         || name.is_empty()
@@ -65,6 +70,7 @@ pub fn render(c: &Compiled, name: &str, weights_file: &str) -> Result<String> {
     ctx.insert("weight_bytes", &c.program.weights.size());
     ctx.insert("macs", &c.macs());
     ctx.insert("weights_file", weights_file);
+    ctx.insert("weights_section", &c.options.weights_section);
     ctx.insert("steps", &steps);
     let mut tera = tera::Tera::new();
     tera.add_raw_template("module.rs", TEMPLATE).map_err(|e| Error::Template(e.to_string()))?;

@@ -1,10 +1,6 @@
-//! Host-side helpers of the demo (also used by the verification suite):
-//! PNG and PFM I/O, fitting a pair to the compiled resolution, the colour
-//! map, disparity metrics, and tract as the fp32 reference.
+//! The demo's library: tract as the fp32 reference (used by `--verify` and by
+//! the verification suite); the tract-free helpers live in `stereo-io`.
 
-pub mod colormap;
-pub mod fit;
-pub mod image;
-pub mod metrics;
-pub mod pfm;
 pub mod reference;
+
+pub use stereo_io::{colormap, fit, image, metrics, pfm};
