@@ -96,6 +96,13 @@ impl Builder {
         self
     }
 
+    /// Fail unless the model's disparity range (its cost volume's levels x 4)
+    /// is `maxdisp`: a guard against building firmware for the wrong export.
+    pub fn maxdisp(mut self, maxdisp: usize) -> Self {
+        self.options.maxdisp = Some(maxdisp);
+        self
+    }
+
     /// Compile without writing anything (for inspection and tests).
     pub fn compile(&self) -> Result<Compiled> {
         compile::compile(&self.model, &self.options)

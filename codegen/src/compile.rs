@@ -11,9 +11,23 @@ use crate::plan::{self, Buffers, Plan};
 use crate::weights::{Format, Fp16Issue};
 use crate::{import, ir};
 
+/// What the graph's inputs and outputs are.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum GraphIo {
+    /// The stereo contract: `left` and `right` images `[1, 3, H, W]`, first
+    /// output the `H x W` disparity (written into the caller's buffer).
+    Stereo,
+    /// Any float inputs with these shapes (an empty shape takes the file's
+    /// fixed dims), every graph output kept in f32. Executed in-process only
+    /// (conformance and differential tests).
+    Generic(Vec<Vec<usize>>),
+}
+
 /// What to build.
 #[derive(Debug, Clone)]
 pub struct Options {
+    /// Inputs and outputs.
+    pub io: GraphIo,
     /// Image height (a multiple of 32).
     pub height: usize,
     /// Image width (a multiple of 32).
@@ -29,12 +43,15 @@ pub struct Options {
     pub f32_reference: bool,
     /// Linker section for the weight blob (firmware places it in a memory region).
     pub weights_section: Option<String>,
+    /// The maxdisp the caller expects (checked against the cost volume's levels x 4).
+    pub maxdisp: Option<usize>,
 }
 
 impl Options {
     /// Defaults for `height x width`.
     pub fn new(height: usize, width: usize) -> Self {
         Options {
+            io: GraphIo::Stereo,
             height,
             width,
             passes: PassOptions::default(),
@@ -42,6 +59,7 @@ impl Options {
             normalisation: Normalisation::default(),
             f32_reference: false,
             weights_section: None,
+            maxdisp: None,
         }
     }
 }
@@ -86,20 +104,51 @@ pub fn check_resolution(height: usize, width: usize) -> Result<()> {
     Ok(())
 }
 
+impl Options {
+    /// A generic graph with the given input shapes (see [`GraphIo::Generic`]).
+    pub fn generic(input_shapes: Vec<Vec<usize>>) -> Self {
+        Options { io: GraphIo::Generic(input_shapes), ..Options::new(0, 0) }
+    }
+}
+
 /// Compile the model at `path`.
 pub fn compile(path: &std::path::Path, options: &Options) -> Result<Compiled> {
-    check_resolution(options.height, options.width)?;
+    if options.io == GraphIo::Stereo {
+        check_resolution(options.height, options.width)?;
+    }
     compile_source(&parse::read(path)?, options)
 }
 
 /// Compile an already decoded model.
 pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
-    check_resolution(options.height, options.width)?;
+    if options.io == GraphIo::Stereo {
+        check_resolution(options.height, options.width)?;
+    }
     let mut graph = import::import(src)?;
-    passes::run_all(&mut graph, options.height, options.width, options.passes)?;
-    let storage = precision::run(&graph, &options.keep_f32, options.f32_reference)?;
+    passes::run_all(&mut graph, &options.io, options.height, options.width, options.passes)?;
+    let generic = options.io != GraphIo::Stereo;
+    let storage = precision::run(&graph, &options.keep_f32, options.f32_reference, generic)?;
     let weight_format = if options.f32_reference { Format::F32 } else { Format::F16 };
-    let program = lower::lower(&graph, &storage, options.normalisation, weight_format)?;
+    let program = lower::lower(&graph, &storage, options.normalisation, weight_format, generic)?;
+    let broken = program.weights.non_finite();
+    if !broken.is_empty() {
+        return Err(Error::Model(
+            broken
+                .into_iter()
+                .map(|(name, nan, inf)| {
+                    crate::error::Diagnostic::model(format!("weight '{name}' has {nan} NaN and {inf} infinite values"))
+                })
+                .collect(),
+        ));
+    }
+    if let (Some(want), Some(ranked)) = (options.maxdisp, topk_levels(&graph)) {
+        if ranked * 4 != want {
+            return Err(Error::Config(format!(
+                "the model's cost volume has {ranked} disparity levels (maxdisp {}), not maxdisp {want}",
+                ranked * 4
+            )));
+        }
+    }
     let buffers = plan::lifetimes(&program);
     let placed = plan::greedy_by_size(&buffers.requests);
     plan::validate::validate(&buffers.requests, &placed)
@@ -137,6 +186,14 @@ pub struct RankedTensor {
     pub levels: usize,
 }
 
+/// Length of the ranked axis of the first TopK node.
+fn topk_levels(g: &ir::Graph) -> Option<usize> {
+    let node = g.nodes.iter().find(|n| matches!(n.op, ir::Op::TopK { .. }))?;
+    let ir::Op::TopK { axis, .. } = node.op else { return None };
+    let shape = g.shape(node.input(0)?);
+    Some(shape[crate::resolve::axis(node, axis, shape.len()).ok()?])
+}
+
 impl Compiled {
     /// Total multiply-accumulates.
     pub fn macs(&self) -> u64 {
@@ -146,10 +203,11 @@ impl Compiled {
     /// Input of the first TopK node, if the graph has one.
     pub fn topk_input(&self) -> Option<RankedTensor> {
         let node = self.graph.nodes.iter().find(|n| matches!(n.op, ir::Op::TopK { .. }))?;
-        let ir::Op::TopK { axis, .. } = node.op else { return None };
         let t = node.input(0)?;
-        let shape = self.graph.shape(t).to_vec();
-        let ax = crate::resolve::axis(node, axis, shape.len()).ok()?;
-        Some(RankedTensor { name: self.graph.tensor(t).name.clone(), levels: shape[ax], shape })
+        Some(RankedTensor {
+            name: self.graph.tensor(t).name.clone(),
+            levels: topk_levels(&self.graph)?,
+            shape: self.graph.shape(t).to_vec(),
+        })
     }
 }

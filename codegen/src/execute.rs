@@ -46,9 +46,49 @@ fn runtime(e: rt::Error) -> Error {
     Error::Config(format!("execution failed: {e}"))
 }
 
+/// What a program is fed with.
+#[derive(Clone, Copy)]
+enum Feed<'a> {
+    /// The stereo contract's two images.
+    Images(rt::image::Images<'a>),
+    /// A generic graph's input tensors.
+    Tensors(&'a [&'a [f32]]),
+}
+
 /// Execute `c` on `images`, reporting every tensor to `probe` as the
 /// generated `infer_probed` does; returns the disparity (`H * W`).
 pub fn run(c: &Compiled, images: rt::image::Images<'_>, probe: &mut dyn rt::Probe) -> Result<Vec<f32>> {
+    exec(c, Feed::Images(images), probe).map(|(_, disparity)| disparity)
+}
+
+/// Execute a generic graph (see [`crate::GraphIo::Generic`]) on f32 input
+/// tensors; returns every graph output as f32, in order.
+pub fn run_generic(c: &Compiled, inputs: &[&[f32]], probe: &mut dyn rt::Probe) -> Result<Vec<Vec<f32>>> {
+    let p = &c.program;
+    let (arena_words, _) = exec(c, Feed::Tensors(inputs), probe)?;
+    let arena: &[u8] = bytemuck::cast_slice(&arena_words);
+    let shared = rt::arena::Shared::whole(arena);
+    p.outputs
+        .iter()
+        .map(|o| {
+            if let Some(v) = c.graph.value(*o) {
+                return Ok(v.as_f32());
+            }
+            let (info, off) = (&p.tensors[*o], c.offsets[*o].unwrap_or(0));
+            let n = info.numel();
+            let values: Vec<f32> = match info.storage {
+                Some(Storage::F32) => shared.get::<f32>(off, n).map_err(runtime)?.to_vec(),
+                Some(Storage::F16) => shared.get::<f16>(off, n).map_err(runtime)?.iter().map(|v| v.to_f32()).collect(),
+                Some(Storage::I64) => shared.get::<i64>(off, n).map_err(runtime)?.iter().map(|v| *v as f32).collect(),
+                None => return Err(Error::Config(format!("output '{}' has no storage", info.name))),
+            };
+            Ok(values)
+        })
+        .collect()
+}
+
+/// Run every step; returns the arena (as words) and the caller's disparity buffer.
+fn exec(c: &Compiled, feed: Feed<'_>, probe: &mut dyn rt::Probe) -> Result<(Vec<u64>, Vec<f32>)> {
     let p = &c.program;
     let mut arena_words = vec![0u64; c.plan.arena_bytes.div_ceil(8)];
     let arena: &mut [u8] = bytemuck::cast_slice_mut(&mut arena_words);
@@ -64,7 +104,7 @@ pub fn run(c: &Compiled, images: rt::image::Images<'_>, probe: &mut dyn rt::Prob
         let mut carve_idx = Vec::new();
         let mut ranges = Vec::new();
         for (k, o) in step.outputs.iter().enumerate() {
-            if let (Some(off), Some(st), false) = (c.offsets[*o], p.tensors[*o].storage, *o == p.output) {
+            if let (Some(off), Some(st), false) = (c.offsets[*o], p.tensors[*o].storage, Some(*o) == p.output) {
                 carve_idx.push(k);
                 ranges.push((off, p.tensors[*o].numel() * st.bytes()));
             }
@@ -82,13 +122,16 @@ pub fn run(c: &Compiled, images: rt::image::Images<'_>, probe: &mut dyn rt::Prob
             n => return Err(Error::Config(format!("a step with {n} arena outputs is not supported"))),
         };
         let mut carved = carved.into_iter();
-        let disparity_ro: Vec<f32> =
-            if step.inputs.contains(&Operand::Tensor(p.output)) { disparity.clone() } else { Vec::new() };
+        let disparity_ro: Vec<f32> = if p.output.is_some_and(|o| step.inputs.contains(&Operand::Tensor(o))) {
+            disparity.clone()
+        } else {
+            Vec::new()
+        };
         let mut outs: Vec<ViewMut<'_>> = Vec::new();
         let mut disp_slot = Some(&mut disparity[..]);
         for o in &step.outputs {
             let info = &p.tensors[*o];
-            if *o == p.output {
+            if Some(*o) == p.output {
                 outs.push(ViewMut::F32(disp_slot.take().ok_or_else(|| Error::Config("output written twice".into()))?));
                 continue;
             }
@@ -104,7 +147,7 @@ pub fn run(c: &Compiled, images: rt::image::Images<'_>, probe: &mut dyn rt::Prob
         let mut ins: Vec<View<'_>> = Vec::new();
         for op in &step.inputs {
             ins.push(match op {
-                Operand::Tensor(t) if *t == p.output => View::F32(&disparity_ro),
+                Operand::Tensor(t) if Some(*t) == p.output => View::F32(&disparity_ro),
                 Operand::Tensor(t) => {
                     let (info, off) = (&p.tensors[*t], c.offsets[*t].unwrap_or(0));
                     let n = info.numel();
@@ -126,7 +169,7 @@ pub fn run(c: &Compiled, images: rt::image::Images<'_>, probe: &mut dyn rt::Prob
             });
         }
         let lut: &[f32] = rt::arena::blob(blob, p.weights.entries[p.rgb_lut].offset, 768).map_err(runtime)?;
-        dispatch(&step.kernel, &ins, &mut outs, &images, lut)
+        dispatch(&step.kernel, &ins, &mut outs, feed, lut)
             .map_err(|e| Error::Config(format!("step {}: {e}", step.node)))?;
         for (o, view) in step.outputs.iter().zip(&outs) {
             for t in std::iter::once(o).chain(views.get(o).into_iter().flatten()) {
@@ -134,7 +177,7 @@ pub fn run(c: &Compiled, images: rt::image::Images<'_>, probe: &mut dyn rt::Prob
             }
         }
     }
-    Ok(disparity)
+    Ok((arena_words, disparity))
 }
 
 /// Call a float-to-float kernel `$f(&$p, x, y)` for every storage combination.
@@ -159,18 +202,24 @@ fn dispatch(
     k: &Kernel,
     ins: &[View<'_>],
     outs: &mut [ViewMut<'_>],
-    images: &rt::image::Images<'_>,
+    feed: Feed<'_>,
     lut: &[f32],
 ) -> std::result::Result<(), rt::Error> {
     let bad = rt::Error::Shape { kernel: "executor: operands" };
     let x = ins.first().copied();
     let (y, rest) = outs.split_first_mut().ok_or(bad)?;
     match k {
-        Kernel::Input { index, h, w } => match y {
-            ViewMut::F16(y) => rt::image::convert(images, *index, *h, *w, lut, y),
-            ViewMut::F32(y) => rt::image::convert(images, *index, *h, *w, lut, y),
-            ViewMut::I64(_) => Err(bad),
+        Kernel::Input { index, h, w } => match (feed, y) {
+            (Feed::Images(images), ViewMut::F16(y)) => rt::image::convert(&images, *index, *h, *w, lut, y),
+            (Feed::Images(images), ViewMut::F32(y)) => rt::image::convert(&images, *index, *h, *w, lut, y),
+            _ => Err(bad),
         },
+        Kernel::Tensor { index, len } => {
+            let Feed::Tensors(inputs) = feed else { return Err(bad) };
+            let x = inputs.get(*index).ok_or(bad)?;
+            let p = rt::elementwise::Unary { op: rt::elementwise::UnaryOp::Cast, len: *len };
+            float_xy!(rt::elementwise::unary, &p, View::F32(x), y)
+        }
         Kernel::Conv(p) | Kernel::ConvTranspose(p) => {
             let t = matches!(k, Kernel::ConvTranspose(_));
             let b = match ins.get(2) {
@@ -218,6 +267,8 @@ fn dispatch(
                 (View::I64(a), ViewMut::F16(y)) => go!(a, y),
                 (View::I64(a), ViewMut::F32(y)) => go!(a, y),
                 (View::I64(a), ViewMut::I64(y)) => go!(a, y),
+                (View::F16(a), ViewMut::I64(y)) => go!(a, y),
+                (View::F32(a), ViewMut::I64(y)) => go!(a, y),
                 _ => Err(bad),
             }
         }
@@ -234,6 +285,37 @@ fn dispatch(
                 (View::F16(x), ViewMut::F32(v)) => rt::topk::topk(p, x, v, idx),
                 (View::F32(x), ViewMut::F16(v)) => rt::topk::topk(p, x, v, idx),
                 (View::F32(x), ViewMut::F32(v)) => rt::topk::topk(p, x, v, idx),
+                (View::I64(x), ViewMut::I64(v)) => rt::topk::topk(p, x, v, idx),
+                _ => Err(bad),
+            }
+        }
+        Kernel::Select(p) => {
+            let (c, a, b) = (x.ok_or(bad)?, ins.get(1).copied().ok_or(bad)?, ins.get(2).copied().ok_or(bad)?);
+            let as32 = |v: View<'_>| -> Option<Vec<f32>> {
+                Some(match v {
+                    View::F16(s) => s.iter().map(|v| v.to_f32()).collect(),
+                    View::F32(s) => s.to_vec(),
+                    View::I64(s) => s.iter().map(|v| *v as f32).collect(),
+                    View::I32(_) => return None,
+                })
+            };
+            // Widening to f32 is exact for fp16, f32 and the integers a select
+            // meets (flags, indices below 2^24), so this equals the direct call.
+            let (c, a, b) = (as32(c).ok_or(bad)?, as32(a).ok_or(bad)?, as32(b).ok_or(bad)?);
+            match y {
+                ViewMut::F16(y) => rt::elementwise::select(p, &c, &a, &b, y),
+                ViewMut::F32(y) => rt::elementwise::select(p, &c, &a, &b, y),
+                ViewMut::I64(y) => rt::elementwise::select(p, &c, &a, &b, y),
+            }
+        }
+        Kernel::Gather(p) => {
+            let Some(View::I32(table)) = ins.get(1).copied() else { return Err(bad) };
+            match (x.ok_or(bad)?, y) {
+                (View::F16(x), ViewMut::F16(y)) => rt::layout::gather(p, x, table, y),
+                (View::F16(x), ViewMut::F32(y)) => rt::layout::gather(p, x, table, y),
+                (View::F32(x), ViewMut::F16(y)) => rt::layout::gather(p, x, table, y),
+                (View::F32(x), ViewMut::F32(y)) => rt::layout::gather(p, x, table, y),
+                (View::I64(x), ViewMut::I64(y)) => rt::layout::gather(p, x, table, y),
                 _ => Err(bad),
             }
         }

@@ -5,7 +5,7 @@
 //! once the resolution is fixed. Integers are computed exactly in i64, floats
 //! in f32 as the model would.
 
-use crate::ir::{BinaryOp, CompareOp, Data, ElemType, Graph, Node, Op, Value};
+use crate::ir::{BinaryOp, CompareOp, Data, ElemType, Graph, Node, Op, ReduceOp, Value};
 use crate::resolve;
 
 /// True for ops worth folding when their inputs are constant. Convolutions and
@@ -70,8 +70,8 @@ pub fn eval(g: &Graph, node: &Node) -> Option<Vec<Value>> {
     }
     let inp: Vec<Option<&Value>> = node.inputs.iter().map(|i| i.and_then(|i| g.value(i))).collect();
     if node.inputs.iter().zip(&inp).any(|(i, v)| i.is_some() && v.is_none()) {
-        // Shape needs only the input's shape, not its value.
-        if !matches!(node.op, Op::Shape { .. }) {
+        // Shape, and a reduction over an empty set, need only the input's shape.
+        if !matches!(node.op, Op::Shape { .. } | Op::Reduce { .. }) {
             return None;
         }
     }
@@ -95,12 +95,18 @@ pub fn eval(g: &Graph, node: &Node) -> Option<Vec<Value>> {
             let n = out_shape[0];
             Value::i64(out_shape, s[st..st + n].iter().map(|d| *d as i64).collect())
         }
-        Op::Identity | Op::Reshape { .. } | Op::Flatten { .. } | Op::Squeeze { .. } | Op::Unsqueeze { .. } => {
-            reshaped(x()?)
-        }
-        Op::Cast { to } => {
+        Op::Identity
+        | Op::Dropout
+        | Op::Reshape { .. }
+        | Op::Flatten { .. }
+        | Op::Squeeze { .. }
+        | Op::Unsqueeze { .. } => reshaped(x()?),
+        Op::Cast { to, to_f16 } => {
             let v = x()?;
             match to {
+                ElemType::Float if *to_f16 => {
+                    Value::f32(out_shape, v.as_f32().iter().map(|f| half::f16::from_f32(*f).to_f32()).collect())
+                }
                 ElemType::Float => Value::f32(out_shape, v.as_f32()),
                 ElemType::Int => Value::i64(out_shape, v.as_i64()),
                 ElemType::Bool => {
@@ -245,7 +251,47 @@ pub fn eval(g: &Graph, node: &Node) -> Option<Vec<Value>> {
                 Data::I64(d) => Value::i64(out_shape, d.iter().map(|v| (*v as f32).max(lo).min(hi) as i64).collect()),
             }
         }
-        Op::Reduce { .. } | Op::Pad { .. } => return None,
+        Op::Reduce { op, .. } => {
+            // Reducing an empty set does not depend on the data: the identity.
+            let x = node.input(0).map(|t| g.shape(t).to_vec())?;
+            let axes = resolve::reduce_axes(g, node, x.len()).ok()?;
+            if axes.is_empty() || axes.iter().map(|a| x[*a]).product::<usize>() != 0 {
+                return None;
+            }
+            let n: usize = out_shape.iter().product();
+            let elem = g.tensor(node.input(0)?).elem;
+            let v = match (op, elem) {
+                (ReduceOp::Max, ElemType::Float) => f64::NEG_INFINITY,
+                (ReduceOp::Min, ElemType::Float) => f64::INFINITY,
+                (ReduceOp::Max, ElemType::Int) => i64::MIN as f64,
+                (ReduceOp::Min, ElemType::Int) => i64::MAX as f64,
+                (ReduceOp::Min, ElemType::Bool) => 1.0,
+                (ReduceOp::Mean, _) => f64::NAN,
+                _ => 0.0,
+            };
+            match elem {
+                ElemType::Float => Value::f32(out_shape, vec![v as f32; n]),
+                ElemType::Int => Value::i64(
+                    out_shape,
+                    vec![
+                        if v.is_finite() {
+                            v as i64
+                        } else if v > 0.0 {
+                            i64::MAX
+                        } else {
+                            i64::MIN
+                        };
+                        n
+                    ],
+                ),
+                ElemType::Bool => {
+                    let mut b = Value::i64(out_shape, vec![v as i64; n]);
+                    b.is_bool = true;
+                    b
+                }
+            }
+        }
+        Op::Pad { .. } => return None,
         Op::Conv(_)
         | Op::ConvTranspose(_)
         | Op::BatchNorm { .. }
@@ -272,6 +318,12 @@ fn binary(op: BinaryOp, a: &Value, b: &Value, out_shape: &[usize]) -> Option<Val
                     BinaryOp::Max => x.max(y),
                     BinaryOp::Min => x.min(y),
                     BinaryOp::Pow => x.checked_pow(u32::try_from(y).ok()?)?,
+                    // Comparisons are folded as Op::Compare (with boolean results).
+                    BinaryOp::Equal
+                    | BinaryOp::Less
+                    | BinaryOp::Greater
+                    | BinaryOp::LessOrEqual
+                    | BinaryOp::GreaterOrEqual => op.apply(x as f32, y as f32) as i64,
                 })
             };
             Value::i64(out_shape.to_vec(), pairs.iter().map(|(i, j)| f(p[*i], q[*j])).collect::<Option<_>>()?)

@@ -123,7 +123,7 @@ pub fn import(src: &Source) -> Result<Graph> {
 /// Map an ONNX element type to the IR's.
 pub fn elem_type(t: i32) -> Option<ElemType> {
     match t {
-        dt::FLOAT | dt::FLOAT16 | dt::DOUBLE => Some(ElemType::Float),
+        dt::FLOAT | dt::FLOAT16 | dt::BFLOAT16 | dt::DOUBLE => Some(ElemType::Float),
         dt::INT64 | dt::INT32 | dt::INT16 | dt::INT8 | dt::UINT8 | dt::UINT16 | dt::UINT32 | dt::UINT64 => {
             Some(ElemType::Int)
         }
@@ -153,7 +153,7 @@ pub fn tensor_value(t: &TensorProto, dir: &Path) -> std::result::Result<Value, D
     let width = match t.data_type {
         dt::FLOAT | dt::INT32 | dt::UINT32 => 4,
         dt::DOUBLE | dt::INT64 | dt::UINT64 => 8,
-        dt::FLOAT16 | dt::INT16 | dt::UINT16 => 2,
+        dt::FLOAT16 | dt::BFLOAT16 | dt::INT16 | dt::UINT16 => 2,
         dt::INT8 | dt::UINT8 | dt::BOOL => 1,
         other => return Err(what(format!("unsupported element type {other}"))),
     };
@@ -177,6 +177,14 @@ pub fn tensor_value(t: &TensorProto, dir: &Path) -> std::result::Result<Value, D
                 chunks.map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect()
             } else {
                 t.int32_data.iter().map(|b| half::f16::from_bits(*b as u16).to_f32()).collect()
+            },
+        ),
+        dt::BFLOAT16 => Value::f32(
+            shape,
+            if from_raw {
+                chunks.map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16)).collect()
+            } else {
+                t.int32_data.iter().map(|b| f32::from_bits((*b as u32 & 0xffff) << 16)).collect()
             },
         ),
         dt::DOUBLE => Value::f32(
@@ -513,7 +521,7 @@ fn decode_op(np: &NodeProto, name: &str, opset: i64, dir: &Path) -> std::result:
             if np.output.iter().skip(1).any(|o| !o.is_empty()) {
                 return Err(a.err("the mask output is not supported".into()));
             }
-            Op::Identity
+            Op::Dropout
         }
         "Expand" => {
             a.only(&[])?;
@@ -530,9 +538,12 @@ fn decode_op(np: &NodeProto, name: &str, opset: i64, dir: &Path) -> std::result:
         "Cast" => {
             a.only(&["to", "saturate"])?;
             let to = a.int("to")?.ok_or_else(|| a.err("attribute 'to' is required".into()))?;
-            Op::Cast {
-                to: elem_type(to as i32).ok_or_else(|| a.err(format!("cast to element type {to} is not supported")))?,
+            let elem =
+                elem_type(to as i32).ok_or_else(|| a.err(format!("cast to element type {to} is not supported")))?;
+            if to as i32 == dt::BFLOAT16 {
+                return Err(a.err("cast to bfloat16 is not supported".into()));
             }
+            Op::Cast { to: elem, to_f16: to as i32 == dt::FLOAT16 }
         }
         "Shape" => {
             a.only(&["start", "end"])?;

@@ -44,10 +44,19 @@ pub fn outputs(g: &Graph, node: &Node) -> R<Vec<(ElemType, Vec<usize>)>> {
             same(0)?
         }
         Op::Unary(_) | Op::Clip { .. } | Op::Identity => same(0)?,
-        Op::Binary(_) => {
+        Op::Dropout => {
+            if let Some(training) = resolve::opt_const_input(g, node, 2, "training_mode")? {
+                if training.as_f64().iter().any(|v| *v != 0.0) {
+                    return Err(err("training_mode = true is not an inference graph".into()));
+                }
+            }
+            same(0)?
+        }
+        Op::Binary(op) => {
             let s = resolve::broadcast(node, shape_of(0)?, shape_of(1)?)?;
             let e = elem_of(0)?;
-            if e != elem_of(1)? {
+            // Pow takes any numeric exponent type; every other op one type.
+            if e != elem_of(1)? && *op != crate::ir::BinaryOp::Pow {
                 return Err(err(format!("operands have element types {e:?} and {:?}", elem_of(1)?)));
             }
             vec![(e, s)]
@@ -183,7 +192,7 @@ pub fn outputs(g: &Graph, node: &Node) -> R<Vec<(ElemType, Vec<usize>)>> {
             vec![(elem_of(0)?, s.clone()), (ElemType::Int, s)]
         }
         Op::Resize { .. } => vec![(elem_of(0)?, resolve::resize(g, node, shape_of(0)?)?.out_shape)],
-        Op::Cast { to } => vec![(*to, shape_of(0)?.to_vec())],
+        Op::Cast { to, .. } => vec![(*to, shape_of(0)?.to_vec())],
         Op::Shape { start, end } => {
             let r = shape_of(0)?.len() as i64;
             let clamp = |v: i64| (if v < 0 { v + r } else { v }).clamp(0, r);

@@ -32,5 +32,5 @@ pub mod resolve;
 pub mod weights;
 
 pub use builder::{Builder, Generated};
-pub use compile::{Compiled, Options, RankedTensor};
+pub use compile::{Compiled, GraphIo, Options, RankedTensor};
 pub use error::{Diagnostic, Error, Result};

@@ -9,7 +9,7 @@ use cgi_stereo_runtime as rt;
 use rt::shape::MAX_RANK;
 
 use crate::error::{Diagnostic, Diagnostics, Result};
-use crate::ir::{Graph, Node, Op, TensorId, UnaryOp};
+use crate::ir::{BinaryOp, CompareOp, Graph, Node, Op, TensorId, UnaryOp};
 use crate::passes::precision::Storage;
 use crate::resolve;
 use crate::weights::{Format, Weights};
@@ -36,6 +36,13 @@ pub enum Kernel {
         /// Image width.
         w: usize,
     },
+    /// Copy graph input `index` (a generic graph's f32 tensor) into the arena.
+    Tensor {
+        /// Which input.
+        index: usize,
+        /// Elements.
+        len: usize,
+    },
     /// Convolution.
     Conv(rt::conv::Conv),
     /// Transposed convolution.
@@ -58,13 +65,17 @@ pub enum Kernel {
     Strided(rt::layout::Strided),
     /// Constant pad.
     Pad(rt::layout::Pad),
+    /// Gather with constant indices (index table in the blob).
+    Gather(rt::layout::Gather),
+    /// Broadcasting select (Where).
+    Select(rt::elementwise::Select),
 }
 
 impl Kernel {
     /// Short name for tables.
     pub fn name(&self) -> &'static str {
         match self {
-            Kernel::Input { .. } => "input",
+            Kernel::Input { .. } | Kernel::Tensor { .. } => "input",
             Kernel::Conv(_) => "conv",
             Kernel::ConvTranspose(_) => "conv_transpose",
             Kernel::Binary(_) => "binary",
@@ -76,6 +87,8 @@ impl Kernel {
             Kernel::Place(_) => "place",
             Kernel::Strided(_) => "strided",
             Kernel::Pad(_) => "pad",
+            Kernel::Gather(_) => "gather",
+            Kernel::Select(_) => "select",
         }
     }
 
@@ -133,8 +146,11 @@ pub struct Program {
     pub weights: Weights,
     /// Alias root of every tensor.
     pub roots: Vec<TensorId>,
-    /// Root of the disparity output (written into the caller's buffer).
-    pub output: TensorId,
+    /// Root of the disparity output (written into the caller's buffer); `None`
+    /// for a generic graph, whose outputs all stay in the arena.
+    pub output: Option<TensorId>,
+    /// Alias roots of the graph outputs, in order.
+    pub outputs: Vec<TensorId>,
     /// Blob entry of the RGB8 lookup table.
     pub rgb_lut: usize,
 }
@@ -173,7 +189,14 @@ impl Default for Normalisation {
 
 /// Lower `g` (after the passes) with the given storage types.
 /// `weight_format` is the storage of convolution weights (fp16, or f32 for the reference build).
-pub fn lower(g: &Graph, storage: &[Option<Storage>], norm: Normalisation, weight_format: Format) -> Result<Program> {
+/// `generic` lowers a generic graph (tensor inputs, every output in the arena).
+pub fn lower(
+    g: &Graph,
+    storage: &[Option<Storage>],
+    norm: Normalisation,
+    weight_format: Format,
+    generic: bool,
+) -> Result<Program> {
     let mut diags = Diagnostics::default();
     let roots = g.alias_roots();
     let tensors: Vec<TensorInfo> = g
@@ -192,10 +215,16 @@ pub fn lower(g: &Graph, storage: &[Option<Storage>], norm: Normalisation, weight
     let mut steps = Vec::new();
     for input in &g.inputs {
         let s = g.shape(input.tensor);
+        let index = steps.len();
+        let kernel = if generic {
+            Kernel::Tensor { index, len: s.iter().product() }
+        } else {
+            Kernel::Input { index, h: s[2], w: s[3] }
+        };
         steps.push(Step {
             node: format!("input:{}", g.tensor(input.tensor).name),
             op_type: "Input".into(),
-            kernel: Kernel::Input { index: steps.len(), h: s[2], w: s[3] },
+            kernel,
             inputs: vec![],
             outputs: vec![input.tensor],
         });
@@ -209,19 +238,26 @@ pub fn lower(g: &Graph, storage: &[Option<Storage>], norm: Normalisation, weight
             steps.append(&mut s);
         }
     }
-    let output = roots[g.outputs[0]];
-    let (h, w) = g.inputs.first().map(|i| (g.shape(i.tensor)[2], g.shape(i.tensor)[3])).unwrap_or((0, 0));
-    if tensors[output].numel() != h * w || storage[output] != Some(Storage::F32) {
-        diags.push(Diagnostic::model(format!(
-            "the first output '{}' has shape {:?}; expected {h}x{w} disparity values",
-            g.tensor(g.outputs[0]).name,
-            g.shape(g.outputs[0])
-        )));
-    }
-    if g.inputs.iter().any(|i| i.tensor == output) {
-        diags.push(Diagnostic::model("the first output is an input"));
-    }
-    diags.finish(Program { steps, tensors, weights, roots, output, rgb_lut })
+    let output = if generic {
+        // A generic graph's outputs may also be constants (read from the graph).
+        None
+    } else {
+        let output = roots[g.outputs[0]];
+        let (h, w) = g.inputs.first().map(|i| (g.shape(i.tensor)[2], g.shape(i.tensor)[3])).unwrap_or((0, 0));
+        if tensors[output].numel() != h * w || storage[output] != Some(Storage::F32) {
+            diags.push(Diagnostic::model(format!(
+                "the first output '{}' has shape {:?}; expected {h}x{w} disparity values",
+                g.tensor(g.outputs[0]).name,
+                g.shape(g.outputs[0])
+            )));
+        }
+        if g.inputs.iter().any(|i| i.tensor == output) {
+            diags.push(Diagnostic::model("the first output is an input"));
+        }
+        Some(output)
+    };
+    let outputs = g.outputs.iter().map(|o| roots[*o]).collect();
+    diags.finish(Program { steps, tensors, weights, roots, output, outputs, rgb_lut })
 }
 
 struct Ctx<'a> {
@@ -315,6 +351,7 @@ impl Ctx<'_> {
                     o
                 };
                 let p = rt::conv::Conv {
+                    batch: geom.batch,
                     c_in: geom.c_in,
                     c_out: geom.c_out,
                     groups: geom.groups,
@@ -338,10 +375,11 @@ impl Ctx<'_> {
                 Kernel::Unary(rt::elementwise::Unary { op: *op, len: numel }),
                 vec![self.runtime(node, 0)?],
             )],
-            Op::Cast { .. } => {
+            Op::Cast { to_f16, .. } => {
+                let op = if *to_f16 { UnaryOp::RoundF16 } else { UnaryOp::Cast };
                 vec![self.step(
                     node,
-                    Kernel::Unary(rt::elementwise::Unary { op: UnaryOp::Cast, len: numel }),
+                    Kernel::Unary(rt::elementwise::Unary { op, len: numel }),
                     vec![self.runtime(node, 0)?],
                 )]
             }
@@ -480,20 +518,70 @@ impl Ctx<'_> {
                 )]
             }
             Op::BatchNorm { .. } => return Err(Self::err(node, "BatchNormalization must have been folded or lowered")),
-            Op::Compare(_)
-            | Op::Not
-            | Op::Where
-            | Op::Gather { .. }
-            | Op::Range
-            | Op::ConstantOfShape(_)
-            | Op::Shape { .. }
-            | Op::Constant(_) => {
+            Op::Gather { axis } => {
+                let x = x_shape(0);
+                let ax = resolve::axis(node, *axis, x.len())?;
+                let idx = resolve::const_input(g, node, 1, "indices")?.as_i64();
+                let n = x[ax] as i64;
+                let table: Vec<f64> = idx
+                    .iter()
+                    .map(|i| {
+                        let k = if *i < 0 { i + n } else { *i };
+                        if (0..n).contains(&k) {
+                            Ok(k as f64)
+                        } else {
+                            Err(Self::err(node, format!("index {i} is out of range for axis length {n}")))
+                        }
+                    })
+                    .collect::<std::result::Result<_, _>>()?;
+                let p = rt::layout::Gather {
+                    outer: x[..ax].iter().product(),
+                    axis: x[ax],
+                    inner: x[ax + 1..].iter().product(),
+                    count: table.len(),
+                };
+                let entry = self.weights.table(format!("{} indices", node.name), Format::I32, table);
+                vec![self.step(node, Kernel::Gather(p), vec![self.runtime(node, 0)?, Operand::Weight(entry)])]
+            }
+            Op::Compare(c) => {
+                let op = match c {
+                    CompareOp::Equal => BinaryOp::Equal,
+                    CompareOp::Less => BinaryOp::Less,
+                    CompareOp::Greater => BinaryOp::Greater,
+                    CompareOp::LessOrEqual => BinaryOp::LessOrEqual,
+                    CompareOp::GreaterOrEqual => BinaryOp::GreaterOrEqual,
+                };
+                let (a, b) = collapse_broadcast(node, &x_shape(0), &x_shape(1), &out_shape)?;
+                let inputs = vec![self.operand(node, 0)?, self.operand(node, 1)?];
+                vec![self.step(node, Kernel::Binary(rt::elementwise::Binary { op, out: a.0, a: a.1, b }), inputs)]
+            }
+            Op::Not => vec![self.step(
+                node,
+                Kernel::Unary(rt::elementwise::Unary { op: UnaryOp::Not, len: numel }),
+                vec![self.runtime(node, 0)?],
+            )],
+            Op::Where => {
+                let p = rt::elementwise::Select {
+                    out: shape6(node, &out_shape)?,
+                    cond: shape6(node, &x_shape(0))?,
+                    a: shape6(node, &x_shape(1))?,
+                    b: shape6(node, &x_shape(2))?,
+                };
+                let inputs = vec![self.operand(node, 0)?, self.operand(node, 1)?, self.operand(node, 2)?];
+                vec![self.step(node, Kernel::Select(p), inputs)]
+            }
+            Op::Range | Op::ConstantOfShape(_) | Op::Shape { .. } | Op::Constant(_) => {
                 return Err(Self::err(
                     node,
-                    "is only supported on constant inputs (shape arithmetic); here it depends on the images",
+                    "is only supported on constant inputs (shape arithmetic); here it depends on the model's inputs",
                 ));
             }
-            Op::Reshape { .. } | Op::Flatten { .. } | Op::Squeeze { .. } | Op::Unsqueeze { .. } | Op::Identity => {
+            Op::Reshape { .. }
+            | Op::Flatten { .. }
+            | Op::Squeeze { .. }
+            | Op::Unsqueeze { .. }
+            | Op::Identity
+            | Op::Dropout => {
                 vec![]
             }
         })

@@ -14,6 +14,17 @@ fn err(node: &Node, m: impl Into<String>) -> Diagnostic {
     Diagnostic::node(&node.name, &node.op_type, m)
 }
 
+/// Largest tensor the generator accepts (elements).
+pub const MAX_ELEMENTS: usize = 1 << 31;
+
+/// Error unless `shape` has at most [`MAX_ELEMENTS`] elements.
+pub fn check_size(node: &Node, shape: &[usize]) -> R<()> {
+    match shape.iter().try_fold(1usize, |a, d| a.checked_mul(*d)) {
+        Some(n) if n <= MAX_ELEMENTS => Ok(()),
+        _ => Err(err(node, format!("output shape {shape:?} is too large (more than {MAX_ELEMENTS} elements)"))),
+    }
+}
+
 /// Normalise a possibly negative axis for a tensor of rank `rank`
 /// (`rank + 1` positions for Unsqueeze-like ops is the caller's business).
 pub fn axis(node: &Node, a: i64, rank: usize) -> R<usize> {
@@ -59,6 +70,8 @@ pub fn broadcast(node: &Node, a: &[usize], b: &[usize]) -> R<Vec<usize>> {
 /// Geometry of a (transposed) convolution.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ConvGeom {
+    /// Images in the batch.
+    pub batch: usize,
     /// Input channels.
     pub c_in: usize,
     /// Output channels.
@@ -85,9 +98,6 @@ pub struct ConvGeom {
 pub fn conv(node: &Node, a: &ConvAttrs, x: &[usize], w: &[usize], transposed: bool) -> R<ConvGeom> {
     if x.len() < 3 || x.len() > 5 || w.len() != x.len() {
         return Err(err(node, format!("input {x:?} and weight {w:?} must both be rank 3-5 (1-3 spatial axes)")));
-    }
-    if x[0] != 1 {
-        return Err(err(node, format!("batch {} is not supported (batch 1 only)", x[0])));
     }
     let n = x.len() - 2;
     let spatial = |v: &Option<Vec<usize>>, what: &str, default: usize| -> R<Vec<usize>> {
@@ -134,9 +144,9 @@ pub fn conv(node: &Node, a: &ConvAttrs, x: &[usize], w: &[usize], transposed: bo
             if let Some(shape) = &a.output_shape {
                 let want =
                     *shape.get(i).ok_or_else(|| err(node, format!("output_shape {shape:?} has too few entries")))?;
-                let total = full
-                    .checked_sub(want)
-                    .ok_or_else(|| err(node, format!("output_shape {shape:?} is larger than the input allows")))?;
+                // A larger output than the full transposed convolution only
+                // appends rows that receive no input (as output_padding does).
+                let total = full.saturating_sub(want);
                 // ONNX: SAME_UPPER puts the smaller half first.
                 let (b, e) = if a.auto_pad == AutoPad::SameUpper {
                     (total / 2, total - total / 2)
@@ -197,9 +207,9 @@ pub fn conv(node: &Node, a: &ConvAttrs, x: &[usize], w: &[usize], transposed: bo
         };
         out.push(o);
     }
-    let mut out_shape = vec![1, c_out];
+    let mut out_shape = vec![x[0], c_out];
     out_shape.extend(&out);
-    Ok(ConvGeom { c_in, c_out, groups, input, kernel, strides, dilations, pad_begin, pad_end, out_shape })
+    Ok(ConvGeom { batch: x[0], c_in, c_out, groups, input, kernel, strides, dilations, pad_begin, pad_end, out_shape })
 }
 
 /// A slice per axis of the input: element `i` of the output axis reads input
@@ -404,6 +414,7 @@ pub fn resize(g: &Graph, node: &Node, x: &[usize]) -> R<ResizeGeom> {
         }
         _ => return Err(err(node, "exactly one of scales and sizes must be given, one entry per axis")),
     }
+    check_size(node, &out_shape)?;
     let maps = (0..rank)
         .map(|ax| {
             let (len_in, len_out, s) = (x[ax], out_shape[ax], scale[ax]);

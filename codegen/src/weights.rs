@@ -146,6 +146,19 @@ impl Weights {
         blob
     }
 
+    /// Entries (model parameters) holding NaN or infinite values: `(name, NaNs, infinities)`.
+    pub fn non_finite(&self) -> Vec<(String, usize, usize)> {
+        self.entries
+            .iter()
+            .filter(|e| !e.table)
+            .filter_map(|e| {
+                let nan = e.values.iter().filter(|v| v.is_nan()).count();
+                let inf = e.values.iter().filter(|v| v.is_infinite()).count();
+                (nan + inf > 0).then(|| (e.name.clone(), nan, inf))
+            })
+            .collect()
+    }
+
     /// Every fp16 entry with values that overflow, flush to zero or become subnormal.
     pub fn fp16_issues(&self) -> Vec<Fp16Issue> {
         self.entries

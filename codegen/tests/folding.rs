@@ -4,23 +4,23 @@
 mod common;
 
 use cgi_stereo_codegen::lower::Kernel;
-use common::{compile, Model, A};
+use common::{compile, images, Model, A};
 
 /// disparity = Reshape(ReduceMean(left), Concat(Shape(left)[0], Shape(left)[2:4]))
 /// written the way torch.onnx.export writes size-dependent code.
 fn shape_arithmetic_model() -> Model {
     let mut m = Model::new();
-    m.images()
+    images(&mut m)
         .init_i64("axes1", &[1], vec![1])
         .init_i64("i0", &[1], vec![0])
         .init_i64("s2", &[1], vec![2])
         .init_i64("e4", &[1], vec![4])
-        .node("mean", "ReduceMean", &["left", "axes1"], &["m"], vec![("keepdims", A::I(1))])
+        .node("mean", "ReduceMean", &["left", "axes1"], &["m"], vec![("keepdims", A::Int(1))])
         .node("shape", "Shape", &["left"], &["shp"], vec![])
-        .node("batch", "Gather", &["shp", "i0"], &["b"], vec![("axis", A::I(0))])
+        .node("batch", "Gather", &["shp", "i0"], &["b"], vec![("axis", A::Int(0))])
         .node("hw", "Slice", &["shp", "s2", "e4"], &["hw"], vec![])
         .node("h_times_1", "Mul", &["hw", "hw"], &["hw2"], vec![])
-        .node("cat", "Concat", &["b", "hw"], &["target"], vec![("axis", A::I(0))])
+        .node("cat", "Concat", &["b", "hw"], &["target"], vec![("axis", A::Int(0))])
         .node("reshape", "Reshape", &["m", "target"], &["disparity"], vec![])
         .output("disparity");
     m
@@ -41,7 +41,7 @@ fn shape_ops_fold_and_leave_only_compute() {
 #[test]
 fn batchnorm_and_activation_fold_into_the_convolution() {
     let mut m = Model::new();
-    m.images()
+    images(&mut m)
         .init_f32("w", &[2, 3, 3, 3], (0..54).map(|i| i as f32 * 0.01).collect())
         .init_f32("gamma", &[2], vec![1.5, 0.5])
         .init_f32("beta", &[2], vec![0.1, -0.2])
@@ -49,9 +49,15 @@ fn batchnorm_and_activation_fold_into_the_convolution() {
         .init_f32("var", &[2], vec![4.0, 0.25])
         .init_f32("wd", &[1, 2, 1, 1], vec![1.0, 1.0])
         .init_i64("axes", &[1], vec![1])
-        .node("conv", "Conv", &["left", "w"], &["c"], vec![("pads", A::Is(vec![1, 1, 1, 1]))])
-        .node("bn", "BatchNormalization", &["c", "gamma", "beta", "mean", "var"], &["n"], vec![("epsilon", A::F(0.0))])
-        .node("act", "LeakyRelu", &["n"], &["a"], vec![("alpha", A::F(0.1))])
+        .node("conv", "Conv", &["left", "w"], &["c"], vec![("pads", A::Ints(vec![1, 1, 1, 1]))])
+        .node(
+            "bn",
+            "BatchNormalization",
+            &["c", "gamma", "beta", "mean", "var"],
+            &["n"],
+            vec![("epsilon", A::Float(0.0))],
+        )
+        .node("act", "LeakyRelu", &["n"], &["a"], vec![("alpha", A::Float(0.1))])
         .node("head", "Conv", &["a", "wd"], &["d"], vec![])
         .node("sq", "Squeeze", &["d", "axes"], &["disparity"], vec![])
         .output("disparity");

@@ -61,6 +61,8 @@ impl Activation {
 /// `pad` holds the begin paddings; end padding is implied by `output`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Conv {
+    /// Images in the batch.
+    pub batch: usize,
     /// Input channels.
     pub c_in: usize,
     /// Output channels.
@@ -90,11 +92,11 @@ const fn prod3(a: [usize; 3]) -> usize {
 impl Conv {
     /// Input elements.
     pub const fn x_len(&self) -> usize {
-        self.c_in * prod3(self.input)
+        self.batch * self.c_in * prod3(self.input)
     }
     /// Output elements.
     pub const fn y_len(&self) -> usize {
-        self.c_out * prod3(self.output)
+        self.batch * self.c_out * prod3(self.output)
     }
     /// Weight elements (either layout).
     pub const fn w_len(&self) -> usize {
@@ -105,6 +107,9 @@ impl Conv {
     }
     /// Multiply-accumulates of the convolution (for transposed: per input element).
     pub const fn macs(&self, transposed: bool) -> usize {
+        if self.groups == 0 {
+            return 0;
+        }
         if transposed {
             self.x_len() * prod3(self.kernel) * (self.c_out / self.groups)
         } else {
@@ -258,6 +263,25 @@ pub fn conv_transpose<I: Element, W: Element, O: Element>(
 }
 
 fn run<I: Element, W: Element, O: Element>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut [O],
+    transposed: bool,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "conv" };
+    let (xn, yn) = (p.c_in * prod3(p.input), p.c_out * prod3(p.output));
+    for n in 0..p.batch {
+        let xs = x.get(n * xn..(n + 1) * xn).ok_or(bad)?;
+        let ys = y.get_mut(n * yn..(n + 1) * yn).ok_or(bad)?;
+        run_image(p, xs, w, b, ys, transposed)?;
+    }
+    Ok(())
+}
+
+/// One image of the batch.
+fn run_image<I: Element, W: Element, O: Element>(
     p: &Conv,
     x: &[I],
     w: &[W],

@@ -18,7 +18,9 @@ pub enum DType {
 pub trait Element: bytemuck::Pod + Default + 'static {
     /// Widen to f32 (exact for f16 and f32).
     fn to_f32(self) -> f32;
-    /// Narrow from f32, rounding to nearest even (f16), truncating toward zero (i64, saturating).
+    /// Narrow from f32: f16 rounds to nearest even and saturates at ±65504
+    /// (so activations never become infinite); i64 truncates toward zero,
+    /// saturating (NaN becomes 0).
     fn from_f32(v: f32) -> Self;
     /// Wrap a slice for a [`Probe`](crate::Probe).
     fn probe_data(data: &[Self]) -> crate::TensorData<'_>;
@@ -47,7 +49,8 @@ impl Element for f16 {
     }
     #[inline(always)]
     fn from_f32(v: f32) -> Self {
-        f16::from_f32(v)
+        // `clamp` keeps NaN as NaN; its bounds are constants, so it cannot panic.
+        f16::from_f32(v.clamp(-65504.0, 65504.0))
     }
     fn probe_data(data: &[Self]) -> crate::TensorData<'_> {
         crate::TensorData::F16(data)
@@ -80,5 +83,20 @@ impl Element for i64 {
     }
     fn probe_data(data: &[Self]) -> crate::TensorData<'_> {
         crate::TensorData::I64(data)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fp16_stores_saturate_and_keep_nan() {
+        assert_eq!(<f16 as Element>::from_f32(1e9).to_f32(), 65504.0);
+        assert_eq!(<f16 as Element>::from_f32(-70000.0).to_f32(), -65504.0);
+        assert!(<f16 as Element>::from_f32(f32::NAN).is_nan());
+        assert_eq!(<f16 as Element>::from_f32(0.1).to_bits(), f16::from_f32(0.1).to_bits());
+        assert_eq!(<i64 as Element>::from_f32(f32::NAN), 0);
+        assert_eq!(<i64 as Element>::from_f32(-2.7), -2);
     }
 }

@@ -22,6 +22,16 @@ pub enum BinaryOp {
     Min,
     /// `a ^ b`
     Pow,
+    /// `a == b` as 1 / 0
+    Equal,
+    /// `a < b` as 1 / 0
+    Less,
+    /// `a > b` as 1 / 0
+    Greater,
+    /// `a <= b` as 1 / 0
+    LessOrEqual,
+    /// `a >= b` as 1 / 0
+    GreaterOrEqual,
 }
 
 impl BinaryOp {
@@ -36,6 +46,11 @@ impl BinaryOp {
             BinaryOp::Max => a.max(b),
             BinaryOp::Min => a.min(b),
             BinaryOp::Pow => libm::powf(a, b),
+            BinaryOp::Equal => (a == b) as u8 as f32,
+            BinaryOp::Less => (a < b) as u8 as f32,
+            BinaryOp::Greater => (a > b) as u8 as f32,
+            BinaryOp::LessOrEqual => (a <= b) as u8 as f32,
+            BinaryOp::GreaterOrEqual => (a >= b) as u8 as f32,
         }
     }
 }
@@ -135,6 +150,67 @@ pub fn binary<A: Element, B: Element, O: Element>(p: &Binary, a: &[A], b: &[B], 
     }
 }
 
+/// `y = cond ? a : b` with numpy broadcasting of all three (ONNX Where).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Select {
+    /// Output shape.
+    pub out: Shape,
+    /// Shape of the condition.
+    pub cond: Shape,
+    /// Shape of `a`.
+    pub a: Shape,
+    /// Shape of `b`.
+    pub b: Shape,
+}
+
+impl Select {
+    /// True when the shapes broadcast and the lengths match.
+    pub const fn check(&self, c_len: usize, a_len: usize, b_len: usize, y_len: usize) -> bool {
+        broadcasts(&self.cond, &self.out)
+            && broadcasts(&self.a, &self.out)
+            && broadcasts(&self.b, &self.out)
+            && c_len == shape::numel(&self.cond)
+            && a_len == shape::numel(&self.a)
+            && b_len == shape::numel(&self.b)
+            && y_len == shape::numel(&self.out)
+    }
+}
+
+/// Broadcasting select; a non-zero condition picks `a`.
+pub fn select<C: Element, A: Element, B: Element, O: Element>(
+    p: &Select,
+    cond: &[C],
+    a: &[A],
+    b: &[B],
+    y: &mut [O],
+) -> Result<(), Error> {
+    ensure(p.check(cond.len(), a.len(), b.len(), y.len()), "select")?;
+    let (sc, sa, sb) =
+        (broadcast_strides(&p.cond, &p.out), broadcast_strides(&p.a, &p.out), broadcast_strides(&p.b, &p.out));
+    let bad = Error::Shape { kernel: "select" };
+    let mut idx = [0usize; MAX_RANK];
+    for d in y.iter_mut() {
+        let c = cond.get(shape::offset(&idx, &sc) as usize).ok_or(bad)?.to_f32();
+        let v = if c != 0.0 {
+            a.get(shape::offset(&idx, &sa) as usize).ok_or(bad)?.to_f32()
+        } else {
+            b.get(shape::offset(&idx, &sb) as usize).ok_or(bad)?.to_f32()
+        };
+        *d = O::from_f32(v);
+        // Advance the full multi-index (inner axis included).
+        let mut axis = MAX_RANK;
+        while axis > 0 {
+            axis -= 1;
+            idx[axis] += 1;
+            if idx[axis] < p.out[axis] {
+                break;
+            }
+            idx[axis] = 0;
+        }
+    }
+    Ok(())
+}
+
 /// A unary operation, computed in f32.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum UnaryOp {
@@ -160,6 +236,10 @@ pub enum UnaryOp {
     Floor,
     /// `ceil x`
     Ceil,
+    /// Round to the nearest fp16 value (ONNX Cast to FLOAT16 in an f32 tensor).
+    RoundF16,
+    /// Logical not of a 1 / 0 value.
+    Not,
 }
 
 impl UnaryOp {
@@ -178,6 +258,8 @@ impl UnaryOp {
             UnaryOp::Tanh => libm::tanhf(v),
             UnaryOp::Floor => libm::floorf(v),
             UnaryOp::Ceil => libm::ceilf(v),
+            UnaryOp::RoundF16 => half::f16::from_f32(v).to_f32(),
+            UnaryOp::Not => (v == 0.0) as u8 as f32,
         }
     }
 }
@@ -254,6 +336,15 @@ mod tests {
         let p = Binary { op: BinaryOp::Add, out: [1, 1, 1, 1, 2, 3], a: [1, 1, 1, 1, 2, 2], b: [1; 6] };
         let mut y = [0f32; 6];
         assert!(binary(&p, &[0f32; 4], &[0f32], &mut y).is_err());
+    }
+
+    #[test]
+    fn select_broadcasts_condition_and_values() {
+        // cond [2, 1], a [1, 3], b scalar -> [2, 3]
+        let p = Select { out: [1, 1, 1, 1, 2, 3], cond: [1, 1, 1, 1, 2, 1], a: [1, 1, 1, 1, 1, 3], b: [1; 6] };
+        let mut y = [0f32; 6];
+        select(&p, &[1i64, 0], &[1.0f32, 2.0, 3.0], &[-1.0f32], &mut y).unwrap();
+        assert_eq!(y, [1.0, 2.0, 3.0, -1.0, -1.0, -1.0]);
     }
 
     #[test]

@@ -63,7 +63,9 @@ pub enum Images<'a> {
 }
 
 /// Convert image `index` (0 = left, 1 = right) of `images`, `h x w` pixels,
-/// into the network's normalised planar input `y` (`3 * h * w`).
+/// into the network's normalised planar input `y` (`3 * h * w`). Non-finite
+/// float inputs are made harmless: NaN becomes 0 (the mean colour) and ±inf
+/// saturates like every fp16 store, so hostile images give finite disparity.
 pub fn convert<O: Element>(
     images: &Images<'_>,
     index: usize,
@@ -86,7 +88,7 @@ pub fn convert<O: Element>(
             let x = pick(index, left, right);
             ensure(x.len() == n, "input")?;
             for (d, s) in y.iter_mut().zip(x) {
-                *d = O::from_f32(*s);
+                *d = O::from_f32(finite_or_zero(*s));
             }
             Ok(())
         }
@@ -94,11 +96,21 @@ pub fn convert<O: Element>(
             let x = pick(index, left, right);
             ensure(x.len() == n, "input")?;
             for (d, s) in y.iter_mut().zip(x) {
-                *d = O::from_f32(s.to_f32());
+                *d = O::from_f32(finite_or_zero(s.to_f32()));
             }
             Ok(())
         }
         Images::Rgb8 { left, right } => rgb8_to_planar(&Rgb8 { h, w }, lut, pick(index, left, right), y),
+    }
+}
+
+/// NaN to 0, ±inf to ±65504 (f16's largest), anything else unchanged.
+#[inline]
+fn finite_or_zero(v: f32) -> f32 {
+    if v.is_nan() {
+        0.0
+    } else {
+        v.clamp(-65504.0, 65504.0)
     }
 }
 
@@ -110,6 +122,18 @@ mod tests {
 
     use super::*;
     use half::f16;
+
+    #[test]
+    fn non_finite_float_inputs_are_sanitised() {
+        let x = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1.5, 1e30, -0.25];
+        let images = Images::F32 { left: &x, right: &x };
+        let mut y = [f16::ZERO; 6];
+        convert(&images, 0, 1, 2, &[0.0; 768], &mut y).unwrap();
+        assert_eq!(y.map(|v| v.to_f32()), [0.0, 65504.0, -65504.0, 1.5, 65504.0, -0.25]);
+        let mut y32 = [0f32; 6];
+        convert(&images, 1, 1, 2, &[0.0; 768], &mut y32).unwrap();
+        assert_eq!(y32, [0.0, 65504.0, -65504.0, 1.5, 65504.0, -0.25]);
+    }
 
     #[test]
     fn lookup_is_exact_normalisation() {

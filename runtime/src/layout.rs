@@ -111,6 +111,47 @@ pub fn strided<I: Element, O: Element>(p: &Strided, x: &[I], y: &mut [O]) -> Res
     }
 }
 
+/// `y[o, j, i] = x[o, table[j], i]`: ONNX Gather with constant indices
+/// (normalised to `0..axis` by the generator).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Gather {
+    /// Product of the axes before the gathered one.
+    pub outer: usize,
+    /// Length of the gathered axis.
+    pub axis: usize,
+    /// Product of the axes after it.
+    pub inner: usize,
+    /// Number of indices.
+    pub count: usize,
+}
+
+impl Gather {
+    /// True when the lengths match.
+    pub const fn check(&self, x_len: usize, table_len: usize, y_len: usize) -> bool {
+        x_len == self.outer * self.axis * self.inner
+            && table_len == self.count
+            && y_len == self.outer * self.count * self.inner
+    }
+}
+
+/// Gather along one axis; an out-of-range index is an error.
+pub fn gather<I: Element, O: Element>(p: &Gather, x: &[I], table: &[i32], y: &mut [O]) -> Result<(), Error> {
+    ensure(p.check(x.len(), table.len(), y.len()), "gather")?;
+    let bad = Error::Shape { kernel: "gather" };
+    for o in 0..p.outer {
+        for (j, idx) in table.iter().enumerate() {
+            let k = usize::try_from(*idx).ok().filter(|k| *k < p.axis).ok_or(bad)?;
+            let src = x.get((o * p.axis + k) * p.inner..(o * p.axis + k + 1) * p.inner).ok_or(bad)?;
+            let at = (o * p.count + j) * p.inner;
+            let dst = y.get_mut(at..at + p.inner).ok_or(bad)?;
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d = O::from_f32(s.to_f32());
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Constant padding: `y[o] = x[o - begin]` inside the input, `value` elsewhere.
 /// Negative `begin` (or a smaller output) crops.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -221,6 +262,17 @@ mod tests {
         // Out-of-bounds strides are refused.
         let p = Strided { out: [1, 1, 1, 1, 4, 4], x_len: 12, start: 0, strides: [0, 0, 0, 0, 4, 1] };
         assert!(strided(&p, &x, &mut [0f32; 16]).is_err());
+    }
+
+    #[test]
+    fn gather_rows_by_index() {
+        // x: [2, 3, 2]; take axis 1 at [2, 0, 2]
+        let x = iota(12);
+        let p = Gather { outer: 2, axis: 3, inner: 2, count: 3 };
+        let mut y = vec![0f32; 12];
+        gather(&p, &x, &[2, 0, 2], &mut y).unwrap();
+        assert_eq!(y, [4.0, 5.0, 0.0, 1.0, 4.0, 5.0, 10.0, 11.0, 6.0, 7.0, 10.0, 11.0]);
+        assert!(gather(&p, &x, &[3, 0, 0], &mut y).is_err());
     }
 
     #[test]

@@ -36,12 +36,13 @@ pub struct Reduce {
 impl Reduce {
     /// True when the slice lengths match.
     pub const fn check(&self, x_len: usize, y_len: usize) -> bool {
-        self.len > 0 && x_len == self.outer * self.len * self.inner && y_len == self.outer * self.inner
+        x_len == self.outer * self.len * self.inner && y_len == self.outer * self.inner
     }
 }
 
 /// Reduction kernel. Rows of `inner` elements are accumulated in an f32 stack
-/// buffer, so the reduced axis is read contiguously.
+/// buffer, so the reduced axis is read contiguously. An empty axis gives the
+/// identity (0 for sums and norms, -inf / +inf for max / min, NaN for the mean).
 pub fn reduce<I: Element, O: Element>(p: &Reduce, x: &[I], y: &mut [O]) -> Result<(), Error> {
     ensure(p.check(x.len(), y.len()), "reduce")?;
     const CHUNK: usize = 256;

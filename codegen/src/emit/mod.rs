@@ -47,6 +47,9 @@ pub fn write(c: &Compiled, name: &str, dir: &Path) -> Result<Emitted> {
 
 /// Render the module source.
 pub fn render(c: &Compiled, name: &str, weights_file: &str) -> Result<String> {
+    if c.program.output.is_none() {
+        return Err(Error::Config("a generic graph (GraphIo::Generic) is executed in-process, not emitted".into()));
+    }
     if let Some(s) = &c.options.weights_section {
         if s.is_empty() || !s.chars().all(|ch| ch.is_ascii_alphanumeric() || "._$".contains(ch)) {
             return Err(Error::Config(format!("weights link section '{s}' is not a valid section name")));
@@ -115,7 +118,9 @@ enum Place {
 fn place(c: &Compiled, t: usize) -> Place {
     let info = &c.program.tensors[t];
     match (c.offsets[t], info.storage) {
-        (Some(offset), Some(storage)) if t != c.program.output => Place::Arena { offset, len: info.numel(), storage },
+        (Some(offset), Some(storage)) if Some(t) != c.program.output => {
+            Place::Arena { offset, len: info.numel(), storage }
+        }
         _ => Place::Output { len: info.numel() },
     }
 }
@@ -186,6 +191,7 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
     }
     let f = params::function(&s.kernel);
     match (&s.kernel, params::literal(&s.kernel)) {
+        (Kernel::Tensor { .. }, _) => {}
         (Kernel::Input { index, h, w }, _) => {
             let lut = &p.weights.entries[p.rgb_lut];
             lines.push(format!("const _: () = assert!({} == 3 * {h} * {w});", out_lens[0]));
@@ -212,11 +218,15 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                     format!("P.check({}, {}, {})", in_lens[0], in_lens[1], out_lens[0]),
                     format!("{}, {}, y0", in_exprs[0], in_exprs[1]),
                 ),
+                Kernel::Select(_) => (
+                    format!("P.check({}, {}, {}, {})", in_lens[0], in_lens[1], in_lens[2], out_lens[0]),
+                    format!("{}, {}, {}, y0", in_exprs[0], in_exprs[1], in_exprs[2]),
+                ),
                 Kernel::TopK(_) => (
                     format!("P.check({}, {}, {})", in_lens[0], out_lens[0], out_lens[1]),
                     format!("{}, y0, y1", in_exprs[0]),
                 ),
-                Kernel::Resize(_) => (
+                Kernel::Resize(_) | Kernel::Gather(_) => (
                     format!("P.check({}, {}, {})", in_lens[0], in_lens[1], out_lens[0]),
                     format!("{}, {}, y0", in_exprs[0], in_exprs[1]),
                 ),

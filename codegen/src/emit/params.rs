@@ -48,6 +48,8 @@ fn unary(op: UnaryOp) -> String {
         UnaryOp::Tanh => "Tanh",
         UnaryOp::Floor => "Floor",
         UnaryOp::Ceil => "Ceil",
+        UnaryOp::RoundF16 => "RoundF16",
+        UnaryOp::Not => "Not",
     };
     format!("rt::elementwise::UnaryOp::{name}")
 }
@@ -55,11 +57,12 @@ fn unary(op: UnaryOp) -> String {
 /// `(type path, struct literal)` of a kernel's parameters; `None` for the input step.
 pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
     Some(match k {
-        Kernel::Input { .. } => return None,
+        Kernel::Input { .. } | Kernel::Tensor { .. } => return None,
         Kernel::Conv(p) | Kernel::ConvTranspose(p) => (
             "rt::conv::Conv",
             format!(
-                "rt::conv::Conv {{ c_in: {}, c_out: {}, groups: {}, input: {}, output: {}, kernel: {}, stride: {}, dilation: {}, pad: {}, act: {} }}",
+                "rt::conv::Conv {{ batch: {}, c_in: {}, c_out: {}, groups: {}, input: {}, output: {}, kernel: {}, stride: {}, dilation: {}, pad: {}, act: {} }}",
+                p.batch,
                 p.c_in,
                 p.c_out,
                 p.groups,
@@ -81,6 +84,11 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
                 BinaryOp::Max => "Max",
                 BinaryOp::Min => "Min",
                 BinaryOp::Pow => "Pow",
+                BinaryOp::Equal => "Equal",
+                BinaryOp::Less => "Less",
+                BinaryOp::Greater => "Greater",
+                BinaryOp::LessOrEqual => "LessOrEqual",
+                BinaryOp::GreaterOrEqual => "GreaterOrEqual",
             };
             (
                 "rt::elementwise::Binary",
@@ -124,6 +132,14 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
             "rt::layout::Strided",
             format!("rt::layout::Strided {{ out: {}, x_len: {}, start: {}, strides: {} }}", arr(&p.out), p.x_len, p.start, arr(&p.strides)),
         ),
+        Kernel::Select(p) => (
+            "rt::elementwise::Select",
+            format!("rt::elementwise::Select {{ out: {}, cond: {}, a: {}, b: {} }}", arr(&p.out), arr(&p.cond), arr(&p.a), arr(&p.b)),
+        ),
+        Kernel::Gather(p) => (
+            "rt::layout::Gather",
+            format!("rt::layout::Gather {{ outer: {}, axis: {}, inner: {}, count: {} }}", p.outer, p.axis, p.inner, p.count),
+        ),
         Kernel::Pad(p) => (
             "rt::layout::Pad",
             format!("rt::layout::Pad {{ inp: {}, out: {}, begin: {}, value: {} }}", arr(&p.inp), arr(&p.out), arr(&p.begin), f32_lit(p.value)),
@@ -135,6 +151,7 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
 pub fn function(k: &Kernel) -> &'static str {
     match k {
         Kernel::Input { .. } => "rt::image::convert",
+        Kernel::Tensor { .. } => "rt::elementwise::unary",
         Kernel::Conv(_) => "rt::conv::conv",
         Kernel::ConvTranspose(_) => "rt::conv::conv_transpose",
         Kernel::Binary(_) => "rt::elementwise::binary",
@@ -146,5 +163,7 @@ pub fn function(k: &Kernel) -> &'static str {
         Kernel::Place(_) => "rt::layout::place",
         Kernel::Strided(_) => "rt::layout::strided",
         Kernel::Pad(_) => "rt::layout::pad",
+        Kernel::Gather(_) => "rt::layout::gather",
+        Kernel::Select(_) => "rt::elementwise::select",
     }
 }

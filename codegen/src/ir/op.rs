@@ -194,8 +194,11 @@ pub enum Op {
         /// Permutation (default: reverse).
         perm: Option<Vec<i64>>,
     },
-    /// Identity (also Dropout in inference).
+    /// Identity.
     Identity,
+    /// Inference Dropout: an identity, provided `training_mode` (input 2) is
+    /// absent or a constant false.
+    Dropout,
     /// Broadcast to a shape (input 1).
     Expand,
     /// Top-k along an axis; `k` from input 1 (opset >= 10) or this attribute.
@@ -222,6 +225,8 @@ pub enum Op {
     Cast {
         /// Target type.
         to: ElemType,
+        /// The target is FLOAT16: values round to fp16 precision.
+        to_f16: bool,
     },
     /// Shape of the input (folded to a constant).
     Shape {
@@ -248,7 +253,12 @@ impl Op {
     pub fn is_view(&self) -> bool {
         matches!(
             self,
-            Op::Reshape { .. } | Op::Flatten { .. } | Op::Squeeze { .. } | Op::Unsqueeze { .. } | Op::Identity
+            Op::Reshape { .. }
+                | Op::Flatten { .. }
+                | Op::Squeeze { .. }
+                | Op::Unsqueeze { .. }
+                | Op::Identity
+                | Op::Dropout
         )
     }
 }

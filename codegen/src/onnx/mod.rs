@@ -3,6 +3,7 @@
 //! build time. Field tags follow `onnx.proto`; fields not declared here (graph
 //! attributes, sparse tensors, training info) are skipped by the decoder.
 
+pub mod build;
 pub mod proto;
 
 pub use proto::*;
@@ -33,6 +34,8 @@ pub mod data_type {
     pub const UINT32: i32 = 12;
     /// uint64
     pub const UINT64: i32 = 13;
+    /// bfloat16
+    pub const BFLOAT16: i32 = 16;
 }
 
 /// ONNX `AttributeProto.AttributeType` values.

@@ -9,6 +9,7 @@ pub mod precision;
 pub mod prune;
 pub mod specialise;
 
+use crate::compile::GraphIo;
 use crate::error::Result;
 use crate::ir::Graph;
 
@@ -27,9 +28,12 @@ impl Default for PassOptions {
     }
 }
 
-/// Run the graph passes for a `height x width` build.
-pub fn run_all(g: &mut Graph, height: usize, width: usize, opts: PassOptions) -> Result<()> {
-    specialise::run(g, height, width)?;
+/// Run the graph passes (for the stereo contract at `height x width`).
+pub fn run_all(g: &mut Graph, io: &GraphIo, height: usize, width: usize, opts: PassOptions) -> Result<()> {
+    match io {
+        GraphIo::Stereo => specialise::run(g, height, width)?,
+        GraphIo::Generic(shapes) => specialise::run_generic(g, shapes)?,
+    }
     prune::run(g);
     fold_batchnorm::run(g, opts.fold_batchnorm)?;
     if opts.fuse_activations {

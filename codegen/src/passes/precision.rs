@@ -43,7 +43,8 @@ impl Storage {
 
 /// Storage of every tensor (`None` for constants and tensors nothing computes);
 /// `all_f32` stores every float tensor in f32 (the reference build).
-pub fn run(g: &Graph, keep_f32: &[String], all_f32: bool) -> Result<Vec<Option<Storage>>> {
+/// With `all_outputs_f32` (generic graphs) every graph output is f32, not only the first.
+pub fn run(g: &Graph, keep_f32: &[String], all_f32: bool, all_outputs_f32: bool) -> Result<Vec<Option<Storage>>> {
     let mut diags = Diagnostics::default();
     for name in keep_f32 {
         if !g.tensors.iter().any(|t| &t.name == name) {
@@ -53,7 +54,8 @@ pub fn run(g: &Graph, keep_f32: &[String], all_f32: bool) -> Result<Vec<Option<S
     let roots = g.alias_roots();
     let mut f32_root = vec![false; g.tensors.len()];
     for (t, tensor) in g.tensors.iter().enumerate() {
-        if all_f32 || keep_f32.contains(&tensor.name) || g.outputs.first() == Some(&t) {
+        let output = if all_outputs_f32 { g.outputs.contains(&t) } else { g.outputs.first() == Some(&t) };
+        if all_f32 || output || keep_f32.contains(&tensor.name) {
             f32_root[roots[t]] = true;
         }
     }
@@ -75,13 +77,8 @@ pub fn run(g: &Graph, keep_f32: &[String], all_f32: bool) -> Result<Vec<Option<S
             ElemType::Int => Some(Storage::I64),
             ElemType::Float if f32_root[roots[t]] => Some(Storage::F32),
             ElemType::Float => Some(Storage::F16),
-            ElemType::Bool => {
-                diags.push(Diagnostic::model(format!(
-                    "tensor '{}' is a runtime boolean; boolean ops are only supported on constants",
-                    tensor.name
-                )));
-                None
-            }
+            // Booleans are stored like integers, as 1 / 0.
+            ElemType::Bool => Some(Storage::I64),
         };
     }
     diags.finish(storage)

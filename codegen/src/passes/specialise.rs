@@ -47,7 +47,47 @@ pub fn run(g: &mut Graph, height: usize, width: usize) -> Result<()> {
         g.tensors[input.tensor].shape = Some(shape);
     }
     diags.finish(())?;
+    infer_and_fold(g)
+}
 
+/// Bind every input to the given shape (an empty shape keeps the file's
+/// fixed dims) for a generic graph.
+pub fn run_generic(g: &mut Graph, shapes: &[Vec<usize>]) -> Result<()> {
+    let mut diags = Diagnostics::default();
+    if shapes.len() != g.inputs.len() {
+        diags.push(Diagnostic::model(format!(
+            "{} input shapes given for {} runtime inputs",
+            shapes.len(),
+            g.inputs.len()
+        )));
+    }
+    for (input, given) in g.inputs.clone().iter().zip(shapes) {
+        let name = g.tensors[input.tensor].name.clone();
+        let fixed: Option<Vec<usize>> =
+            input.dims.iter().map(|d| if let Dim::Fixed(v) = d { Some(*v) } else { None }).collect();
+        let shape = match (given.is_empty(), fixed) {
+            (true, Some(f)) => f,
+            (true, None) => {
+                diags.push(Diagnostic::model(format!("input '{name}' has symbolic dims and no shape was given")));
+                continue;
+            }
+            (false, _) if given.len() != input.dims.len() => {
+                diags.push(Diagnostic::model(format!(
+                    "input '{name}' has rank {}, given shape {given:?}",
+                    input.dims.len()
+                )));
+                continue;
+            }
+            (false, _) => given.clone(),
+        };
+        g.tensors[input.tensor].shape = Some(shape);
+    }
+    diags.finish(())?;
+    infer_and_fold(g)
+}
+
+/// Infer every node's outputs in order and fold constant nodes away.
+fn infer_and_fold(g: &mut Graph) -> Result<()> {
     let mut diags = Diagnostics::default();
     let mut folded = vec![false; g.nodes.len()];
     for (i, done) in folded.iter_mut().enumerate() {
@@ -55,7 +95,13 @@ pub fn run(g: &mut Graph, height: usize, width: usize) -> Result<()> {
         if node.inputs.iter().flatten().any(|t| g.tensors[*t].shape.is_none()) {
             continue; // an earlier failure; already reported
         }
-        let Some(outs) = diags.take(infer::outputs(g, node)) else { continue };
+        let Some(outs) = diags
+            .take(infer::outputs(g, node).and_then(|outs| {
+                outs.iter().try_for_each(|(_, s)| crate::resolve::check_size(node, s)).map(|()| outs)
+            }))
+        else {
+            continue;
+        };
         if outs.len() < node.outputs.len() && node.outputs[outs.len()..].iter().any(|o| !g.tensors[*o].name.is_empty())
         {
             diags.push(Diagnostic::node(

@@ -94,7 +94,8 @@ pub struct Buffers {
 }
 
 /// Lifetimes of every arena tensor of `p` (every computed alias root except
-/// the disparity output, which lives in the caller's buffer).
+/// the disparity output, which lives in the caller's buffer; a generic graph's
+/// outputs live to the end).
 pub fn lifetimes(p: &Program) -> Buffers {
     let n = p.tensors.len();
     let mut first = vec![usize::MAX; n];
@@ -110,9 +111,16 @@ pub fn lifetimes(p: &Program) -> Buffers {
             }
         }
     }
+    // Outputs that stay in the arena are read after the last step.
+    let end = p.steps.len().saturating_sub(1);
+    if p.output.is_none() {
+        for o in &p.outputs {
+            last[*o] = end;
+        }
+    }
     let mut buffers = Buffers { requests: Vec::new(), tensor: Vec::new() };
     for t in 0..n {
-        if first[t] == usize::MAX || t == p.output {
+        if first[t] == usize::MAX || Some(t) == p.output {
             continue;
         }
         let Some(storage) = p.tensors[t].storage else { continue };

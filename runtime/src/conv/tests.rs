@@ -135,7 +135,19 @@ fn case(
             out_len(input[i], kernel[i], stride[i], dilation[i], pad_b[i], pad_e[i])
         };
     }
-    let p = Conv { c_in, c_out, groups, input, output, kernel, stride, dilation, pad: pad_b, act: Activation::None };
+    let p = Conv {
+        batch: 1,
+        c_in,
+        c_out,
+        groups,
+        input,
+        output,
+        kernel,
+        stride,
+        dilation,
+        pad: pad_b,
+        act: Activation::None,
+    };
     let x = to_f16(&values(seed, p.x_len()));
     let w = to_f16(&values(seed + 1, p.w_len()));
     let b: Vec<f32> = values(seed + 2, c_out);
@@ -212,8 +224,36 @@ fn conv_transpose3d_like_the_hourglass() {
 }
 
 #[test]
+fn batch_of_three_equals_three_single_images() {
+    let single = Conv {
+        batch: 1,
+        c_in: 2,
+        c_out: 3,
+        groups: 1,
+        input: [1, 4, 5],
+        output: [1, 4, 5],
+        kernel: [1, 3, 3],
+        stride: [1; 3],
+        dilation: [1; 3],
+        pad: [0, 1, 1],
+        act: Activation::None,
+    };
+    let batched = Conv { batch: 3, ..single };
+    let x = to_f16(&values(21, batched.x_len()));
+    let w = to_f16(&values(22, single.w_len()));
+    let mut y = vec![0f32; batched.y_len()];
+    conv(&batched, &x, &w, None, &mut y).unwrap();
+    for n in 0..3 {
+        let mut y1 = vec![0f32; single.y_len()];
+        conv(&single, &x[n * single.x_len()..(n + 1) * single.x_len()], &w, None, &mut y1).unwrap();
+        assert_eq!(&y[n * single.y_len()..(n + 1) * single.y_len()], &y1[..]);
+    }
+}
+
+#[test]
 fn activations_in_epilogue() {
     let p = Conv {
+        batch: 1,
         c_in: 1,
         c_out: 4,
         groups: 1,
@@ -246,6 +286,7 @@ fn activations_in_epilogue() {
 #[test]
 fn mismatched_lengths_are_errors() {
     let p = Conv {
+        batch: 1,
         c_in: 2,
         c_out: 2,
         groups: 1,
