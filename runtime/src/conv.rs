@@ -18,6 +18,10 @@ use crate::{Element, Error};
 pub const OC_BLOCK: usize = 8;
 /// Output columns accumulated together.
 pub const TILE: usize = 64;
+/// Extra columns gathered with a stride-1 row so that every horizontal tap
+/// `kx` reads the same converted row at offset `kx * dilation` (up to this
+/// many columns of kernel extent; wider kernels gather per tap).
+const HALO: usize = 16;
 
 /// An activation applied in a kernel epilogue, in f32, before rounding.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -133,8 +137,8 @@ impl Conv {
 }
 
 /// Fill `buf[..n]` with `row[start + t * step]` for `t < n`, zero where out of range.
-#[inline]
-fn gather<I: Element>(row: &[I], buf: &mut [f32; TILE], start: isize, step: usize, n: usize) {
+#[inline(always)]
+fn gather<I: Element>(row: &[I], buf: &mut [f32], start: isize, step: usize, n: usize) {
     let len = row.len() as isize;
     if step == 1 {
         let lo = (-start).clamp(0, n as isize) as usize;
@@ -155,36 +159,33 @@ fn gather<I: Element>(row: &[I], buf: &mut [f32; TILE], start: isize, step: usiz
     }
 }
 
-/// Fill `buf[..n]` for output columns `x0 + t` of a transposed convolution:
-/// input column `(x0 + t + pad - k) / stride` when that divides exactly.
-#[inline]
-fn gather_transposed<I: Element>(
-    row: &[I],
-    buf: &mut [f32; TILE],
-    x0: usize,
-    shift: isize,
-    stride: NonZeroUsize,
-    n: usize,
-) {
-    for (t, b) in buf.iter_mut().enumerate().take(n) {
-        let q = (x0 + t) as isize + shift;
-        *b = match usize::try_from(q) {
-            Ok(q) if q % stride == 0 => row.get(q / stride).map_or(0.0, |v| v.to_f32()),
-            _ => 0.0,
-        };
-    }
-}
+/// Lanes processed together by [`fma_row`]: a whole number of SIMD vectors
+/// on every target (SSE/NEON 4, AVX 8, AVX-512 16).
+const LANES: usize = 16;
 
-/// Multiply-accumulate `w * buf` into the first `n` lanes of `acc`.
+/// Multiply-accumulate `w * buf` into at least the first `n` lanes of `acc`
+/// (rounded up to [`LANES`]; the extra lanes hold values never stored).
+/// Fixed-size chunks let the compiler vectorise without a scalar tail; the
+/// product and the sum are rounded separately (no fused multiply-add), so
+/// every target and SIMD width gives the same bits.
 #[inline(always)]
 fn fma_row(acc: &mut [f32; TILE], buf: &[f32; TILE], w: f32, n: usize) {
-    for (a, v) in acc.iter_mut().zip(buf.iter()).take(n) {
-        *a += w * *v;
+    if n == TILE {
+        for (a, v) in acc.iter_mut().zip(buf.iter()) {
+            *a += w * *v;
+        }
+        return;
+    }
+    let chunks = n.div_ceil(LANES);
+    for (a, v) in acc.chunks_exact_mut(LANES).zip(buf.chunks_exact(LANES)).take(chunks) {
+        for (a, v) in a.iter_mut().zip(v) {
+            *a += w * *v;
+        }
     }
 }
 
 /// Initialise a channel block with its biases.
-#[inline]
+#[inline(always)]
 fn init_block(acc: &mut [[f32; TILE]; OC_BLOCK], bias: Option<&[f32]>, oc0: usize, nb: usize, n: usize) {
     for (o, a) in acc.iter_mut().enumerate().take(nb) {
         let v = bias.and_then(|b| b.get(oc0 + o)).copied().unwrap_or(0.0);
@@ -192,9 +193,9 @@ fn init_block(acc: &mut [[f32; TILE]; OC_BLOCK], bias: Option<&[f32]>, oc0: usiz
     }
 }
 
-/// Apply the activation and store a channel block to `y` at column offset `pos`
-/// within each output channel plane.
-#[inline]
+/// Apply the activation and store a channel block to `y`: lane `t` goes to
+/// column offset `pos + t * step` within each output channel plane.
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn store_block<O: Element>(
     acc: &[[f32; TILE]; OC_BLOCK],
@@ -204,13 +205,24 @@ fn store_block<O: Element>(
     nb: usize,
     plane: usize,
     pos: usize,
-    n: usize,
+    (n, step): (usize, usize),
 ) -> Result<(), Error> {
+    let mut out = [0f32; TILE];
+    let mut narrow = [O::default(); TILE];
     for (o, a) in acc.iter().enumerate().take(nb) {
+        for (d, v) in out.iter_mut().zip(a.iter()) {
+            *d = act.apply(*v);
+        }
         let start = (oc0 + o) * plane + pos;
-        let dst = y.get_mut(start..start + n).ok_or(Error::Shape { kernel: "conv" })?;
-        for (d, v) in dst.iter_mut().zip(a.iter()) {
-            *d = O::from_f32(act.apply(*v));
+        if step == 1 {
+            let dst = y.get_mut(start..start + n).ok_or(Error::Shape { kernel: "conv" })?;
+            O::store(&out, dst);
+        } else {
+            O::store(&out, &mut narrow);
+            let dst = y.get_mut(start..start + (n - 1) * step + 1).ok_or(Error::Shape { kernel: "conv" })?;
+            for (d, v) in dst.iter_mut().step_by(step).zip(narrow.iter()) {
+                *d = *v;
+            }
         }
     }
     Ok(())
@@ -280,8 +292,87 @@ fn run<I: Element, W: Element, O: Element>(
     Ok(())
 }
 
-/// One image of the batch.
+/// One image of the batch, on the widest SIMD the CPU has.
+///
+/// no_std builds use the target features they are compiled for. With the
+/// `std` feature on x86_64 the CPU is asked at run time and the same loops are
+/// compiled a second and third time for AVX2 and AVX-512. No path fuses the
+/// multiply and the add, so every path gives the same bits.
+#[allow(unsafe_code)]
 fn run_image<I: Element, W: Element, O: Element>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut [O],
+    transposed: bool,
+) -> Result<(), Error> {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU reports AVX-512F, the only feature the function enables.
+            return unsafe { run_image_avx512(p, x, w, b, y, transposed) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU reports AVX2, the only feature the function enables.
+            return unsafe { run_image_avx2(p, x, w, b, y, transposed) };
+        }
+    }
+    run_image_body::<I, W, O, BASE_ISA>(p, x, w, b, y, transposed)
+}
+
+/// Inner kernel: the portable reference (also partial channel blocks); the
+/// tests compare every SIMD path with it.
+#[cfg_attr(all(target_arch = "aarch64", target_feature = "neon", not(test)), allow(dead_code))]
+const PORTABLE: u8 = 0;
+/// Inner kernel: AVX2, 8 lanes.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+const AVX2: u8 = 1;
+/// Inner kernel: AVX-512F, 16 lanes.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+const AVX512: u8 = 2;
+/// Inner kernel: NEON, 4 lanes (baseline on aarch64).
+#[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+const NEON: u8 = 3;
+
+/// The inner kernel without run-time detection.
+#[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+const BASE_ISA: u8 = NEON;
+#[cfg(not(all(target_arch = "aarch64", target_feature = "neon")))]
+const BASE_ISA: u8 = PORTABLE;
+
+/// [`run_image_body`] compiled for AVX-512F.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx512f")]
+fn run_image_avx512<I: Element, W: Element, O: Element>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut [O],
+    transposed: bool,
+) -> Result<(), Error> {
+    run_image_body::<I, W, O, AVX512>(p, x, w, b, y, transposed)
+}
+
+/// [`run_image_body`] compiled for AVX2.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2")]
+fn run_image_avx2<I: Element, W: Element, O: Element>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut [O],
+    transposed: bool,
+) -> Result<(), Error> {
+    run_image_body::<I, W, O, AVX2>(p, x, w, b, y, transposed)
+}
+
+/// The convolution loops (inlined into each SIMD variant); `ISA` picks the
+/// inner kernel of full channel blocks (see [`Panel::flush`]).
+#[inline(always)]
+fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
     p: &Conv,
     x: &[I],
     w: &[W],
@@ -302,52 +393,81 @@ fn run_image<I: Element, W: Element, O: Element>(
     let out_plane = od * oh * ow;
     let coord = if transposed { in_coord_transposed } else { in_coord };
     let mut acc = [[0f32; TILE]; OC_BLOCK];
-    let mut buf = [0f32; TILE];
+    let mut panel = Panel::new();
+    let mut wcache = [[0f32; OC_BLOCK]; WEIGHT_CACHE];
+    let dx = p.dilation[2];
+    let reuse = !transposed && sx.get() == 1 && (kw - 1) * dx <= HALO;
+    // A transposed convolution of stride s computes its output columns in s
+    // phases: columns `r, r + s, ..` receive exactly the taps `kx` with
+    // `(r + pad - kx * dilation) % s == 0`, from contiguous input columns.
+    let (phases, step) = if transposed { (sx.get(), sx.get()) } else { (1, 1) };
     for g in 0..p.groups {
         for ob in (0..cout_g).step_by(OC_BLOCK) {
             let nb = OC_BLOCK.min(cout_g - ob);
             let oc0 = g * cout_g + ob;
+            let bw = BlockWeights { transposed, cin_g, cout_g, ksize, g, ob, nb };
+            let cached = cin_g * ksize <= WEIGHT_CACHE;
+            if cached {
+                for (k, c) in wcache.iter_mut().take(cin_g * ksize).enumerate() {
+                    *c = bw.widen(w, g * cin_g + k / ksize, k % ksize);
+                }
+            }
             for oz in 0..od {
                 for oy in 0..oh {
-                    for ox0 in (0..ow).step_by(TILE) {
-                        let n = TILE.min(ow - ox0);
-                        init_block(&mut acc, b, oc0, nb, n);
-                        for ic in 0..cin_g {
-                            let ci = g * cin_g + ic;
-                            for kz in 0..kd {
-                                let Some(iz) = coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else {
-                                    continue;
-                                };
-                                for ky in 0..kh {
-                                    let Some(iy) = coord(oy, ky, sy, p.dilation[1], p.pad[1], ih) else {
+                    for r in 0..phases.min(ow) {
+                        let cols = (ow - r).div_ceil(step);
+                        for t0 in (0..cols).step_by(TILE) {
+                            let n = TILE.min(cols - t0);
+                            let ox0 = r + t0 * step;
+                            init_block(&mut acc, b, oc0, nb, n);
+                            for ci in g * cin_g..(g + 1) * cin_g {
+                                for kz in 0..kd {
+                                    let Some(iz) = coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else {
                                         continue;
                                     };
-                                    let start = ci * in_plane + (iz * ih + iy) * iw;
-                                    let row = x.get(start..start + iw).ok_or(Error::Shape { kernel: "conv" })?;
-                                    for kx in 0..kw {
-                                        if transposed {
-                                            let shift = p.pad[2] as isize - (kx * p.dilation[2]) as isize;
-                                            gather_transposed(row, &mut buf, ox0, shift, sx, n);
-                                        } else {
-                                            let start =
-                                                (ox0 * p.stride[2] + kx * p.dilation[2]) as isize - p.pad[2] as isize;
-                                            gather(row, &mut buf, start, sx.get(), n);
+                                    for ky in 0..kh {
+                                        let Some(iy) = coord(oy, ky, sy, p.dilation[1], p.pad[1], ih) else {
+                                            continue;
+                                        };
+                                        let start = ci * in_plane + (iz * ih + iy) * iw;
+                                        let row = x.get(start..start + iw).ok_or(bad)?;
+                                        let tap0 = (kz * kh + ky) * kw;
+                                        if reuse {
+                                            // One converted row serves every horizontal tap.
+                                            if !panel.fits(kw) {
+                                                panel.flush::<ISA>(&mut acc, nb, n);
+                                            }
+                                            let slot = panel.row()?;
+                                            gather(row, slot, ox0 as isize - p.pad[2] as isize, 1, n + (kw - 1) * dx);
+                                            for kx in 0..kw {
+                                                panel.tap(kx * dx, bw.get(&wcache, cached, w, ci, tap0 + kx));
+                                            }
+                                            continue;
                                         }
-                                        let tap = (kz * kh + ky) * kw + kx;
-                                        for (o, a) in acc.iter_mut().enumerate().take(nb) {
-                                            let wi = if transposed {
-                                                (ci * cout_g + ob + o) * ksize + tap
+                                        for kx in 0..kw {
+                                            let start = if transposed {
+                                                let q = (ox0 + p.pad[2]) as isize - (kx * dx) as isize;
+                                                if q.rem_euclid(step as isize) != 0 {
+                                                    continue;
+                                                }
+                                                q.div_euclid(step as isize)
                                             } else {
-                                                ((oc0 + o) * cin_g + ic) * ksize + tap
+                                                (ox0 * sx.get() + kx * dx) as isize - p.pad[2] as isize
                                             };
-                                            let wv = w.get(wi).map_or(0.0, |v| v.to_f32());
-                                            fma_row(a, &buf, wv, n);
+                                            if !panel.fits(1) {
+                                                panel.flush::<ISA>(&mut acc, nb, n);
+                                            }
+                                            let slot = panel.row()?;
+                                            gather(row, slot, start, if transposed { 1 } else { sx.get() }, n);
+                                            panel.tap(0, bw.get(&wcache, cached, w, ci, tap0 + kx));
                                         }
                                     }
                                 }
                             }
+                            panel.flush::<ISA>(&mut acc, nb, n);
+                            let pos = (oz * oh + oy) * ow + ox0;
+                            store_block(&acc, y, p.act, oc0, nb, out_plane, pos, (n, step))?;
                         }
-                        store_block(&acc, y, p.act, oc0, nb, out_plane, (oz * oh + oy) * ow + ox0, n)?;
                     }
                 }
             }
@@ -355,6 +475,154 @@ fn run_image<I: Element, W: Element, O: Element>(
     }
     Ok(())
 }
+
+/// Where the weights of one block of output channels are.
+#[derive(Clone, Copy)]
+struct BlockWeights {
+    transposed: bool,
+    cin_g: usize,
+    cout_g: usize,
+    ksize: usize,
+    g: usize,
+    ob: usize,
+    nb: usize,
+}
+
+impl BlockWeights {
+    /// The block's weights for input channel `ci` and kernel position `tap`,
+    /// widened (0 past the block's channels).
+    #[inline(always)]
+    fn widen<W: Element>(&self, w: &[W], ci: usize, tap: usize) -> [f32; OC_BLOCK] {
+        core::array::from_fn(|o| {
+            let wi = if self.transposed {
+                (ci * self.cout_g + self.ob + o) * self.ksize + tap
+            } else {
+                ((self.g * self.cout_g + self.ob + o) * self.cin_g + ci - self.g * self.cin_g) * self.ksize + tap
+            };
+            if o < self.nb {
+                w.get(wi).map_or(0.0, |v| v.to_f32())
+            } else {
+                0.0
+            }
+        })
+    }
+
+    /// As [`Self::widen`], from `cache` when it holds the block (`cached`).
+    #[inline(always)]
+    fn get<W: Element>(
+        &self,
+        cache: &[[f32; OC_BLOCK]],
+        cached: bool,
+        w: &[W],
+        ci: usize,
+        tap: usize,
+    ) -> [f32; OC_BLOCK] {
+        match cache.get((ci - self.g * self.cin_g) * self.ksize + tap) {
+            Some(c) if cached => *c,
+            _ => self.widen(w, ci, tap),
+        }
+    }
+}
+
+/// Converted input rows in f32 of one column tile: converted once, each
+/// read by one or more taps (row, column offset, weights of the channel
+/// block) before they are applied to the accumulators together.
+struct Panel {
+    rows: [[f32; ROW]; PANEL_ROWS],
+    /// Rows in use.
+    n_rows: usize,
+    /// Per tap: flat offset into `rows` of its first lane.
+    offsets: [usize; PANEL_TAPS],
+    /// Per tap: its weight for each output channel of the block (0 past `nb`).
+    weights: [[f32; OC_BLOCK]; PANEL_TAPS],
+    /// Taps in use.
+    n_taps: usize,
+}
+
+/// Columns of a panel row: a tile plus the halo of a stride-1 kernel.
+const ROW: usize = TILE + HALO;
+/// Rows a panel holds (10 KiB of f32 with the taps' weights).
+const PANEL_ROWS: usize = 24;
+/// Taps a panel holds.
+const PANEL_TAPS: usize = 64;
+/// Taps (input channels x kernel positions) of a channel block whose widened
+/// weights are kept for the whole output (32 KiB of stack); larger kernels
+/// widen their weights per tile.
+const WEIGHT_CACHE: usize = 1024;
+
+impl Panel {
+    fn new() -> Self {
+        Panel {
+            rows: [[0.0; ROW]; PANEL_ROWS],
+            n_rows: 0,
+            offsets: [0; PANEL_TAPS],
+            weights: [[0.0; OC_BLOCK]; PANEL_TAPS],
+            n_taps: 0,
+        }
+    }
+
+    /// Room for one more row read by `taps` taps.
+    #[inline(always)]
+    fn fits(&self, taps: usize) -> bool {
+        self.n_rows < PANEL_ROWS && self.n_taps + taps <= PANEL_TAPS
+    }
+
+    /// The next free row, to be gathered into.
+    #[inline(always)]
+    fn row(&mut self) -> Result<&mut [f32; ROW], Error> {
+        let row = self.rows.get_mut(self.n_rows).ok_or(Error::Shape { kernel: "conv" })?;
+        self.n_rows += 1;
+        Ok(row)
+    }
+
+    /// Add a tap reading the last row from column `offset`, with the
+    /// block's weights `ws` (0 past the block's channels).
+    #[inline(always)]
+    fn tap(&mut self, offset: usize, ws: [f32; OC_BLOCK]) {
+        if let (Some(off), Some(w)) = (self.offsets.get_mut(self.n_taps), self.weights.get_mut(self.n_taps)) {
+            *off = (self.n_rows - 1) * ROW + offset;
+            *w = ws;
+            self.n_taps += 1;
+        }
+    }
+
+    /// Apply every tap, in tap order, to lanes `..n` of the accumulators
+    /// (rounded up to a whole vector) and empty the panel.
+    #[inline(always)]
+    #[allow(unsafe_code)]
+    fn flush<const ISA: u8>(&mut self, acc: &mut [[f32; TILE]; OC_BLOCK], nb: usize, n: usize) {
+        let flat = self.rows.as_flattened();
+        let (offsets, weights) = (&self.offsets[..self.n_taps.min(PANEL_TAPS)], &self.weights[..]);
+        match ISA {
+            #[cfg(all(feature = "std", target_arch = "x86_64"))]
+            // SAFETY: ISA is AVX512 only inside `run_image_avx512`, entered after
+            // the CPU reported AVX-512F.
+            AVX512 if nb == OC_BLOCK => unsafe { simd::block_avx512(acc, flat, offsets, weights, n) },
+            #[cfg(all(feature = "std", target_arch = "x86_64"))]
+            // SAFETY: ISA is AVX2 only inside `run_image_avx2`, entered after the
+            // CPU reported AVX2.
+            AVX2 if nb == OC_BLOCK => unsafe { simd::block_avx2(acc, flat, offsets, weights, n) },
+            #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+            // SAFETY: this arm exists only in builds whose target enables NEON.
+            NEON if nb == OC_BLOCK => unsafe { simd::block_neon(acc, flat, offsets, weights, n) },
+            _ => {
+                for (&off, ws) in offsets.iter().zip(weights) {
+                    let Some(v) = flat.get(off..off + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok()) else {
+                        continue;
+                    };
+                    for (a, &wv) in acc.iter_mut().zip(ws).take(nb) {
+                        fma_row(a, v, wv, n);
+                    }
+                }
+            }
+        }
+        self.n_rows = 0;
+        self.n_taps = 0;
+    }
+}
+
+#[cfg(any(all(feature = "std", target_arch = "x86_64"), all(target_arch = "aarch64", target_feature = "neon")))]
+mod simd;
 
 #[cfg(test)]
 mod tests;

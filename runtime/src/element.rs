@@ -45,16 +45,70 @@ pub trait Element: bytemuck::Pod + Default + 'static {
 impl Element for f16 {
     #[inline(always)]
     fn to_f32(self) -> f32 {
-        f16::to_f32(self)
+        widen_f16_bits(self.to_bits())
     }
     #[inline(always)]
     fn from_f32(v: f32) -> Self {
         // `clamp` keeps NaN as NaN; its bounds are constants, so it cannot panic.
-        f16::from_f32(v.clamp(-65504.0, 65504.0))
+        f16::from_bits(narrow_f16_bits(v.clamp(-65504.0, 65504.0)))
     }
     fn probe_data(data: &[Self]) -> crate::TensorData<'_> {
         crate::TensorData::F16(data)
     }
+}
+
+/// f32 -> f16 bits, rounding to nearest even, without branches so that a
+/// loop of it vectorises. Equal to `f16::from_f32` for every non-NaN input
+/// (overflow gives infinity); NaN gives a quiet NaN.
+#[inline(always)]
+pub fn narrow_f16_bits(v: f32) -> u16 {
+    let x = v.to_bits();
+    let sign = (x >> 16) & 0x8000;
+    let a = x & 0x7fff_ffff;
+    // |v| >= 65536 (or inf / NaN): infinity, or a quiet NaN keeping the top payload bits.
+    let big = if a > 0x7f80_0000 { 0x7e00 | ((a >> 13) & 0x3ff) } else { 0x7c00 };
+    // |v| < 2^-14: adding 0.5 makes the FPU round at the f16 subnormal ulp
+    // (2^-24); the low bits of the sum are then the f16 bits.
+    let tiny = (f32::from_bits(a) + 0.5).to_bits().wrapping_sub(0x3f00_0000);
+    // Normal: rebias the exponent (127 -> 15) and round the 13 dropped bits
+    // to nearest even; a carry into the exponent is the correct result.
+    let odd = (a >> 13) & 1;
+    let normal = a.wrapping_sub(112 << 23).wrapping_add(0xfff + odd) >> 13;
+    let mag = if a >= 0x4780_0000 {
+        big
+    } else if a < 0x3880_0000 {
+        tiny
+    } else {
+        normal
+    };
+    (sign | mag) as u16
+}
+
+/// Exact f16 -> f32 from the bits, without branches so that a loop of it
+/// vectorises (half's software path branches per value; hardware conversion
+/// is not in the baseline of x86_64 or Armv7-M). Equal to `f16::to_f32` for
+/// every value; NaNs stay NaN with their payload.
+#[inline(always)]
+pub fn widen_f16_bits(h: u16) -> f32 {
+    let h = u32::from(h);
+    let sign = (h & 0x8000) << 16;
+    let exp = (h >> 10) & 0x1f;
+    let man = h & 0x3ff;
+    // Normal numbers: rebias the exponent (15 -> 127).
+    let normal = ((exp + 112) << 23) | (man << 13);
+    // Inf / NaN: all-ones exponent.
+    let special = 0x7f80_0000 | (man << 13);
+    // Zero and subnormals: man * 2^-24, exact in f32 (integer conversion, no
+    // denormal arithmetic).
+    let small = (man as f32 * (1.0 / 16_777_216.0)).to_bits();
+    let mag = if exp == 0 {
+        small
+    } else if exp == 0x1f {
+        special
+    } else {
+        normal
+    };
+    f32::from_bits(sign | mag)
 }
 
 impl Element for f32 {
@@ -98,5 +152,45 @@ mod tests {
         assert_eq!(<f16 as Element>::from_f32(0.1).to_bits(), f16::from_f32(0.1).to_bits());
         assert_eq!(<i64 as Element>::from_f32(f32::NAN), 0);
         assert_eq!(<i64 as Element>::from_f32(-2.7), -2);
+    }
+
+    #[test]
+    fn bit_narrowing_equals_half() {
+        // Every 61st f32 pattern (70 M values, every exponent and sign) plus
+        // each f16 rounding boundary and its neighbours.
+        let boundaries = (0..=u16::MAX).flat_map(|h| {
+            let m = f16::from_bits(h).to_f32().to_bits();
+            [m, m.wrapping_add(1 << 12), m.wrapping_add((1 << 12) - 1), m.wrapping_add((1 << 12) + 1)]
+        });
+        for x in (0..=u32::MAX).step_by(61).chain(boundaries) {
+            let v = f32::from_bits(x);
+            let want = f16::from_f32(v);
+            let got = narrow_f16_bits(v);
+            if v.is_nan() {
+                assert!(f16::from_bits(got).is_nan(), "{x:#010x}");
+            } else {
+                assert_eq!(got, want.to_bits(), "{x:#010x} {v:e}");
+            }
+        }
+    }
+
+    #[test]
+    fn bit_widening_equals_half_for_every_f16() {
+        for bits in 0..=u16::MAX {
+            let want = f16::from_bits(bits).to_f32();
+            let got = widen_f16_bits(bits);
+            if want.is_nan() {
+                assert!(got.is_nan(), "{bits:#06x}");
+            } else {
+                assert_eq!(got.to_bits(), want.to_bits(), "{bits:#06x}");
+            }
+        }
+        let src: [f16; 3] = [f16::from_f32(1.5), f16::from_bits(1), f16::NEG_INFINITY];
+        let mut back = [f16::ZERO; 3];
+        f16::store(&[1.5, 5.960_464_5e-8, f32::NEG_INFINITY], &mut back);
+        assert_eq!(back.map(f16::to_bits), [0x3e00, 1, 0xfbff], "saturating store");
+        let mut dst = [0f32; 3];
+        f16::load(&src, &mut dst);
+        assert_eq!(dst, [1.5, 5.960_464_5e-8, f32::NEG_INFINITY]);
     }
 }

@@ -11,12 +11,19 @@
 //! generated code evaluates it in `const` assertions, so a shape mismatch fails
 //! to compile rather than at run time.
 //!
-//! The crate contains no `unsafe` code: arena views are cast with `bytemuck`
-//! and split with `split_at_mut` (see [`arena`]).
+//! Arena views are cast with `bytemuck` and split with `split_at_mut` (see
+//! [`arena`]). The only `unsafe` is with the `std` feature: calling the AVX2 /
+//! AVX-512 variants of the convolution after the CPU has reported the feature.
+//!
+//! Features: `std` (off by default) adds run-time SIMD detection on x86_64;
+//! the results are bit-identical with and without it.
 
 #![no_std]
-#![forbid(unsafe_code)]
+#![deny(unsafe_code)]
 #![warn(missing_docs)]
+
+#[cfg(feature = "std")]
+extern crate std;
 
 pub mod arena;
 pub mod conv;

@@ -3,6 +3,7 @@
 //! ```text
 //! stereo-demo [--left L.png --right R.png] [--out disparity.png] [--verify] [--iters N]
 //! stereo-demo eval --left L.png --right R.png --gt GT.pfm [--mask M.png] [--out D.png]
+//! stereo-demo bench [--vs-tract] [--iters N] [--threads T] [--stages K] [--left L.png --right R.png]
 //! ```
 //! Without arguments it runs on the bundled Middlebury pair and writes
 //! `disparity.png`. The model and resolution are fixed at build time
@@ -16,6 +17,8 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use cgi_stereo_runtime as rt;
 use stereo_demo::{colormap, fit, image, metrics, pfm, reference::Reference};
+
+mod bench;
 
 include!(concat!(env!("OUT_DIR"), "/model.rs"));
 
@@ -33,6 +36,10 @@ fn maxdisp() -> f32 {
 #[derive(Default)]
 struct Opts {
     eval: bool,
+    bench: bool,
+    vs_tract: bool,
+    threads: usize,
+    stages: usize,
     left: Option<PathBuf>,
     right: Option<PathBuf>,
     out: Option<PathBuf>,
@@ -43,13 +50,21 @@ struct Opts {
 }
 
 const USAGE: &str = "usage: stereo-demo [--left L.png --right R.png] [--out D.png] [--verify] [--iters N]
-       stereo-demo eval --left L.png --right R.png --gt GT.pfm [--mask M.png] [--out D.png]";
+       stereo-demo eval --left L.png --right R.png --gt GT.pfm [--mask M.png] [--out D.png]
+       stereo-demo bench [--vs-tract] [--iters N] [--threads T] [--stages K] [--left L.png --right R.png]";
 
 fn parse_args() -> Result<Opts> {
-    let mut o = Opts { iters: 3, ..Opts::default() };
+    let mut o = Opts { iters: 3, threads: 1, ..Opts::default() };
     let mut args = std::env::args().skip(1).peekable();
-    if args.peek().map(String::as_str) == Some("eval") {
-        o.eval = true;
+    match args.peek().map(String::as_str) {
+        Some("eval") => o.eval = true,
+        Some("bench") => {
+            o.bench = true;
+            o.iters = 9;
+        }
+        _ => {}
+    }
+    if o.eval || o.bench {
         args.next();
     }
     while let Some(a) = args.next() {
@@ -62,6 +77,9 @@ fn parse_args() -> Result<Opts> {
             "--mask" => o.mask = Some(val("--mask")?.into()),
             "--verify" => o.verify = true,
             "--iters" => o.iters = val("--iters")?.parse().context("--iters")?,
+            "--threads" if o.bench => o.threads = val("--threads")?.parse().context("--threads")?,
+            "--stages" if o.bench => o.stages = val("--stages")?.parse().context("--stages")?,
+            "--vs-tract" if o.bench => o.vs_tract = true,
             "-h" | "--help" => {
                 println!("{USAGE}");
                 std::process::exit(0);
@@ -116,6 +134,11 @@ fn run() -> Result<()> {
     let mut disparity: Box<[f32; model::OUTPUT_LEN]> =
         vec![0f32; model::OUTPUT_LEN].into_boxed_slice().try_into().map_err(|_| anyhow::anyhow!("output buffer"))?;
     let mut arena = ARENA.lock().map_err(|_| anyhow::anyhow!("arena lock poisoned"))?;
+    if opts.bench {
+        let o =
+            bench::BenchOpts { iters: opts.iters, threads: opts.threads, vs_tract: opts.vs_tract, stages: opts.stages };
+        return bench::run(&mut arena, &fitted, std::path::Path::new(MODEL_PATH), &o);
+    }
 
     model::infer_rgb8(&mut arena, l, r, &mut disparity).map_err(|e| anyhow::anyhow!("inference: {e}"))?;
     let mut times = Vec::with_capacity(opts.iters);

@@ -159,9 +159,24 @@ fn case(
     } else {
         conv(&p, &x, &w, bb, &mut y).unwrap();
     }
+    // Whatever SIMD path ran, the portable path gives the same bits.
+    let mut portable = vec![f16::ZERO; p.y_len()];
+    run_image_body::<f16, f16, f16, PORTABLE>(&p, &x, &w, bb, &mut portable, transposed).unwrap();
+    let bits = |v: &[f16]| v.iter().map(|h| h.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&y), bits(&portable), "SIMD path differs from the portable path");
     let (want, mag) = reference(&p, &f16_to_f64(&x), &f16_to_f64(&w), bias.then_some(&bias_ref[..]), transposed);
     let terms = c_in / groups * kernel.iter().product::<usize>() + 1;
     assert_close_f16(&y, &want, &mag, terms, if transposed { "conv_transpose" } else { "conv" });
+}
+
+#[test]
+fn full_channel_blocks_through_the_register_kernel() {
+    // c_out a multiple of OC_BLOCK, rows wider than a tile and not a multiple
+    // of any vector width, many taps (several panel flushes per tile).
+    case(7, 24, 16, 1, [1, 5, 150], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, true);
+    case(8, 40, 8, 1, [3, 4, 37], [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, false);
+    case(9, 16, 8, 1, [3, 5, 21], [4, 4, 4], [2, 2, 2], [1, 1, 1], [1, 1, 1], [1, 1, 1], true, true);
+    case(10, 8, 16, 2, [1, 7, 70], [1, 5, 5], [1, 2, 2], [1, 1, 1], [0, 2, 2], [0, 2, 2], false, true);
 }
 
 #[test]

@@ -1,0 +1,104 @@
+//! `stereo-demo bench`: latency of the generated kernel at its build-time
+//! resolution, optionally side by side with tract on the same ONNX file and
+//! input, and per stage.
+//!
+//! Prints one contract line:
+//! `bench: resolution=HxW threads=<n> ours_ms=<median> tract_ms=<median> speedup=<x> gmacs=<achieved GMAC/s>`
+//! (`tract_ms` and `speedup` are `-` without `--vs-tract`).
+
+use std::time::Instant;
+
+use anyhow::{bail, Result};
+use cgi_stereo_runtime as rt;
+use stereo_demo::{fit, reference::Reference};
+
+use crate::model;
+
+/// Options of the `bench` subcommand.
+pub struct BenchOpts {
+    /// Timed runs per engine (after one warm-up run).
+    pub iters: usize,
+    /// Worker threads for the generated kernel.
+    pub threads: usize,
+    /// Also time tract on the same ONNX file and input.
+    pub vs_tract: bool,
+    /// Print the slowest steps of one probed run.
+    pub stages: usize,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Times `f` once to warm up, then `iters` times; the median in milliseconds.
+fn time_ms(iters: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    f()?;
+    let mut times = Vec::with_capacity(iters);
+    for _ in 0..iters.max(1) {
+        let t = Instant::now();
+        f()?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(median(times))
+}
+
+/// Records the time between consecutive probe calls: each is the time of the
+/// step(s) that produced the tensor.
+struct StageTimer {
+    last: Instant,
+    stages: Vec<(String, Vec<usize>, f64)>,
+}
+
+impl rt::Probe for StageTimer {
+    fn tensor(&mut self, name: &str, shape: &[usize], _data: rt::TensorData<'_>) {
+        let now = Instant::now();
+        self.stages.push((name.to_string(), shape.to_vec(), (now - self.last).as_secs_f64() * 1e3));
+        self.last = now;
+    }
+}
+
+/// Run the benchmark on a fitted pair; prints the `bench:` line.
+pub fn run(arena: &mut model::Arena, fitted: &fit::Fitted, model_path: &std::path::Path, o: &BenchOpts) -> Result<()> {
+    if o.threads != 1 {
+        bail!(
+            "--threads {}: the generated kernel runs on one thread (multi-core execution is not built yet)",
+            o.threads
+        );
+    }
+    let (h, w) = (model::HEIGHT, model::WIDTH);
+    let l: &[u8; model::INPUT_LEN] = fitted.left.as_slice().try_into()?;
+    let r: &[u8; model::INPUT_LEN] = fitted.right.as_slice().try_into()?;
+    let mut out = vec![0f32; model::OUTPUT_LEN];
+    let out: &mut [f32; model::OUTPUT_LEN] = out.as_mut_slice().try_into()?;
+    let ours = time_ms(o.iters, || model::infer_rgb8(arena, l, r, out).map_err(|e| anyhow::anyhow!("inference: {e}")))?;
+    let tract = if o.vs_tract {
+        let reference = Reference::new(model_path, h, w, &[])?;
+        let (lf, rf) = (fit::normalised_planar(&fitted.left, h, w), fit::normalised_planar(&fitted.right, h, w));
+        Some(time_ms(o.iters, || reference.run(&lf, &rf).map(drop))?)
+    } else {
+        None
+    };
+    if o.stages > 0 {
+        let mut timer = StageTimer { last: Instant::now(), stages: Vec::new() };
+        timer.last = Instant::now();
+        model::infer_probed(arena, rt::image::Images::Rgb8 { left: l, right: r }, out, &mut timer)
+            .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
+        let total: f64 = timer.stages.iter().map(|s| s.2).sum();
+        timer.stages.sort_by(|a, b| b.2.total_cmp(&a.2));
+        println!("slowest steps of one probed run ({total:.1} ms in all):");
+        for (name, shape, ms) in timer.stages.iter().take(o.stages) {
+            println!("  {ms:9.2} ms {:5.1} %  {name} {shape:?}", 100.0 * ms / total);
+        }
+    }
+    let gmacs = model::MACS as f64 / (ours * 1e6);
+    let (tract_ms, speedup) = match tract {
+        Some(t) => (format!("{t:.1}"), format!("{:.2}", t / ours)),
+        None => ("-".into(), "-".into()),
+    };
+    println!(
+        "bench: resolution={h}x{w} threads={} ours_ms={ours:.1} tract_ms={tract_ms} speedup={speedup} gmacs={gmacs:.2}",
+        o.threads
+    );
+    Ok(())
+}
