@@ -11,7 +11,10 @@
 
 use core::num::NonZeroUsize;
 
+use core::ops::Range;
+
 use crate::error::ensure;
+use crate::parallel::{Parallel, Sequential, MAX_TASKS};
 use crate::{Element, Error};
 
 /// Output channels accumulated together.
@@ -258,8 +261,20 @@ pub fn conv<I: Element, W: Element, O: Element>(
     b: Option<&[f32]>,
     y: &mut [O],
 ) -> Result<(), Error> {
+    conv_par(&Sequential, p, x, w, b, y)
+}
+
+/// [`conv`] with its output channels split over `par`'s tasks.
+pub fn conv_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
+    par: &Q,
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut [O],
+) -> Result<(), Error> {
     ensure(p.check(x.len(), w.len(), b.map_or(0, <[f32]>::len), y.len()), "conv")?;
-    run(p, x, w, b, y, false)
+    run(par, p, x, w, b, y, false)
 }
 
 /// Transposed convolution `y = act(conv_transpose(x, w) + b)`.
@@ -270,11 +285,24 @@ pub fn conv_transpose<I: Element, W: Element, O: Element>(
     b: Option<&[f32]>,
     y: &mut [O],
 ) -> Result<(), Error> {
-    ensure(p.check(x.len(), w.len(), b.map_or(0, <[f32]>::len), y.len()), "conv_transpose")?;
-    run(p, x, w, b, y, true)
+    conv_transpose_par(&Sequential, p, x, w, b, y)
 }
 
-fn run<I: Element, W: Element, O: Element>(
+/// [`conv_transpose`] with its output channels split over `par`'s tasks.
+pub fn conv_transpose_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
+    par: &Q,
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut [O],
+) -> Result<(), Error> {
+    ensure(p.check(x.len(), w.len(), b.map_or(0, <[f32]>::len), y.len()), "conv_transpose")?;
+    run(par, p, x, w, b, y, true)
+}
+
+fn run<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
+    par: &Q,
     p: &Conv,
     x: &[I],
     w: &[W],
@@ -287,9 +315,52 @@ fn run<I: Element, W: Element, O: Element>(
     for n in 0..p.batch {
         let xs = x.get(n * xn..(n + 1) * xn).ok_or(bad)?;
         let ys = y.get_mut(n * yn..(n + 1) * yn).ok_or(bad)?;
-        run_image(p, xs, w, b, ys, transposed)?;
+        run_split(par, p, xs, w, b, ys, transposed)?;
     }
     Ok(())
+}
+
+/// One image, its channel blocks split into contiguous ranges, one per task.
+fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
+    par: &Q,
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut [O],
+    transposed: bool,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "conv" };
+    let cout_g = p.c_out / p.groups.max(1);
+    let per_group = cout_g.div_ceil(OC_BLOCK);
+    let blocks = p.groups * per_group;
+    let tasks = par.tasks().clamp(1, MAX_TASKS).min(blocks);
+    if tasks <= 1 {
+        return run_image(p, x, w, b, y, transposed, 0..p.c_out);
+    }
+    // First output channel of block `k` (`c_out` past the last).
+    let block_start =
+        |k: usize| if k >= blocks { p.c_out } else { (k / per_group) * cout_g + (k % per_group) * OC_BLOCK };
+    let plane = prod3(p.output);
+    let mut results = [Ok(()); MAX_TASKS];
+    let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
+    let mut rest = y;
+    for (t, result) in results.iter_mut().enumerate().take(tasks) {
+        let channels = block_start(t * blocks / tasks)..block_start((t + 1) * blocks / tasks);
+        let (mine, tail) = rest.split_at_mut_checked(channels.len() * plane).ok_or(bad)?;
+        rest = tail;
+        let job = move || *result = run_image(p, x, w, b, mine, transposed, channels.clone());
+        if jobs.push(job).is_err() {
+            return Err(bad);
+        }
+    }
+    {
+        let mut dyns: heapless::Vec<&mut (dyn FnMut() + Send), MAX_TASKS> =
+            jobs.iter_mut().map(|j| j as &mut (dyn FnMut() + Send)).collect();
+        par.run(&mut dyns);
+    }
+    drop(jobs);
+    results.iter().try_for_each(|r| *r)
 }
 
 /// One image of the batch, on the widest SIMD the CPU has.
@@ -306,19 +377,20 @@ fn run_image<I: Element, W: Element, O: Element>(
     b: Option<&[f32]>,
     y: &mut [O],
     transposed: bool,
+    channels: Range<usize>,
 ) -> Result<(), Error> {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     {
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU reports AVX-512F, the only feature the function enables.
-            return unsafe { run_image_avx512(p, x, w, b, y, transposed) };
+            return unsafe { run_image_avx512(p, x, w, b, y, transposed, channels) };
         }
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU reports AVX2, the only feature the function enables.
-            return unsafe { run_image_avx2(p, x, w, b, y, transposed) };
+            return unsafe { run_image_avx2(p, x, w, b, y, transposed, channels) };
         }
     }
-    run_image_body::<I, W, O, BASE_ISA>(p, x, w, b, y, transposed)
+    run_image_body::<I, W, O, BASE_ISA>(p, x, w, b, y, transposed, channels)
 }
 
 /// Inner kernel: the portable reference (also partial channel blocks); the
@@ -351,8 +423,9 @@ fn run_image_avx512<I: Element, W: Element, O: Element>(
     b: Option<&[f32]>,
     y: &mut [O],
     transposed: bool,
+    channels: Range<usize>,
 ) -> Result<(), Error> {
-    run_image_body::<I, W, O, AVX512>(p, x, w, b, y, transposed)
+    run_image_body::<I, W, O, AVX512>(p, x, w, b, y, transposed, channels)
 }
 
 /// [`run_image_body`] compiled for AVX2.
@@ -365,8 +438,9 @@ fn run_image_avx2<I: Element, W: Element, O: Element>(
     b: Option<&[f32]>,
     y: &mut [O],
     transposed: bool,
+    channels: Range<usize>,
 ) -> Result<(), Error> {
-    run_image_body::<I, W, O, AVX2>(p, x, w, b, y, transposed)
+    run_image_body::<I, W, O, AVX2>(p, x, w, b, y, transposed, channels)
 }
 
 /// The convolution loops (inlined into each SIMD variant); `ISA` picks the
@@ -379,6 +453,7 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
     b: Option<&[f32]>,
     y: &mut [O],
     transposed: bool,
+    channels: Range<usize>,
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "conv" };
     let groups = NonZeroUsize::new(p.groups).ok_or(bad)?;
@@ -405,6 +480,9 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
         for ob in (0..cout_g).step_by(OC_BLOCK) {
             let nb = OC_BLOCK.min(cout_g - ob);
             let oc0 = g * cout_g + ob;
+            if !channels.contains(&oc0) {
+                continue;
+            }
             let bw = BlockWeights { transposed, cin_g, cout_g, ksize, g, ob, nb };
             let cached = cin_g * ksize <= WEIGHT_CACHE;
             if cached {
@@ -466,7 +544,7 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
                             }
                             panel.flush::<ISA>(&mut acc, nb, n);
                             let pos = (oz * oh + oy) * ow + ox0;
-                            store_block(&acc, y, p.act, oc0, nb, out_plane, pos, (n, step))?;
+                            store_block(&acc, y, p.act, oc0 - channels.start, nb, out_plane, pos, (n, step))?;
                         }
                     }
                 }

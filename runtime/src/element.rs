@@ -15,7 +15,7 @@ pub enum DType {
 
 /// A type a tensor can be stored as. Kernels compute in f32 and convert on
 /// load and store.
-pub trait Element: bytemuck::Pod + Default + 'static {
+pub trait Element: bytemuck::Pod + Default + Send + Sync + 'static {
     /// Widen to f32 (exact for f16 and f32).
     fn to_f32(self) -> f32;
     /// Narrow from f32: f16 rounds to nearest even and saturates at ±65504

@@ -30,6 +30,8 @@ pub struct Kernel {
     pub f32_reference: bool,
     /// Run on an RGB8 pair, reporting every tensor to the probe; returns the disparity.
     pub run: fn(rt::image::Images<'_>, &mut dyn rt::Probe) -> Result<Vec<f32>, rt::Error>,
+    /// Run with the convolutions split over this many threads; returns the disparity.
+    pub run_threads: fn(rt::image::Images<'_>, usize) -> Result<Vec<f32>, rt::Error>,
 }
 
 /// A [`Kernel`] for a generated module (its arena is a `static`).
@@ -51,6 +53,14 @@ macro_rules! kernel {
                 let mut out: Box<[f32; $m::OUTPUT_LEN]> =
                     vec![0f32; $m::OUTPUT_LEN].into_boxed_slice().try_into().expect("output buffer");
                 $m::infer_probed(&mut arena, images, &mut out, probe).map(|()| out.to_vec())
+            },
+            run_threads: |images, threads| {
+                static ARENA: std::sync::Mutex<$m::Arena> = std::sync::Mutex::new($m::Arena::new());
+                let mut arena = ARENA.lock().unwrap_or_else(|e| e.into_inner());
+                let mut out: Box<[f32; $m::OUTPUT_LEN]> =
+                    vec![0f32; $m::OUTPUT_LEN].into_boxed_slice().try_into().expect("output buffer");
+                let par = rt::parallel::Threads::new(threads);
+                $m::infer_parallel(&mut arena, images, &mut out, &par).map(|()| out.to_vec())
             },
         }
     };

@@ -211,29 +211,29 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                     };
                     (
                         format!("P.check({}, {}, {b_len}, {})", in_lens[0], in_lens[1], out_lens[0]),
-                        format!("{}, {}, {b_expr}, y0", in_exprs[0], in_exprs[1]),
+                        format!("par, &P, {}, {}, {b_expr}, y0", in_exprs[0], in_exprs[1]),
                     )
                 }
                 Kernel::Binary(_) => (
                     format!("P.check({}, {}, {})", in_lens[0], in_lens[1], out_lens[0]),
-                    format!("{}, {}, y0", in_exprs[0], in_exprs[1]),
+                    format!("&P, {}, {}, y0", in_exprs[0], in_exprs[1]),
                 ),
                 Kernel::Select(_) => (
                     format!("P.check({}, {}, {}, {})", in_lens[0], in_lens[1], in_lens[2], out_lens[0]),
-                    format!("{}, {}, {}, y0", in_exprs[0], in_exprs[1], in_exprs[2]),
+                    format!("&P, {}, {}, {}, y0", in_exprs[0], in_exprs[1], in_exprs[2]),
                 ),
                 Kernel::TopK(_) => (
                     format!("P.check({}, {}, {})", in_lens[0], out_lens[0], out_lens[1]),
-                    format!("{}, y0, y1", in_exprs[0]),
+                    format!("&P, {}, y0, y1", in_exprs[0]),
                 ),
                 Kernel::Resize(_) | Kernel::Gather(_) => (
                     format!("P.check({}, {}, {})", in_lens[0], in_lens[1], out_lens[0]),
-                    format!("{}, {}, y0", in_exprs[0], in_exprs[1]),
+                    format!("&P, {}, {}, y0", in_exprs[0], in_exprs[1]),
                 ),
-                _ => (format!("P.check({}, {})", in_lens[0], out_lens[0]), format!("{}, y0", in_exprs[0])),
+                _ => (format!("P.check({}, {})", in_lens[0], out_lens[0]), format!("&P, {}, y0", in_exprs[0])),
             };
             lines.push(format!("const _: () = assert!({check});"));
-            lines.push(format!("{f}(&P, {args})?;"));
+            lines.push(format!("{f}({args})?;"));
         }
         (_, None) => {}
     }

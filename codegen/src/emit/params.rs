@@ -152,8 +152,8 @@ pub fn function(k: &Kernel) -> &'static str {
     match k {
         Kernel::Input { .. } => "rt::image::convert",
         Kernel::Tensor { .. } => "rt::elementwise::unary",
-        Kernel::Conv(_) => "rt::conv::conv",
-        Kernel::ConvTranspose(_) => "rt::conv::conv_transpose",
+        Kernel::Conv(_) => "rt::conv::conv_par",
+        Kernel::ConvTranspose(_) => "rt::conv::conv_transpose_par",
         Kernel::Binary(_) => "rt::elementwise::binary",
         Kernel::Unary(_) => "rt::elementwise::unary",
         Kernel::Reduce(_) => "rt::reduce::reduce",

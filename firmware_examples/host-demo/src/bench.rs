@@ -18,7 +18,8 @@ use crate::model;
 pub struct BenchOpts {
     /// Timed runs per engine (after one warm-up run).
     pub iters: usize,
-    /// Worker threads for the generated kernel.
+    /// Tasks (threads) the generated kernel's convolutions are split into;
+    /// tract runs as it comes (single-threaded).
     pub threads: usize,
     /// Also time tract on the same ONNX file and input.
     pub vs_tract: bool,
@@ -60,18 +61,19 @@ impl rt::Probe for StageTimer {
 
 /// Run the benchmark on a fitted pair; prints the `bench:` line.
 pub fn run(arena: &mut model::Arena, fitted: &fit::Fitted, model_path: &std::path::Path, o: &BenchOpts) -> Result<()> {
-    if o.threads != 1 {
-        bail!(
-            "--threads {}: the generated kernel runs on one thread (multi-core execution is not built yet)",
-            o.threads
-        );
+    if o.threads == 0 || o.threads > rt::parallel::MAX_TASKS {
+        bail!("--threads {}: give 1 to {}", o.threads, rt::parallel::MAX_TASKS);
     }
     let (h, w) = (model::HEIGHT, model::WIDTH);
     let l: &[u8; model::INPUT_LEN] = fitted.left.as_slice().try_into()?;
     let r: &[u8; model::INPUT_LEN] = fitted.right.as_slice().try_into()?;
     let mut out = vec![0f32; model::OUTPUT_LEN];
     let out: &mut [f32; model::OUTPUT_LEN] = out.as_mut_slice().try_into()?;
-    let ours = time_ms(o.iters, || model::infer_rgb8(arena, l, r, out).map_err(|e| anyhow::anyhow!("inference: {e}")))?;
+    let par = rt::parallel::Threads::new(o.threads);
+    let ours = time_ms(o.iters, || {
+        model::infer_parallel(arena, rt::image::Images::Rgb8 { left: l, right: r }, out, &par)
+            .map_err(|e| anyhow::anyhow!("inference: {e}"))
+    })?;
     let tract = if o.vs_tract {
         let reference = Reference::new(model_path, h, w, &[])?;
         let (lf, rf) = (fit::normalised_planar(&fitted.left, h, w), fit::normalised_planar(&fitted.right, h, w));

@@ -161,12 +161,64 @@ fn case(
     }
     // Whatever SIMD path ran, the portable path gives the same bits.
     let mut portable = vec![f16::ZERO; p.y_len()];
-    run_image_body::<f16, f16, f16, PORTABLE>(&p, &x, &w, bb, &mut portable, transposed).unwrap();
+    run_image_body::<f16, f16, f16, PORTABLE>(&p, &x, &w, bb, &mut portable, transposed, 0..c_out).unwrap();
     let bits = |v: &[f16]| v.iter().map(|h| h.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&y), bits(&portable), "SIMD path differs from the portable path");
+    // Split over any number of tasks, run in any order: the same bits.
+    for tasks in [2, 3, 7, MAX_TASKS] {
+        let mut split = vec![f16::ZERO; p.y_len()];
+        let par = Backwards(tasks);
+        if transposed {
+            conv_transpose_par(&par, &p, &x, &w, bb, &mut split).unwrap();
+        } else {
+            conv_par(&par, &p, &x, &w, bb, &mut split).unwrap();
+        }
+        assert_eq!(bits(&split), bits(&y), "split over {tasks} tasks");
+    }
     let (want, mag) = reference(&p, &f16_to_f64(&x), &f16_to_f64(&w), bias.then_some(&bias_ref[..]), transposed);
     let terms = c_in / groups * kernel.iter().product::<usize>() + 1;
     assert_close_f16(&y, &want, &mag, terms, if transposed { "conv_transpose" } else { "conv" });
+}
+
+/// Runs the tasks last to first, to catch any dependence on order.
+struct Backwards(usize);
+
+impl Parallel for Backwards {
+    fn tasks(&self) -> usize {
+        self.0
+    }
+    fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]) {
+        for t in tasks.iter_mut().rev() {
+            t();
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+#[test]
+fn threads_give_the_same_bits() {
+    let p = Conv {
+        batch: 2,
+        c_in: 16,
+        c_out: 40,
+        groups: 1,
+        input: [1, 6, 70],
+        output: [1, 6, 70],
+        kernel: [1, 3, 3],
+        stride: [1, 1, 1],
+        dilation: [1, 1, 1],
+        pad: [0, 1, 1],
+        act: Activation::LeakyRelu(0.01),
+    };
+    let x = to_f16(&values(3, p.x_len()));
+    let w = to_f16(&values(4, p.w_len()));
+    let mut one = vec![f16::ZERO; p.y_len()];
+    conv(&p, &x, &w, None, &mut one).unwrap();
+    for n in [2, 4, 5] {
+        let mut many = vec![f16::ZERO; p.y_len()];
+        conv_par(&crate::parallel::Threads::new(n), &p, &x, &w, None, &mut many).unwrap();
+        assert!(one.iter().zip(&many).all(|(a, b)| a.to_bits() == b.to_bits()), "{n} threads");
+    }
 }
 
 #[test]
