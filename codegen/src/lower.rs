@@ -12,7 +12,7 @@ use crate::error::{Diagnostic, Diagnostics, Result};
 use crate::ir::{BinaryOp, CompareOp, Graph, Node, Op, TensorId, UnaryOp};
 use crate::passes::precision::Storage;
 use crate::resolve;
-use crate::weights::{Format, Weights};
+use crate::weights::{ConvBlocking, Format, Weights};
 
 /// A kernel input: a runtime tensor or a blob entry.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -330,6 +330,15 @@ impl Ctx<'_> {
         Ok(Operand::Weight(self.weights.tensor(self.g, t, format)))
     }
 
+    /// A convolution's weights (input 1), in the runtime's blocked layout.
+    fn conv_weight(&mut self, node: &Node, b: ConvBlocking) -> std::result::Result<Operand, Diagnostic> {
+        let t = node.input(1).ok_or_else(|| Self::err(node, "input 1 (weights) is missing".to_string()))?;
+        if self.g.value(t).is_none() {
+            return Err(Self::err(node, format!("input 1 ('{}') must be a constant weight", self.g.tensor(t).name)));
+        }
+        Ok(Operand::Weight(self.weights.conv_blocked(self.g, t, self.weight_format, b)))
+    }
+
     fn step(&self, node: &Node, kernel: Kernel, inputs: Vec<Operand>) -> Step {
         let outputs = node.outputs.iter().map(|o| self.roots[*o]).collect();
         Step { node: node.name.clone(), op_type: node.op_type.clone(), kernel, inputs, outputs }
@@ -362,8 +371,28 @@ impl Ctx<'_> {
                     dilation: lead(&geom.dilations, 1),
                     pad: lead(&geom.pad_begin, 0),
                     act: a.act,
+                    layout: rt::conv::WeightLayout::Onnx,
                 };
-                let mut inputs = vec![self.runtime(node, 0)?, self.weight(node, 1, self.weight_format)?];
+                // Blocked weights where whole channel blocks fill every group
+                // (the fast path), so that no weight is padded.
+                let cout_g = p.c_out / p.groups.max(1);
+                let p = if cout_g > 0 && cout_g.is_multiple_of(rt::conv::OC_BLOCK) {
+                    rt::conv::Conv { layout: rt::conv::WeightLayout::Blocked, ..p }
+                } else {
+                    p
+                };
+                let blocking = ConvBlocking {
+                    groups: p.groups,
+                    cin_g: p.c_in / p.groups.max(1),
+                    cout_g: p.c_out / p.groups.max(1),
+                    ksize: p.kernel.iter().product(),
+                    transposed,
+                };
+                let w = match p.layout {
+                    rt::conv::WeightLayout::Blocked => self.conv_weight(node, blocking)?,
+                    rt::conv::WeightLayout::Onnx => self.weight(node, 1, self.weight_format)?,
+                };
+                let mut inputs = vec![self.runtime(node, 0)?, w];
                 if node.input(2).is_some() {
                     inputs.push(self.weight(node, 2, Format::F32)?);
                 }

@@ -6,6 +6,8 @@ use std::collections::HashMap;
 
 use half::f16;
 
+use cgi_stereo_runtime as rt;
+
 use crate::ir::{Graph, TensorId};
 
 /// Storage format of one blob entry.
@@ -51,6 +53,9 @@ pub struct Entry {
     pub offset: usize,
     /// A table the generator computed (not a model parameter).
     pub table: bool,
+    /// Model parameters it holds (fewer than its elements when a re-layout
+    /// pads with zeros).
+    pub params: usize,
 }
 
 impl Entry {
@@ -83,8 +88,23 @@ pub struct Fp16Issue {
 pub struct Weights {
     /// Entries in blob order.
     pub entries: Vec<Entry>,
-    index: HashMap<(TensorId, Format), usize>,
+    index: HashMap<(TensorId, Format, Option<ConvBlocking>), usize>,
     size: usize,
+}
+
+/// The geometry a convolution's weights are re-laid out for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ConvBlocking {
+    /// Channel groups.
+    pub groups: usize,
+    /// Input channels per group.
+    pub cin_g: usize,
+    /// Output channels per group.
+    pub cout_g: usize,
+    /// Kernel elements (`kd * kh * kw`).
+    pub ksize: usize,
+    /// ONNX ConvTranspose layout (`[c_in, c_out / groups, k..]`).
+    pub transposed: bool,
 }
 
 /// Blob alignment of every entry (bytes).
@@ -93,24 +113,60 @@ pub const ALIGN: usize = 64;
 impl Weights {
     /// The entry for constant tensor `t` in `format`, added on first use.
     pub fn tensor(&mut self, g: &Graph, t: TensorId, format: Format) -> usize {
-        if let Some(i) = self.index.get(&(t, format)) {
+        if let Some(i) = self.index.get(&(t, format, None)) {
             return *i;
         }
         let values = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
-        let i = self.push(g.tensor(t).name.clone(), format, values, false);
-        self.index.insert((t, format), i);
+        let params = values.len();
+        let i = self.push(g.tensor(t).name.clone(), format, values, false, params);
+        self.index.insert((t, format, None), i);
+        i
+    }
+
+    /// The entry for the weights `t` of a convolution, re-laid out in the
+    /// runtime's [`Blocked`](cgi_stereo_runtime::conv::WeightLayout::Blocked)
+    /// order, added on first use.
+    pub fn conv_blocked(&mut self, g: &Graph, t: TensorId, format: Format, b: ConvBlocking) -> usize {
+        if let Some(i) = self.index.get(&(t, format, Some(b))) {
+            return *i;
+        }
+        let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
+        let ConvBlocking { groups, cin_g, cout_g, ksize, transposed } = b;
+        let block = rt::conv::OC_BLOCK;
+        let per_group = cout_g.div_ceil(block);
+        let mut values = vec![0.0; rt::conv::blocked_len(groups, cin_g, cout_g, ksize)];
+        for gi in 0..groups {
+            for oc in 0..cout_g {
+                for ci in 0..cin_g {
+                    for tap in 0..ksize {
+                        let src = if transposed {
+                            ((gi * cin_g + ci) * cout_g + oc) * ksize + tap
+                        } else {
+                            ((gi * cout_g + oc) * cin_g + ci) * ksize + tap
+                        };
+                        let blk = gi * per_group + oc / block;
+                        let dst = ((blk * cin_g + ci) * ksize + tap) * block + oc % block;
+                        if let (Some(d), Some(v)) = (values.get_mut(dst), onnx.get(src)) {
+                            *d = *v;
+                        }
+                    }
+                }
+            }
+        }
+        let i = self.push(g.tensor(t).name.clone(), format, values, false, onnx.len());
+        self.index.insert((t, format, Some(b)), i);
         i
     }
 
     /// A new entry for a table computed by the generator (lookup or index table).
     pub fn table(&mut self, name: String, format: Format, values: Vec<f64>) -> usize {
-        self.push(name, format, values, true)
+        self.push(name, format, values, true, 0)
     }
 
-    fn push(&mut self, name: String, format: Format, values: Vec<f64>, table: bool) -> usize {
+    fn push(&mut self, name: String, format: Format, values: Vec<f64>, table: bool, params: usize) -> usize {
         let offset = self.size;
         self.size = (offset + values.len() * format.bytes()).next_multiple_of(ALIGN);
-        self.entries.push(Entry { name, format, values, offset, table });
+        self.entries.push(Entry { name, format, values, offset, table, params });
         self.entries.len() - 1
     }
 
@@ -121,7 +177,7 @@ impl Weights {
 
     /// Model parameters stored (each used constant once; generator tables excluded).
     pub fn params(&self) -> usize {
-        self.entries.iter().filter(|e| !e.table).map(Entry::len).sum()
+        self.entries.iter().map(|e| e.params).sum()
     }
 
     /// The packed little-endian blob.

@@ -74,3 +74,33 @@ fn batchnorm_and_activation_fold_into_the_convolution() {
     // beta - mean * gamma / sqrt(var)
     assert!((b.values[0] - (0.1 - 0.3 * 0.75)).abs() < 1e-6 && (b.values[1] - (-0.2 - 0.4)).abs() < 1e-6);
 }
+
+#[test]
+fn convolution_weights_are_blocked_when_channels_fill_blocks() {
+    // 16 output channels (two blocks of 8), 3 input channels, 3x3.
+    let mut m = Model::new();
+    images(&mut m)
+        .init_f32("w", &[16, 3, 3, 3], (0..432).map(|i| i as f32).collect())
+        .init_f32("wd", &[1, 16, 1, 1], vec![1.0; 16])
+        .init_i64("axes", &[1], vec![1])
+        .node("conv", "Conv", &["left", "w"], &["c"], vec![("pads", A::Ints(vec![1, 1, 1, 1]))])
+        .node("head", "Conv", &["c", "wd"], &["d"], vec![])
+        .node("sq", "Squeeze", &["d", "axes"], &["disparity"], vec![])
+        .output("disparity");
+    let c = compile(&m.bytes(), 64, 128).expect("compiles");
+    let layouts: Vec<_> = c
+        .program
+        .steps
+        .iter()
+        .filter_map(|s| if let Kernel::Conv(p) = &s.kernel { Some(p.layout) } else { None })
+        .collect();
+    use cgi_stereo_runtime::conv::WeightLayout;
+    assert_eq!(layouts, [WeightLayout::Blocked, WeightLayout::Onnx], "the 1-channel head keeps the ONNX order");
+    let w = c.program.weights.entries.iter().find(|e| e.name == "w").expect("weight");
+    assert_eq!((w.values.len(), w.params), (432, 432), "no padding");
+    // [block][c_in][tap][8]: ONNX element (oc, ci, tap) = oc * 27 + ci * 9 + tap.
+    for (oc, ci, tap) in [(0, 0, 0), (1, 0, 0), (7, 2, 8), (8, 0, 0), (15, 1, 4)] {
+        let blocked = (((oc / 8) * 3 + ci) * 9 + tap) * 8 + oc % 8;
+        assert_eq!(w.values[blocked], (oc * 27 + ci * 9 + tap) as f64, "({oc}, {ci}, {tap})");
+    }
+}

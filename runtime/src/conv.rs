@@ -42,6 +42,18 @@ pub enum Activation {
 }
 
 impl Activation {
+    /// Apply to every value of `src` into `dst` (the match is outside the loop).
+    #[inline(always)]
+    pub fn apply_all(self, src: &[f32; TILE], dst: &mut [f32; TILE]) {
+        match self {
+            Activation::None => *dst = *src,
+            Activation::Relu => map_into(src, dst, |v| v.max(0.0)),
+            Activation::LeakyRelu(a) => map_into(src, dst, |v| if v < 0.0 { v * a } else { v }),
+            Activation::Clip(lo, hi) => map_into(src, dst, |v| v.max(lo).min(hi)),
+            Activation::Sigmoid => map_into(src, dst, |v| 1.0 / (1.0 + libm::expf(-v))),
+        }
+    }
+
     /// Apply to one value.
     #[inline(always)]
     pub fn apply(self, v: f32) -> f32 {
@@ -58,6 +70,14 @@ impl Activation {
             Activation::Clip(lo, hi) => v.max(lo).min(hi),
             Activation::Sigmoid => 1.0 / (1.0 + libm::expf(-v)),
         }
+    }
+}
+
+/// `dst[i] = f(src[i])`, inlined so that `f` is.
+#[inline(always)]
+fn map_into(src: &[f32; TILE], dst: &mut [f32; TILE], f: impl Fn(f32) -> f32) {
+    for (d, v) in dst.iter_mut().zip(src) {
+        *d = f(*v);
     }
 }
 
@@ -90,6 +110,25 @@ pub struct Conv {
     pub pad: [usize; 3],
     /// Epilogue activation.
     pub act: Activation,
+    /// Order of the weight elements.
+    pub layout: WeightLayout,
+}
+
+/// Order of a convolution's weight elements.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WeightLayout {
+    /// As in ONNX (see [`Conv`]).
+    Onnx,
+    /// `[groups, ceil(c_out_per_group / OC_BLOCK), c_in_per_group, kd, kh, kw,
+    /// OC_BLOCK]`, zero past each group's output channels: the weights one tap
+    /// applies to a channel block are contiguous. The generator lays weights
+    /// out so; both layouts give the same bits.
+    Blocked,
+}
+
+/// Elements of a weight tensor in the [`WeightLayout::Blocked`] order.
+pub const fn blocked_len(groups: usize, cin_g: usize, cout_g: usize, ksize: usize) -> usize {
+    groups * cout_g.div_ceil(OC_BLOCK) * OC_BLOCK * cin_g * ksize
 }
 
 const fn prod3(a: [usize; 3]) -> usize {
@@ -105,12 +144,16 @@ impl Conv {
     pub const fn y_len(&self) -> usize {
         self.batch * self.c_out * prod3(self.output)
     }
-    /// Weight elements (either layout).
+    /// Weight elements (in `layout`; for ONNX either convolution's layout).
     pub const fn w_len(&self) -> usize {
         if self.groups == 0 {
             return 0;
         }
-        self.c_out * (self.c_in / self.groups) * prod3(self.kernel)
+        let (cin_g, cout_g, ksize) = (self.c_in / self.groups, self.c_out / self.groups, prod3(self.kernel));
+        match self.layout {
+            WeightLayout::Onnx => self.c_out * cin_g * ksize,
+            WeightLayout::Blocked => blocked_len(self.groups, cin_g, cout_g, ksize),
+        }
     }
     /// Multiply-accumulates of the convolution (for transposed: per input element).
     pub const fn macs(&self, transposed: bool) -> usize {
@@ -213,9 +256,7 @@ fn store_block<O: Element>(
     let mut out = [0f32; TILE];
     let mut narrow = [O::default(); TILE];
     for (o, a) in acc.iter().enumerate().take(nb) {
-        for (d, v) in out.iter_mut().zip(a.iter()) {
-            *d = act.apply(*v);
-        }
+        act.apply_all(a, &mut out);
         let start = (oc0 + o) * plane + pos;
         if step == 1 {
             let dst = y.get_mut(start..start + n).ok_or(Error::Shape { kernel: "conv" })?;
@@ -444,7 +485,11 @@ fn run_image_avx2<I: Element, W: Element, O: Element>(
 }
 
 /// The convolution loops (inlined into each SIMD variant); `ISA` picks the
-/// inner kernel of full channel blocks (see [`Panel::flush`]).
+/// inner kernel of full channel blocks (see [`flush_block`]).
+///
+/// Output is computed tile by tile (one output row segment of up to [`TILE`]
+/// columns) for up to [`SUPER`] channel blocks of one group at once, so each
+/// input row is converted to f32 once per tile for all of them.
 #[inline(always)]
 fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
     p: &Conv,
@@ -467,29 +512,26 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
     let in_plane = id * ih * iw;
     let out_plane = od * oh * ow;
     let coord = if transposed { in_coord_transposed } else { in_coord };
-    let mut acc = [[0f32; TILE]; OC_BLOCK];
+    let mut acc = [[[0f32; TILE]; OC_BLOCK]; SUPER];
     let mut panel = Panel::new();
-    let mut wcache = [[0f32; OC_BLOCK]; WEIGHT_CACHE];
     let dx = p.dilation[2];
     let reuse = !transposed && sx.get() == 1 && (kw - 1) * dx <= HALO;
+    let lay = Layout { layout: p.layout, transposed, cin_g, cout_g, ksize };
     // A transposed convolution of stride s computes its output columns in s
     // phases: columns `r, r + s, ..` receive exactly the taps `kx` with
     // `(r + pad - kx * dilation) % s == 0`, from contiguous input columns.
     let (phases, step) = if transposed { (sx.get(), sx.get()) } else { (1, 1) };
     for g in 0..p.groups {
-        for ob in (0..cout_g).step_by(OC_BLOCK) {
-            let nb = OC_BLOCK.min(cout_g - ob);
-            let oc0 = g * cout_g + ob;
-            if !channels.contains(&oc0) {
-                continue;
-            }
-            let bw = BlockWeights { transposed, cin_g, cout_g, ksize, g, ob, nb };
-            let cached = cin_g * ksize <= WEIGHT_CACHE;
-            if cached {
-                for (k, c) in wcache.iter_mut().take(cin_g * ksize).enumerate() {
-                    *c = bw.widen(w, g * cin_g + k / ksize, k % ksize);
-                }
-            }
+        // This task's channel blocks of the group, SUPER at a time.
+        let lo = channels.start.max(g * cout_g);
+        let hi = channels.end.min((g + 1) * cout_g);
+        if lo >= hi {
+            continue;
+        }
+        for sb in (lo..hi).step_by(OC_BLOCK * SUPER) {
+            let sb_end = hi.min(sb + OC_BLOCK * SUPER);
+            let blocks = (sb_end - sb).div_ceil(OC_BLOCK);
+            let ob0 = sb - g * cout_g;
             for oz in 0..od {
                 for oy in 0..oh {
                     for r in 0..phases.min(ow) {
@@ -497,8 +539,12 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
                         for t0 in (0..cols).step_by(TILE) {
                             let n = TILE.min(cols - t0);
                             let ox0 = r + t0 * step;
-                            init_block(&mut acc, b, oc0, nb, n);
-                            for ci in g * cin_g..(g + 1) * cin_g {
+                            for (j, a) in acc.iter_mut().enumerate().take(blocks) {
+                                let oc0 = sb + j * OC_BLOCK;
+                                init_block(a, b, oc0, OC_BLOCK.min(sb_end - oc0), n);
+                            }
+                            let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, n };
+                            for ci in 0..cin_g {
                                 for kz in 0..kd {
                                     let Some(iz) = coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else {
                                         continue;
@@ -507,18 +553,18 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
                                         let Some(iy) = coord(oy, ky, sy, p.dilation[1], p.pad[1], ih) else {
                                             continue;
                                         };
-                                        let start = ci * in_plane + (iz * ih + iy) * iw;
+                                        let start = (g * cin_g + ci) * in_plane + (iz * ih + iy) * iw;
                                         let row = x.get(start..start + iw).ok_or(bad)?;
                                         let tap0 = (kz * kh + ky) * kw;
                                         if reuse {
                                             // One converted row serves every horizontal tap.
                                             if !panel.fits(kw) {
-                                                panel.flush::<ISA>(&mut acc, nb, n);
+                                                flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                             }
                                             let slot = panel.row()?;
                                             gather(row, slot, ox0 as isize - p.pad[2] as isize, 1, n + (kw - 1) * dx);
                                             for kx in 0..kw {
-                                                panel.tap(kx * dx, bw.get(&wcache, cached, w, ci, tap0 + kx));
+                                                panel.tap(kx * dx, (ci, tap0 + kx));
                                             }
                                             continue;
                                         }
@@ -533,18 +579,22 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
                                                 (ox0 * sx.get() + kx * dx) as isize - p.pad[2] as isize
                                             };
                                             if !panel.fits(1) {
-                                                panel.flush::<ISA>(&mut acc, nb, n);
+                                                flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                             }
                                             let slot = panel.row()?;
                                             gather(row, slot, start, if transposed { 1 } else { sx.get() }, n);
-                                            panel.tap(0, bw.get(&wcache, cached, w, ci, tap0 + kx));
+                                            panel.tap(0, (ci, tap0 + kx));
                                         }
                                     }
                                 }
                             }
-                            panel.flush::<ISA>(&mut acc, nb, n);
+                            flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                             let pos = (oz * oh + oy) * ow + ox0;
-                            store_block(&acc, y, p.act, oc0 - channels.start, nb, out_plane, pos, (n, step))?;
+                            for (j, a) in acc.iter().enumerate().take(blocks) {
+                                let oc0 = sb + j * OC_BLOCK;
+                                let nb = OC_BLOCK.min(sb_end - oc0);
+                                store_block(a, y, p.act, oc0 - channels.start, nb, out_plane, pos, (n, step))?;
+                            }
                         }
                     }
                 }
@@ -554,79 +604,105 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
     Ok(())
 }
 
-/// Where the weights of one block of output channels are.
+/// Channel blocks computed together over one converted panel.
+const SUPER: usize = 8;
+
+/// The channel blocks of one group computed together for one tile.
+struct SuperBlock {
+    /// Group.
+    g: usize,
+    /// First channel within the group.
+    ob0: usize,
+    /// First and past-the-last output channel.
+    sb: usize,
+    sb_end: usize,
+    /// Channel blocks (at most [`SUPER`]).
+    blocks: usize,
+    /// Lanes of the tile.
+    n: usize,
+}
+
+/// Apply the panel to every block of the super-block, then empty it.
+#[inline(always)]
+fn flush_super<W: Element, const ISA: u8>(
+    panel: &mut Panel,
+    acc: &mut [[[f32; TILE]; OC_BLOCK]; SUPER],
+    lay: &Layout,
+    w: &[W],
+    s: &SuperBlock,
+) {
+    for (j, a) in acc.iter_mut().enumerate().take(s.blocks) {
+        let ob = s.ob0 + j * OC_BLOCK;
+        let nb = OC_BLOCK.min(s.sb_end - (s.sb + j * OC_BLOCK));
+        flush_block::<W, ISA>(panel, a, lay, w, (s.g, ob, nb), s.n);
+    }
+    panel.clear();
+}
+
+/// How to find the weights of a channel block for one tap.
 #[derive(Clone, Copy)]
-struct BlockWeights {
+struct Layout {
+    layout: WeightLayout,
     transposed: bool,
     cin_g: usize,
     cout_g: usize,
     ksize: usize,
-    g: usize,
-    ob: usize,
-    nb: usize,
 }
 
-impl BlockWeights {
-    /// The block's weights for input channel `ci` and kernel position `tap`,
-    /// widened (0 past the block's channels).
+impl Layout {
+    /// The weights of the block at channel `ob` of group `g` (its first `nb`
+    /// channels; 0 past them) for input channel `ci` of the group and kernel
+    /// position `tap`, widened.
     #[inline(always)]
-    fn widen<W: Element>(&self, w: &[W], ci: usize, tap: usize) -> [f32; OC_BLOCK] {
-        core::array::from_fn(|o| {
-            let wi = if self.transposed {
-                (ci * self.cout_g + self.ob + o) * self.ksize + tap
-            } else {
-                ((self.g * self.cout_g + self.ob + o) * self.cin_g + ci - self.g * self.cin_g) * self.ksize + tap
-            };
-            if o < self.nb {
-                w.get(wi).map_or(0.0, |v| v.to_f32())
-            } else {
-                0.0
+    fn widen<W: Element>(&self, w: &[W], g: usize, ob: usize, nb: usize, ci: usize, tap: usize) -> [f32; OC_BLOCK] {
+        let mut out = [0f32; OC_BLOCK];
+        match self.layout {
+            WeightLayout::Blocked => {
+                let blk = g * self.cout_g.div_ceil(OC_BLOCK) + ob / OC_BLOCK;
+                let start = ((blk * self.cin_g + ci) * self.ksize + tap) * OC_BLOCK;
+                if let Some(src) = w.get(start..start + OC_BLOCK).and_then(|s| <&[W; OC_BLOCK]>::try_from(s).ok()) {
+                    // A fixed-size loop: widened as one vector.
+                    for (o, v) in out.iter_mut().zip(src) {
+                        *o = v.to_f32();
+                    }
+                }
             }
-        })
-    }
-
-    /// As [`Self::widen`], from `cache` when it holds the block (`cached`).
-    #[inline(always)]
-    fn get<W: Element>(
-        &self,
-        cache: &[[f32; OC_BLOCK]],
-        cached: bool,
-        w: &[W],
-        ci: usize,
-        tap: usize,
-    ) -> [f32; OC_BLOCK] {
-        match cache.get((ci - self.g * self.cin_g) * self.ksize + tap) {
-            Some(c) if cached => *c,
-            _ => self.widen(w, ci, tap),
+            WeightLayout::Onnx => {
+                for (o, v) in out.iter_mut().enumerate().take(nb) {
+                    let wi = if self.transposed {
+                        ((g * self.cin_g + ci) * self.cout_g + ob + o) * self.ksize + tap
+                    } else {
+                        ((g * self.cout_g + ob + o) * self.cin_g + ci) * self.ksize + tap
+                    };
+                    *v = w.get(wi).map_or(0.0, |v| v.to_f32());
+                }
+            }
         }
+        out
     }
 }
 
 /// Converted input rows in f32 of one column tile: converted once, each
-/// read by one or more taps (row, column offset, weights of the channel
-/// block) before they are applied to the accumulators together.
+/// read by one or more taps (row and column offset, input channel and kernel
+/// position) before they are applied to the accumulators together.
 struct Panel {
     rows: [[f32; ROW]; PANEL_ROWS],
     /// Rows in use.
     n_rows: usize,
     /// Per tap: flat offset into `rows` of its first lane.
     offsets: [usize; PANEL_TAPS],
-    /// Per tap: its weight for each output channel of the block (0 past `nb`).
-    weights: [[f32; OC_BLOCK]; PANEL_TAPS],
+    /// Per tap: input channel (within the group) and kernel position.
+    taps: [(usize, usize); PANEL_TAPS],
     /// Taps in use.
     n_taps: usize,
 }
 
 /// Columns of a panel row: a tile plus the halo of a stride-1 kernel.
 const ROW: usize = TILE + HALO;
-/// Rows a panel holds (10 KiB of f32 with the taps' weights).
+/// Rows a panel holds (7.5 KiB of f32).
 const PANEL_ROWS: usize = 24;
 /// Taps a panel holds.
 const PANEL_TAPS: usize = 64;
-/// Taps (input channels x kernel positions) of a channel block whose widened
-/// weights are kept for the whole output (32 KiB of stack); larger kernels
-/// widen their weights per tile.
-const WEIGHT_CACHE: usize = 1024;
 
 impl Panel {
     fn new() -> Self {
@@ -634,7 +710,7 @@ impl Panel {
             rows: [[0.0; ROW]; PANEL_ROWS],
             n_rows: 0,
             offsets: [0; PANEL_TAPS],
-            weights: [[0.0; OC_BLOCK]; PANEL_TAPS],
+            taps: [(0, 0); PANEL_TAPS],
             n_taps: 0,
         }
     }
@@ -653,49 +729,69 @@ impl Panel {
         Ok(row)
     }
 
-    /// Add a tap reading the last row from column `offset`, with the
-    /// block's weights `ws` (0 past the block's channels).
+    /// Add a tap reading the last row from column `offset`, for input channel
+    /// and kernel position `tap`.
     #[inline(always)]
-    fn tap(&mut self, offset: usize, ws: [f32; OC_BLOCK]) {
-        if let (Some(off), Some(w)) = (self.offsets.get_mut(self.n_taps), self.weights.get_mut(self.n_taps)) {
+    fn tap(&mut self, offset: usize, tap: (usize, usize)) {
+        if let (Some(off), Some(t)) = (self.offsets.get_mut(self.n_taps), self.taps.get_mut(self.n_taps)) {
             *off = (self.n_rows - 1) * ROW + offset;
-            *w = ws;
+            *t = tap;
             self.n_taps += 1;
         }
     }
 
-    /// Apply every tap, in tap order, to lanes `..n` of the accumulators
-    /// (rounded up to a whole vector) and empty the panel.
+    /// Empty the panel.
     #[inline(always)]
-    #[allow(unsafe_code)]
-    fn flush<const ISA: u8>(&mut self, acc: &mut [[f32; TILE]; OC_BLOCK], nb: usize, n: usize) {
-        let flat = self.rows.as_flattened();
-        let (offsets, weights) = (&self.offsets[..self.n_taps.min(PANEL_TAPS)], &self.weights[..]);
-        match ISA {
-            #[cfg(all(feature = "std", target_arch = "x86_64"))]
-            // SAFETY: ISA is AVX512 only inside `run_image_avx512`, entered after
-            // the CPU reported AVX-512F.
-            AVX512 if nb == OC_BLOCK => unsafe { simd::block_avx512(acc, flat, offsets, weights, n) },
-            #[cfg(all(feature = "std", target_arch = "x86_64"))]
-            // SAFETY: ISA is AVX2 only inside `run_image_avx2`, entered after the
-            // CPU reported AVX2.
-            AVX2 if nb == OC_BLOCK => unsafe { simd::block_avx2(acc, flat, offsets, weights, n) },
-            #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
-            // SAFETY: this arm exists only in builds whose target enables NEON.
-            NEON if nb == OC_BLOCK => unsafe { simd::block_neon(acc, flat, offsets, weights, n) },
-            _ => {
-                for (&off, ws) in offsets.iter().zip(weights) {
-                    let Some(v) = flat.get(off..off + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok()) else {
-                        continue;
-                    };
-                    for (a, &wv) in acc.iter_mut().zip(ws).take(nb) {
-                        fma_row(a, v, wv, n);
-                    }
+    fn clear(&mut self) {
+        self.n_rows = 0;
+        self.n_taps = 0;
+    }
+}
+
+/// Apply every tap of `panel`, in tap order, to lanes `..n` of one block's
+/// accumulators (rounded up to a whole vector): the block of `nb` channels
+/// at channel `ob` of group `g`.
+#[inline(always)]
+#[allow(unsafe_code)]
+fn flush_block<W: Element, const ISA: u8>(
+    panel: &Panel,
+    acc: &mut [[f32; TILE]; OC_BLOCK],
+    lay: &Layout,
+    w: &[W],
+    (g, ob, nb): (usize, usize, usize),
+    n: usize,
+) {
+    let flat = panel.rows.as_flattened();
+    let n_taps = panel.n_taps.min(PANEL_TAPS);
+    let offsets = &panel.offsets[..n_taps];
+    let w_all = w;
+    let mut ws = [[0f32; OC_BLOCK]; PANEL_TAPS];
+    for (w, &(ci, tap)) in ws.iter_mut().zip(&panel.taps[..n_taps]) {
+        *w = lay.widen(w_all, g, ob, nb, ci, tap);
+    }
+    let ws = &ws[..n_taps];
+    match ISA {
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        // SAFETY: ISA is AVX512 only inside `run_image_avx512`, entered after
+        // the CPU reported AVX-512F.
+        AVX512 if nb == OC_BLOCK => unsafe { simd::block_avx512(acc, flat, offsets, ws, n) },
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        // SAFETY: ISA is AVX2 only inside `run_image_avx2`, entered after the
+        // CPU reported AVX2.
+        AVX2 if nb == OC_BLOCK => unsafe { simd::block_avx2(acc, flat, offsets, ws, n) },
+        #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+        // SAFETY: this arm exists only in builds whose target enables NEON.
+        NEON if nb == OC_BLOCK => unsafe { simd::block_neon(acc, flat, offsets, ws, n) },
+        _ => {
+            for (&off, w) in offsets.iter().zip(ws) {
+                let Some(v) = flat.get(off..off + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok()) else {
+                    continue;
+                };
+                for (a, &wv) in acc.iter_mut().zip(w).take(nb) {
+                    fma_row(a, v, wv, n);
                 }
             }
         }
-        self.n_rows = 0;
-        self.n_taps = 0;
     }
 }
 

@@ -101,13 +101,10 @@ pub fn widen_f16_bits(h: u16) -> f32 {
     // Zero and subnormals: man * 2^-24, exact in f32 (integer conversion, no
     // denormal arithmetic).
     let small = (man as f32 * (1.0 / 16_777_216.0)).to_bits();
-    let mag = if exp == 0 {
-        small
-    } else if exp == 0x1f {
-        special
-    } else {
-        normal
-    };
+    // Select with masks, not branches, so that scalar code stays branch-free too.
+    let zero = 0u32.wrapping_sub(u32::from(exp == 0));
+    let inf = 0u32.wrapping_sub(u32::from(exp == 0x1f));
+    let mag = (small & zero) | (special & inf) | (normal & !(zero | inf));
     f32::from_bits(sign | mag)
 }
 

@@ -61,7 +61,7 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
         Kernel::Conv(p) | Kernel::ConvTranspose(p) => (
             "rt::conv::Conv",
             format!(
-                "rt::conv::Conv {{ batch: {}, c_in: {}, c_out: {}, groups: {}, input: {}, output: {}, kernel: {}, stride: {}, dilation: {}, pad: {}, act: {} }}",
+                "rt::conv::Conv {{ batch: {}, c_in: {}, c_out: {}, groups: {}, input: {}, output: {}, kernel: {}, stride: {}, dilation: {}, pad: {}, act: {}, layout: rt::conv::WeightLayout::{:?} }}",
                 p.batch,
                 p.c_in,
                 p.c_out,
@@ -72,7 +72,8 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
                 arr(&p.stride),
                 arr(&p.dilation),
                 arr(&p.pad),
-                act(p.act)
+                act(p.act),
+                p.layout
             ),
         ),
         Kernel::Binary(p) => {

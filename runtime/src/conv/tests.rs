@@ -147,6 +147,7 @@ fn case(
         dilation,
         pad: pad_b,
         act: Activation::None,
+        layout: WeightLayout::Onnx,
     };
     let x = to_f16(&values(seed, p.x_len()));
     let w = to_f16(&values(seed + 1, p.w_len()));
@@ -164,6 +165,16 @@ fn case(
     run_image_body::<f16, f16, f16, PORTABLE>(&p, &x, &w, bb, &mut portable, transposed, 0..c_out).unwrap();
     let bits = |v: &[f16]| v.iter().map(|h| h.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&y), bits(&portable), "SIMD path differs from the portable path");
+    // The generator's blocked weight layout: the same bits.
+    let mut blocked = vec![f16::ZERO; p.y_len()];
+    let pb = Conv { layout: WeightLayout::Blocked, ..p };
+    let wb = to_blocked(&p, &w, transposed);
+    if transposed {
+        conv_transpose(&pb, &x, &wb, bb, &mut blocked).unwrap();
+    } else {
+        conv(&pb, &x, &wb, bb, &mut blocked).unwrap();
+    }
+    assert_eq!(bits(&blocked), bits(&y), "blocked weight layout");
     // Split over any number of tasks, run in any order: the same bits.
     for tasks in [2, 3, 7, MAX_TASKS] {
         let mut split = vec![f16::ZERO; p.y_len()];
@@ -178,6 +189,30 @@ fn case(
     let (want, mag) = reference(&p, &f16_to_f64(&x), &f16_to_f64(&w), bias.then_some(&bias_ref[..]), transposed);
     let terms = c_in / groups * kernel.iter().product::<usize>() + 1;
     assert_close_f16(&y, &want, &mag, terms, if transposed { "conv_transpose" } else { "conv" });
+}
+
+/// ONNX-layout weights in the [`WeightLayout::Blocked`] order.
+fn to_blocked(p: &Conv, w: &[f16], transposed: bool) -> Vec<f16> {
+    let (cin_g, cout_g) = (p.c_in / p.groups, p.c_out / p.groups);
+    let ksize: usize = p.kernel.iter().product();
+    let per_group = cout_g.div_ceil(OC_BLOCK);
+    let mut out = vec![f16::ZERO; blocked_len(p.groups, cin_g, cout_g, ksize)];
+    for g in 0..p.groups {
+        for oc in 0..cout_g {
+            for ci in 0..cin_g {
+                for tap in 0..ksize {
+                    let src = if transposed {
+                        ((g * cin_g + ci) * cout_g + oc) * ksize + tap
+                    } else {
+                        ((g * cout_g + oc) * cin_g + ci) * ksize + tap
+                    };
+                    let blk = g * per_group + oc / OC_BLOCK;
+                    out[((blk * cin_g + ci) * ksize + tap) * OC_BLOCK + oc % OC_BLOCK] = w[src];
+                }
+            }
+        }
+    }
+    out
 }
 
 /// Runs the tasks last to first, to catch any dependence on order.
@@ -209,6 +244,7 @@ fn threads_give_the_same_bits() {
         dilation: [1, 1, 1],
         pad: [0, 1, 1],
         act: Activation::LeakyRelu(0.01),
+        layout: WeightLayout::Onnx,
     };
     let x = to_f16(&values(3, p.x_len()));
     let w = to_f16(&values(4, p.w_len()));
@@ -304,6 +340,7 @@ fn batch_of_three_equals_three_single_images() {
         dilation: [1; 3],
         pad: [0, 1, 1],
         act: Activation::None,
+        layout: WeightLayout::Onnx,
     };
     let batched = Conv { batch: 3, ..single };
     let x = to_f16(&values(21, batched.x_len()));
@@ -331,6 +368,7 @@ fn activations_in_epilogue() {
         dilation: [1; 3],
         pad: [0; 3],
         act: Activation::None,
+        layout: WeightLayout::Onnx,
     };
     let x = to_f16(&[-2.0, 0.5, 8.0]);
     let w = to_f16(&[1.0, 1.0, 1.0, 1.0]);
@@ -364,6 +402,7 @@ fn mismatched_lengths_are_errors() {
         dilation: [1; 3],
         pad: [0; 3],
         act: Activation::None,
+        layout: WeightLayout::Onnx,
     };
     let x = vec![f16::ZERO; 8];
     let w = vec![f16::ZERO; 4];
