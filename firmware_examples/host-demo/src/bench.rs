@@ -4,7 +4,10 @@
 //!
 //! Prints one contract line:
 //! `bench: resolution=HxW threads=<n> ours_ms=<median> tract_ms=<median> speedup=<x> gmacs=<achieved GMAC/s>`
-//! (`tract_ms` and `speedup` are `-` without `--vs-tract`).
+//! (`tract_ms` and `speedup` are `-` without `--vs-tract`), followed by
+//! `peak_gmacs=` (one core's fused multiply-add rate, measured in the same
+//! run with a register-only FMA loop at the widest SIMD the CPU has) and
+//! `peak_pct=` (the achieved rate as a fraction of it, per thread).
 
 use std::time::Instant;
 
@@ -94,13 +97,95 @@ pub fn run(arena: &mut model::Arena, fitted: &fit::Fitted, model_path: &std::pat
         }
     }
     let gmacs = model::MACS as f64 / (ours * 1e6);
+    let peak = peak_gmacs();
     let (tract_ms, speedup) = match tract {
         Some(t) => (format!("{t:.1}"), format!("{:.2}", t / ours)),
         None => ("-".into(), "-".into()),
     };
     println!(
-        "bench: resolution={h}x{w} threads={} ours_ms={ours:.1} tract_ms={tract_ms} speedup={speedup} gmacs={gmacs:.2}",
-        o.threads
+        "bench: resolution={h}x{w} threads={} ours_ms={ours:.1} tract_ms={tract_ms} speedup={speedup} gmacs={gmacs:.2} peak_gmacs={peak:.1} peak_pct={:.1}",
+        o.threads,
+        100.0 * gmacs / (peak * o.threads as f64)
     );
     Ok(())
 }
+
+/// Fused multiply-adds per second of one core, in GMAC/s: 12 independent
+/// vector accumulator chains (enough to hide the FMA latency) for ~0.2 s.
+fn peak_gmacs() -> f64 {
+    const CHAINS: usize = 12;
+    let iters = 2_000_000;
+    let (lanes, run): (usize, fn(usize) -> f32) = pick_fma_loop();
+    let t = Instant::now();
+    let sink = run(iters);
+    let s = t.elapsed().as_secs_f64();
+    std::hint::black_box(sink);
+    (iters * CHAINS * lanes) as f64 / (s * 1e9)
+}
+
+/// The widest FMA loop the CPU runs, and its lanes.
+fn pick_fma_loop() -> (usize, fn(usize) -> f32) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            return (16, fma_avx512);
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            return (8, fma_avx2);
+        }
+    }
+    (4, fma_chains::<4>)
+}
+
+/// `x = x * m + a` on 12 accumulators of 4 lanes, `iters` times (portable).
+fn fma_chains<const L: usize>(iters: usize) -> f32 {
+    let mut acc = [[1.0f32; L]; 12];
+    let (m, a) = (std::hint::black_box(0.999_999f32), std::hint::black_box(1e-7f32));
+    for _ in 0..iters {
+        for v in acc.iter_mut() {
+            for x in v.iter_mut() {
+                *x = x.mul_add(m, a);
+            }
+        }
+        std::hint::black_box(&mut acc);
+    }
+    acc.iter().flatten().sum()
+}
+
+/// Defines an FMA loop on 12 vector registers from an instruction set's
+/// vector type, splat, FMA and horizontal sum.
+macro_rules! fma_loop {
+    ($name:ident, $features:literal, $why:literal, $splat:ident, $fma:ident, $sum:expr) => {
+        #[cfg(target_arch = "x86_64")]
+        #[allow(unsafe_code)]
+        fn $name(iters: usize) -> f32 {
+            #[target_feature(enable = $features)]
+            fn run(iters: usize) -> f32 {
+                use std::arch::x86_64::*;
+                let (m, a) = ($splat(std::hint::black_box(0.999_999)), $splat(std::hint::black_box(1e-7)));
+                let mut r = [$splat(1.0); 12];
+                for _ in 0..iters {
+                    for x in r.iter_mut() {
+                        *x = $fma(*x, m, a);
+                    }
+                }
+                let mut total = 0.0;
+                for x in r {
+                    total += $sum(x);
+                }
+                total
+            }
+            // SAFETY: see the caller: chosen only after the CPU reported the features.
+            let _ = $why;
+            unsafe { run(iters) }
+        }
+    };
+}
+
+fma_loop!(fma_avx512, "avx512f,fma", "AVX-512F", _mm512_set1_ps, _mm512_fmadd_ps, |v| _mm512_reduce_add_ps(v));
+fma_loop!(fma_avx2, "avx2,fma", "AVX2 and FMA", _mm256_set1_ps, _mm256_fmadd_ps, |v| {
+    let mut lanes = [0f32; 8];
+    // SAFETY: `lanes` holds 8 f32.
+    unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), v) };
+    lanes.iter().sum::<f32>()
+});
