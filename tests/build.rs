@@ -1,5 +1,5 @@
 //! Generates the kernels the suite checks: every shipped model at 64x128 and
-//! 256x512, plus variants of the random model at 64x128 with BatchNorm
+//! 256x512, the trained one also at 384x1248, plus variants of the random model at 64x128 with BatchNorm
 //! folding and activation fusion turned off, so each pass is checked too.
 
 use std::fmt::Write;
@@ -25,10 +25,13 @@ fn main() {
         ("random_64x128_f32", "cgi_stereo_random.onnx", 64, 128, true, true),
         ("random_64x128_unfused_f32", "cgi_stereo_random.onnx", 64, 128, false, true),
     ];
-    if root.join("models/cgi_stereo_synth.onnx").exists() {
-        variants.push(("synth_64x128", "cgi_stereo_synth.onnx", 64, 128, true, false));
-        variants.push(("synth_256x512", "cgi_stereo_synth.onnx", 256, 512, true, false));
-    }
+    // The trained model, the default of the demo: also at the second benchmark
+    // resolution.
+    variants.extend([
+        ("synth_64x128", "cgi_stereo_synth.onnx", 64, 128, true, false),
+        ("synth_256x512", "cgi_stereo_synth.onnx", 256, 512, true, false),
+        ("synth_384x1248", "cgi_stereo_synth.onnx", 384, 1248, true, false),
+    ]);
     for (name, file, h, w, fold, f32_reference) in variants {
         let model = root.join("models").join(file);
         let g = cgi_stereo_codegen::Builder::new(&model)

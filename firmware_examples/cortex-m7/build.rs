@@ -1,4 +1,4 @@
-//! Generates the kernel (the random model at 64x128 unless `FIRMWARE_MODEL`
+//! Generates the kernel (the trained model at 64x128 unless `FIRMWARE_MODEL`
 //! names another ONNX file relative to the workspace root) with its weights in
 //! section `.weights` (external RAM, see memory.x), plus the embedded inputs
 //! and expected output (see `firmware_support::build::prepare`).
@@ -18,7 +18,7 @@ fn main() {
         std::process::exit(1);
     });
     println!("cargo:rustc-link-search={}", out.display());
-    let model = root.join(std::env::var("FIRMWARE_MODEL").unwrap_or_else(|_| "models/cgi_stereo_random.onnx".into()));
+    let model = root.join(std::env::var("FIRMWARE_MODEL").unwrap_or_else(|_| "models/cgi_stereo_synth.onnx".into()));
     if let Err(e) = firmware_support::build::prepare(&root, &model, 64, 128, Some(".weights"), &out) {
         eprintln!("cortex-m7 build: {e}");
         std::process::exit(1);

@@ -1,4 +1,4 @@
-//! Generates the kernel (the random model at 64x128 unless `FIRMWARE_MODEL`
+//! Generates the kernel (the trained model at 64x128 unless `FIRMWARE_MODEL`
 //! names another ONNX file relative to the workspace root) and the embedded
 //! inputs and expected output (see `firmware_support::build::prepare`).
 
@@ -12,7 +12,7 @@ fn main() {
     println!("cargo:rerun-if-changed=link.x");
     println!("cargo:rerun-if-env-changed=FIRMWARE_MODEL");
     println!("cargo:rustc-link-search={}", manifest.display());
-    let model = root.join(std::env::var("FIRMWARE_MODEL").unwrap_or_else(|_| "models/cgi_stereo_random.onnx".into()));
+    let model = root.join(std::env::var("FIRMWARE_MODEL").unwrap_or_else(|_| "models/cgi_stereo_synth.onnx".into()));
     if let Err(e) = firmware_support::build::prepare(&root, &model, 64, 128, None, &out) {
         eprintln!("qemu-aarch64-virt build: {e}");
         std::process::exit(1);

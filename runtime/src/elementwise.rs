@@ -104,6 +104,25 @@ fn broadcast_strides(x: &Shape, out: &Shape) -> [isize; MAX_RANK] {
 /// Broadcasting binary operation.
 pub fn binary<A: Element, B: Element, O: Element>(p: &Binary, a: &[A], b: &[B], y: &mut [O]) -> Result<(), Error> {
     ensure(p.check(a.len(), b.len(), y.len()), "binary")?;
+    // One loop per common operator, so that the operator is not matched per
+    // element and the loops vectorise; the rest share the generic loop.
+    match p.op {
+        BinaryOp::Add => binary_with(p, a, b, y, |x, z| x + z),
+        BinaryOp::Sub => binary_with(p, a, b, y, |x, z| x - z),
+        BinaryOp::Mul => binary_with(p, a, b, y, |x, z| x * z),
+        BinaryOp::Div => binary_with(p, a, b, y, |x, z| x / z),
+        op => binary_with(p, a, b, y, |x, z| op.apply(x, z)),
+    }
+}
+
+#[inline(always)]
+fn binary_with<A: Element, B: Element, O: Element>(
+    p: &Binary,
+    a: &[A],
+    b: &[B],
+    y: &mut [O],
+    f: impl Fn(f32, f32) -> f32,
+) -> Result<(), Error> {
     if shape::numel(&p.out) == 0 {
         return Ok(());
     }
@@ -124,23 +143,23 @@ pub fn binary<A: Element, B: Element, O: Element>(p: &Binary, a: &[A], b: &[B], 
         match (ia, ib) {
             (1, 1) => {
                 for ((d, x), z) in row.iter_mut().zip(ra).zip(rb) {
-                    *d = O::from_f32(p.op.apply(x.to_f32(), z.to_f32()));
+                    *d = O::from_f32(f(x.to_f32(), z.to_f32()));
                 }
             }
             (1, _) => {
                 let z = rb.first().map_or(0.0, |v| v.to_f32());
                 for (d, x) in row.iter_mut().zip(ra) {
-                    *d = O::from_f32(p.op.apply(x.to_f32(), z));
+                    *d = O::from_f32(f(x.to_f32(), z));
                 }
             }
             (_, 1) => {
                 let x = ra.first().map_or(0.0, |v| v.to_f32());
                 for (d, z) in row.iter_mut().zip(rb) {
-                    *d = O::from_f32(p.op.apply(x, z.to_f32()));
+                    *d = O::from_f32(f(x, z.to_f32()));
                 }
             }
             _ => {
-                let v = p.op.apply(ra.first().map_or(0.0, |v| v.to_f32()), rb.first().map_or(0.0, |v| v.to_f32()));
+                let v = f(ra.first().map_or(0.0, |v| v.to_f32()), rb.first().map_or(0.0, |v| v.to_f32()));
                 row.iter_mut().for_each(|d| *d = O::from_f32(v));
             }
         }

@@ -42,6 +42,21 @@ fn random_64x128_unfused_f32_reference() {
 }
 
 #[test]
+fn synth_64x128() {
+    check("synth_64x128");
+}
+
+#[test]
+fn synth_256x512() {
+    check("synth_256x512");
+}
+
+#[test]
+fn synth_384x1248() {
+    check("synth_384x1248");
+}
+
+#[test]
 fn every_generated_kernel_is_tested() {
     let tested = [
         "random_64x128",
@@ -51,6 +66,7 @@ fn every_generated_kernel_is_tested() {
         "random_64x128_unfused_f32",
         "synth_64x128",
         "synth_256x512",
+        "synth_384x1248",
     ];
     for k in all() {
         assert!(tested.contains(&k.name), "kernel {} has no test in against_tract.rs", k.name);

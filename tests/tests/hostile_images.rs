@@ -19,7 +19,13 @@ fn check(k: &Kernel, what: &str, images: Images<'_>) {
 
 #[test]
 fn degenerate_and_malicious_images_give_finite_disparity() {
-    let k = kernel("random_64x128");
+    for name in ["synth_64x128", "random_64x128"] {
+        hostile(name);
+    }
+}
+
+fn hostile(name: &str) {
+    let k = kernel(name);
     let n = 3 * k.h * k.w;
     let mut cases = 0;
     for (what, l, r) in [
@@ -46,5 +52,5 @@ fn degenerate_and_malicious_images_give_finite_disparity() {
         check(&k, &format!("all {what}"), Images::F32 { left: &all, right: &all });
         cases += 2;
     }
-    println!("hostile inputs: {cases} cases, all finite and in range");
+    println!("{name}: hostile inputs: {cases} cases, all finite and in range");
 }

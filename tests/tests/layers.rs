@@ -69,3 +69,8 @@ fn random_64x128_unfused_layers_f32_reference() {
 fn random_64x128_unfused_layers_fp16() {
     check_layers("random_64x128_unfused");
 }
+
+#[test]
+fn synth_64x128_layers_fp16() {
+    check_layers("synth_64x128");
+}

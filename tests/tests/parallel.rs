@@ -25,3 +25,8 @@ fn random_64x128() {
 fn random_64x128_unfused() {
     same_bits_for_any_thread_count("random_64x128_unfused");
 }
+
+#[test]
+fn synth_256x512() {
+    same_bits_for_any_thread_count("synth_256x512");
+}
