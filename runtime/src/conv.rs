@@ -187,8 +187,12 @@ impl Conv {
 fn gather<I: Element>(row: &[I], buf: &mut [f32], start: isize, step: usize, n: usize) {
     let len = row.len() as isize;
     if step == 1 {
-        let lo = (-start).clamp(0, n as isize) as usize;
-        let hi = (len - start).clamp(lo as isize, n as isize) as usize;
+        // min/max rather than clamp: clamp asserts its bounds, and a slice
+        // length always fits isize, so 0 <= lo <= hi <= n.
+        let n = n.min(buf.len()) as isize;
+        let lo = (-start).max(0).min(n);
+        let hi = (len - start).max(lo).min(n);
+        let (lo, hi) = (lo as usize, hi as usize);
         let Some((head, rest)) = buf.split_at_mut_checked(lo) else { return };
         head.fill(0.0);
         let Some((mid, tail)) = rest.split_at_mut_checked(hi - lo) else { return };
@@ -251,20 +255,20 @@ fn store_block<O: Element>(
     nb: usize,
     plane: usize,
     pos: usize,
-    (n, step): (usize, usize),
+    (n, step): (usize, NonZeroUsize),
 ) -> Result<(), Error> {
     let mut out = [0f32; TILE];
     let mut narrow = [O::default(); TILE];
     for (o, a) in acc.iter().enumerate().take(nb) {
         act.apply_all(a, &mut out);
         let start = (oc0 + o) * plane + pos;
-        if step == 1 {
+        if step.get() == 1 {
             let dst = y.get_mut(start..start + n).ok_or(Error::Shape { kernel: "conv" })?;
             O::store(&out, dst);
         } else {
             O::store(&out, &mut narrow);
-            let dst = y.get_mut(start..start + (n - 1) * step + 1).ok_or(Error::Shape { kernel: "conv" })?;
-            for (d, v) in dst.iter_mut().step_by(step).zip(narrow.iter()) {
+            let dst = y.get_mut(start..start + (n - 1) * step.get() + 1).ok_or(Error::Shape { kernel: "conv" })?;
+            for (d, v) in dst.iter_mut().step_by(step.get()).zip(narrow.iter()) {
                 *d = *v;
             }
         }
@@ -520,7 +524,7 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
     // A transposed convolution of stride s computes its output columns in s
     // phases: columns `r, r + s, ..` receive exactly the taps `kx` with
     // `(r + pad - kx * dilation) % s == 0`, from contiguous input columns.
-    let (phases, step) = if transposed { (sx.get(), sx.get()) } else { (1, 1) };
+    let (phases, step) = if transposed { (sx.get(), sx) } else { (1, NonZeroUsize::MIN) };
     for g in 0..p.groups {
         // This task's channel blocks of the group, SUPER at a time.
         let lo = channels.start.max(g * cout_g);
@@ -535,10 +539,10 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
             for oz in 0..od {
                 for oy in 0..oh {
                     for r in 0..phases.min(ow) {
-                        let cols = (ow - r).div_ceil(step);
+                        let cols = (ow - r).div_ceil(step.get());
                         for t0 in (0..cols).step_by(TILE) {
                             let n = TILE.min(cols - t0);
-                            let ox0 = r + t0 * step;
+                            let ox0 = r + t0 * step.get();
                             for (j, a) in acc.iter_mut().enumerate().take(blocks) {
                                 let oc0 = sb + j * OC_BLOCK;
                                 init_block(a, b, oc0, OC_BLOCK.min(sb_end - oc0), n);
@@ -570,11 +574,20 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
                                         }
                                         for kx in 0..kw {
                                             let start = if transposed {
-                                                let q = (ox0 + p.pad[2]) as isize - (kx * dx) as isize;
-                                                if q.rem_euclid(step as isize) != 0 {
+                                                // Input column (ox0 + pad - kx * dilation) / stride, when exact;
+                                                // unsigned division by the non-zero stride has no panic path.
+                                                let (pos, neg) = (ox0 + p.pad[2], kx * dx);
+                                                let (mag, negative) =
+                                                    if pos >= neg { (pos - neg, false) } else { (neg - pos, true) };
+                                                if mag % sx != 0 {
                                                     continue;
                                                 }
-                                                q.div_euclid(step as isize)
+                                                let q = (mag / sx) as isize;
+                                                if negative {
+                                                    -q
+                                                } else {
+                                                    q
+                                                }
                                             } else {
                                                 (ox0 * sx.get() + kx * dx) as isize - p.pad[2] as isize
                                             };
