@@ -777,10 +777,9 @@ fn flush_block<W: Element, const ISA: u8>(
     let flat = panel.rows.as_flattened();
     let n_taps = panel.n_taps.min(PANEL_TAPS);
     let offsets = &panel.offsets[..n_taps];
-    let w_all = w;
     let mut ws = [[0f32; OC_BLOCK]; PANEL_TAPS];
-    for (w, &(ci, tap)) in ws.iter_mut().zip(&panel.taps[..n_taps]) {
-        *w = lay.widen(w_all, g, ob, nb, ci, tap);
+    for (wt, &(ci, tap)) in ws.iter_mut().zip(&panel.taps[..n_taps]) {
+        *wt = lay.widen(w, g, ob, nb, ci, tap);
     }
     let ws = &ws[..n_taps];
     match ISA {

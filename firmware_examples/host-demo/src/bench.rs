@@ -86,7 +86,6 @@ pub fn run(arena: &mut model::Arena, fitted: &fit::Fitted, model_path: &std::pat
     };
     if o.stages > 0 {
         let mut timer = StageTimer { last: Instant::now(), stages: Vec::new() };
-        timer.last = Instant::now();
         model::infer_probed(arena, rt::image::Images::Rgb8 { left: l, right: r }, out, &mut timer)
             .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
         let total: f64 = timer.stages.iter().map(|s| s.2).sum();
@@ -127,7 +126,7 @@ fn peak_gmacs() -> f64 {
 fn pick_fma_loop() -> (usize, fn(usize) -> f32) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::is_x86_feature_detected!("avx512f") {
+        if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
             return (16, fma_avx512);
         }
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
@@ -155,7 +154,7 @@ fn fma_chains<const L: usize>(iters: usize) -> f32 {
 /// Defines an FMA loop on 12 vector registers from an instruction set's
 /// vector type, splat, FMA and horizontal sum.
 macro_rules! fma_loop {
-    ($name:ident, $features:literal, $why:literal, $splat:ident, $fma:ident, $sum:expr) => {
+    ($name:ident, $features:literal, $splat:ident, $fma:ident, $sum:expr) => {
         #[cfg(target_arch = "x86_64")]
         #[allow(unsafe_code)]
         fn $name(iters: usize) -> f32 {
@@ -175,15 +174,15 @@ macro_rules! fma_loop {
                 }
                 total
             }
-            // SAFETY: see the caller: chosen only after the CPU reported the features.
-            let _ = $why;
+            // SAFETY: `pick_fma_loop` returns this function only after the CPU
+            // reported every feature in `$features`.
             unsafe { run(iters) }
         }
     };
 }
 
-fma_loop!(fma_avx512, "avx512f,fma", "AVX-512F", _mm512_set1_ps, _mm512_fmadd_ps, |v| _mm512_reduce_add_ps(v));
-fma_loop!(fma_avx2, "avx2,fma", "AVX2 and FMA", _mm256_set1_ps, _mm256_fmadd_ps, |v| {
+fma_loop!(fma_avx512, "avx512f,fma", _mm512_set1_ps, _mm512_fmadd_ps, |v| _mm512_reduce_add_ps(v));
+fma_loop!(fma_avx2, "avx2,fma", _mm256_set1_ps, _mm256_fmadd_ps, |v| {
     let mut lanes = [0f32; 8];
     // SAFETY: `lanes` holds 8 f32.
     unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), v) };
