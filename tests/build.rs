@@ -1,6 +1,7 @@
 //! Generates the kernels the suite checks: every shipped model at 64x128 and
 //! 256x512, the trained one also at 384x1248, plus variants of the random model at 64x128 with BatchNorm
-//! folding and activation fusion turned off, so each pass is checked too.
+//! folding, activation fusion and the fused Attention Feature Volume turned off, so each pass is
+//! checked too.
 
 use std::fmt::Write;
 use std::path::PathBuf;
@@ -17,7 +18,7 @@ fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     let mut index = String::new();
     let mut kernels = Vec::new();
-    // (module, model file, h, w, fold BN + fuse activations, all-f32 reference build)
+    // (module, model file, h, w, fold BN + fuse activations and blocks, all-f32 reference build)
     let mut variants: Vec<(&str, &str, usize, usize, bool, bool)> = vec![
         ("random_64x128", "cgi_stereo_random.onnx", 64, 128, true, false),
         ("random_256x512", "cgi_stereo_random.onnx", 256, 512, true, false),
@@ -39,6 +40,7 @@ fn main() {
             .module_name(name)
             .fold_batchnorm(fold)
             .fuse_activations(fold)
+            .fuse_afv(fold)
             .f32_reference(f32_reference)
             .generate(&out)
             .unwrap_or_else(|e| fail(format!("{}: {e}", model.display())));

@@ -67,6 +67,14 @@ impl Builder {
         self
     }
 
+    /// Fuse the Attention Feature Volume into one streamed kernel (default on;
+    /// off runs its correlation, stem, attention and aggregation as separate
+    /// steps, with the whole volumes in the arena).
+    pub fn fuse_afv(mut self, on: bool) -> Self {
+        self.options.passes.fuse_afv = on;
+        self
+    }
+
     /// Keep these tensors (ONNX names) in f32 instead of fp16.
     pub fn keep_f32<I: IntoIterator<Item = S>, S: Into<String>>(mut self, names: I) -> Self {
         self.options.keep_f32.extend(names.into_iter().map(Into::into));

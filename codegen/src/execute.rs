@@ -119,6 +119,10 @@ fn exec(c: &Compiled, feed: Feed<'_>, probe: &mut dyn rt::Probe) -> Result<(Vec<
                 let (s, [a, b]) = rt::arena::carve(arena, [ranges[0], ranges[1]]).map_err(runtime)?;
                 (s, vec![a, b])
             }
+            3 => {
+                let (s, [a, b, d]) = rt::arena::carve(arena, [ranges[0], ranges[1], ranges[2]]).map_err(runtime)?;
+                (s, vec![a, b, d])
+            }
             n => return Err(Error::Config(format!("a step with {n} arena outputs is not supported"))),
         };
         let mut carved = carved.into_iter();
@@ -171,7 +175,7 @@ fn exec(c: &Compiled, feed: Feed<'_>, probe: &mut dyn rt::Probe) -> Result<(Vec<
         let lut: &[f32] = rt::arena::blob(blob, p.weights.entries[p.rgb_lut].offset, 768).map_err(runtime)?;
         dispatch(&step.kernel, &ins, &mut outs, feed, lut)
             .map_err(|e| Error::Config(format!("step {}: {e}", step.node)))?;
-        for (o, view) in step.outputs.iter().zip(&outs) {
+        for (o, view) in step.outputs.iter().zip(&outs).filter(|(o, _)| !p.tensors[**o].scratch) {
             for t in std::iter::once(o).chain(views.get(o).into_iter().flatten()) {
                 probe.tensor(&p.tensors[*t].name, &p.tensors[*t].shape, view.probe_data());
             }
@@ -316,6 +320,44 @@ fn dispatch(
                 (View::F32(x), ViewMut::F16(y)) => rt::layout::gather(p, x, table, y),
                 (View::F32(x), ViewMut::F32(y)) => rt::layout::gather(p, x, table, y),
                 (View::I64(x), ViewMut::I64(y)) => rt::layout::gather(p, x, table, y),
+                _ => Err(bad),
+            }
+        }
+        Kernel::Afv(p) => {
+            let [l, r, a, sw, View::F32(sb), aw, View::F32(ab), ref next @ ..] = ins[..] else { return Err(bad) };
+            let next_b = match next {
+                [_, View::F32(b)] => Some(*b),
+                [] => None,
+                _ => return Err(bad),
+            };
+            let [ViewMut::F32(norms), work] = rest else { return Err(bad) };
+            macro_rules! go {
+                ($e:ident, $y:expr, $work:expr) => {{
+                    let (View::$e(l), View::$e(r), View::$e(a)) = (l, r, a) else { return Err(bad) };
+                    match (sw, aw, next.first()) {
+                        (View::F16(sw), View::F16(aw), nw) => {
+                            let nw = match (nw, next_b) {
+                                (Some(View::F16(w)), Some(b)) => Some((*w, b)),
+                                (None, None) => None,
+                                _ => return Err(bad),
+                            };
+                            rt::afv::afv(p, l, r, a, (sw, sb), (aw, ab), nw, $y, norms, $work)
+                        }
+                        (View::F32(sw), View::F32(aw), nw) => {
+                            let nw = match (nw, next_b) {
+                                (Some(View::F32(w)), Some(b)) => Some((*w, b)),
+                                (None, None) => None,
+                                _ => return Err(bad),
+                            };
+                            rt::afv::afv(p, l, r, a, (sw, sb), (aw, ab), nw, $y, norms, $work)
+                        }
+                        _ => Err(bad),
+                    }
+                }};
+            }
+            match (y, work) {
+                (ViewMut::F16(y), ViewMut::F16(work)) => go!(F16, y, work),
+                (ViewMut::F32(y), ViewMut::F32(work)) => go!(F32, y, work),
                 _ => Err(bad),
             }
         }

@@ -297,7 +297,8 @@ pub fn eval(g: &Graph, node: &Node) -> Option<Vec<Value>> {
         | Op::BatchNorm { .. }
         | Op::Softmax { .. }
         | Op::TopK { .. }
-        | Op::Resize { .. } => return None,
+        | Op::Resize { .. }
+        | Op::Afv(_) => return None,
     };
     Some(vec![v])
 }

@@ -216,6 +216,17 @@ pub fn outputs(g: &Graph, node: &Node) -> R<Vec<(ElemType, Vec<usize>)>> {
             }
             vec![(v.elem(), s.iter().map(|d| *d as usize).collect())]
         }
+        Op::Afv(a) => {
+            let (l, aw) = (shape_of(0)?, shape_of(5)?);
+            if l.len() != 4 || aw.is_empty() {
+                return Err(err(format!("features {l:?} and aggregation weight {aw:?} do not form a volume")));
+            }
+            let volume = vec![l[0], aw[0], a.levels, l[2], l[3]];
+            match &a.next {
+                Some(n) => float(resolve::conv(node, n, &volume, shape_of(7)?, false)?.out_shape),
+                None => float(volume),
+            }
+        }
         Op::Range => {
             let get = |i: usize, what: &str| -> R<f64> {
                 resolve::const_input(g, node, i, what)?

@@ -69,6 +69,9 @@ pub enum Kernel {
     Gather(rt::layout::Gather),
     /// Broadcasting select (Where).
     Select(rt::elementwise::Select),
+    /// The fused Attention Feature Volume (outputs: the volume, then its f32
+    /// and activation-typed work buffers).
+    Afv(Box<rt::afv::Afv>),
 }
 
 impl Kernel {
@@ -89,6 +92,7 @@ impl Kernel {
             Kernel::Pad(_) => "pad",
             Kernel::Gather(_) => "gather",
             Kernel::Select(_) => "select",
+            Kernel::Afv(_) => "afv",
         }
     }
 
@@ -97,6 +101,7 @@ impl Kernel {
         match self {
             Kernel::Conv(p) => p.macs(false) as u64,
             Kernel::ConvTranspose(p) => p.macs(true) as u64,
+            Kernel::Afv(p) => p.macs() as u64,
             _ => 0,
         }
     }
@@ -126,6 +131,8 @@ pub struct TensorInfo {
     pub shape: Vec<usize>,
     /// Storage type (`None` for constants).
     pub storage: Option<Storage>,
+    /// A kernel's work buffer (not a graph tensor: never probed).
+    pub scratch: bool,
 }
 
 impl TensorInfo {
@@ -207,6 +214,7 @@ pub fn lower(
             name: t.name.clone(),
             shape: t.shape.clone().unwrap_or_default(),
             storage: storage[i],
+            scratch: false,
         })
         .collect();
     let mut weights = Weights::default();
@@ -229,7 +237,7 @@ pub fn lower(
             outputs: vec![input.tensor],
         });
     }
-    let mut ctx = Ctx { g, roots: &roots, weights: &mut weights, weight_format };
+    let mut ctx = Ctx { g, roots: &roots, weights: &mut weights, weight_format, storage, scratch: Vec::new() };
     for node in &g.nodes {
         if node.op.is_view() {
             continue;
@@ -237,6 +245,13 @@ pub fn lower(
         if let Some(mut s) = diags.take(ctx.node(node)) {
             steps.append(&mut s);
         }
+    }
+    let scratch = std::mem::take(&mut ctx.scratch);
+    let mut roots = roots;
+    let mut tensors = tensors;
+    for info in scratch {
+        roots.push(tensors.len());
+        tensors.push(info);
     }
     let output = if generic {
         // A generic graph's outputs may also be constants (read from the graph).
@@ -265,6 +280,9 @@ struct Ctx<'a> {
     roots: &'a [TensorId],
     weights: &'a mut Weights,
     weight_format: Format,
+    storage: &'a [Option<Storage>],
+    /// Work buffers of kernels, numbered after the graph's tensors.
+    scratch: Vec<TensorInfo>,
 }
 
 /// Pad a shape with leading 1s to the runtime's fixed rank.
@@ -330,13 +348,79 @@ impl Ctx<'_> {
         Ok(Operand::Weight(self.weights.tensor(self.g, t, format)))
     }
 
-    /// A convolution's weights (input 1), in the runtime's blocked layout.
-    fn conv_weight(&mut self, node: &Node, b: ConvBlocking) -> std::result::Result<Operand, Diagnostic> {
-        let t = node.input(1).ok_or_else(|| Self::err(node, "input 1 (weights) is missing".to_string()))?;
-        if self.g.value(t).is_none() {
-            return Err(Self::err(node, format!("input 1 ('{}') must be a constant weight", self.g.tensor(t).name)));
+    /// A convolution's weights (input `i`) in the layout `p` names.
+    fn conv_weight(
+        &mut self,
+        node: &Node,
+        i: usize,
+        p: &rt::conv::Conv,
+        transposed: bool,
+    ) -> std::result::Result<Operand, Diagnostic> {
+        if p.layout == rt::conv::WeightLayout::Onnx {
+            return self.weight(node, i, self.weight_format);
         }
+        let t = node.input(i).ok_or_else(|| Self::err(node, format!("input {i} (weights) is missing")))?;
+        if self.g.value(t).is_none() {
+            return Err(Self::err(node, format!("input {i} ('{}') must be a constant weight", self.g.tensor(t).name)));
+        }
+        let b = ConvBlocking {
+            groups: p.groups,
+            cin_g: p.c_in / p.groups.max(1),
+            cout_g: p.c_out / p.groups.max(1),
+            ksize: p.kernel.iter().product(),
+            transposed,
+        };
         Ok(Operand::Weight(self.weights.conv_blocked(self.g, t, self.weight_format, b)))
+    }
+
+    /// Runtime parameters of a (transposed) convolution with input shape `x`
+    /// and weight shape `w`: blocked weights where whole channel blocks fill
+    /// every group (the fast path), so that no weight is padded.
+    fn conv_params(
+        node: &Node,
+        a: &crate::ir::ConvAttrs,
+        x: &[usize],
+        w: &[usize],
+        transposed: bool,
+    ) -> std::result::Result<rt::conv::Conv, Diagnostic> {
+        let geom = resolve::conv(node, a, x, w, transposed)?;
+        let n = geom.input.len();
+        let lead = |v: &[usize], fill: usize| -> [usize; 3] {
+            let mut o = [fill; 3];
+            o[3 - n..].copy_from_slice(v);
+            o
+        };
+        let p = rt::conv::Conv {
+            batch: geom.batch,
+            c_in: geom.c_in,
+            c_out: geom.c_out,
+            groups: geom.groups,
+            input: lead(&geom.input, 1),
+            output: lead(&geom.out_shape[2..], 1),
+            kernel: lead(&geom.kernel, 1),
+            stride: lead(&geom.strides, 1),
+            dilation: lead(&geom.dilations, 1),
+            pad: lead(&geom.pad_begin, 0),
+            act: a.act,
+            layout: rt::conv::WeightLayout::Onnx,
+        };
+        let cout_g = p.c_out / p.groups.max(1);
+        Ok(if cout_g > 0 && cout_g.is_multiple_of(rt::conv::OC_BLOCK) {
+            rt::conv::Conv { layout: rt::conv::WeightLayout::Blocked, ..p }
+        } else {
+            p
+        })
+    }
+
+    /// A work buffer for `node`'s step.
+    fn scratch(&mut self, node: &Node, what: &str, len: usize, storage: Storage) -> TensorId {
+        self.scratch.push(TensorInfo {
+            name: format!("{}:{what}", node.name),
+            shape: vec![len],
+            storage: Some(storage),
+            scratch: true,
+        });
+        self.g.tensors.len() + self.scratch.len() - 1
     }
 
     fn step(&self, node: &Node, kernel: Kernel, inputs: Vec<Operand>) -> Step {
@@ -352,52 +436,75 @@ impl Ctx<'_> {
         Ok(match &node.op {
             Op::Conv(a) | Op::ConvTranspose(a) => {
                 let transposed = matches!(node.op, Op::ConvTranspose(_));
-                let geom = resolve::conv(node, a, &x_shape(0), &x_shape(1), transposed)?;
-                let n = geom.input.len();
-                let lead = |v: &[usize], fill: usize| -> [usize; 3] {
-                    let mut o = [fill; 3];
-                    o[3 - n..].copy_from_slice(v);
-                    o
-                };
-                let p = rt::conv::Conv {
-                    batch: geom.batch,
-                    c_in: geom.c_in,
-                    c_out: geom.c_out,
-                    groups: geom.groups,
-                    input: lead(&geom.input, 1),
-                    output: lead(&geom.out_shape[2..], 1),
-                    kernel: lead(&geom.kernel, 1),
-                    stride: lead(&geom.strides, 1),
-                    dilation: lead(&geom.dilations, 1),
-                    pad: lead(&geom.pad_begin, 0),
-                    act: a.act,
-                    layout: rt::conv::WeightLayout::Onnx,
-                };
-                // Blocked weights where whole channel blocks fill every group
-                // (the fast path), so that no weight is padded.
-                let cout_g = p.c_out / p.groups.max(1);
-                let p = if cout_g > 0 && cout_g.is_multiple_of(rt::conv::OC_BLOCK) {
-                    rt::conv::Conv { layout: rt::conv::WeightLayout::Blocked, ..p }
-                } else {
-                    p
-                };
-                let blocking = ConvBlocking {
-                    groups: p.groups,
-                    cin_g: p.c_in / p.groups.max(1),
-                    cout_g: p.c_out / p.groups.max(1),
-                    ksize: p.kernel.iter().product(),
-                    transposed,
-                };
-                let w = match p.layout {
-                    rt::conv::WeightLayout::Blocked => self.conv_weight(node, blocking)?,
-                    rt::conv::WeightLayout::Onnx => self.weight(node, 1, self.weight_format)?,
-                };
+                let p = Self::conv_params(node, a, &x_shape(0), &x_shape(1), transposed)?;
+                let w = self.conv_weight(node, 1, &p, transposed)?;
                 let mut inputs = vec![self.runtime(node, 0)?, w];
                 if node.input(2).is_some() {
                     inputs.push(self.weight(node, 2, Format::F32)?);
                 }
                 let k = if transposed { Kernel::ConvTranspose(p) } else { Kernel::Conv(p) };
                 vec![self.step(node, k, inputs)]
+            }
+            Op::Afv(a) => {
+                let l = x_shape(0);
+                let [_, c, h, w] = l[..] else {
+                    return Err(Self::err(node, format!("matching features {l:?} are not [1, C, H, W]")));
+                };
+                let levels = a.levels;
+                let stem = Self::conv_params(node, &a.stem, &[1, 1, levels, h, w], &x_shape(3), false)?;
+                let cs = stem.c_out;
+                let agg = Self::conv_params(node, &a.agg, &[1, cs, levels, h, w], &x_shape(5), false)?;
+                // One level at a time: the stem reads a window of `kd` levels
+                // (zero planes stand in for its disparity padding).
+                let stem = rt::conv::Conv {
+                    input: [stem.kernel[0], h, w],
+                    output: [1, h, w],
+                    pad: [0, stem.pad[1], stem.pad[2]],
+                    ..stem
+                };
+                let next = match &a.next {
+                    Some(n) => {
+                        let x = [1, agg.c_out, levels, h, w];
+                        let geom = resolve::conv(node, n, &x, &x_shape(7), false)?;
+                        let conv = Self::conv_params(node, n, &x, &x_shape(7), false)?;
+                        let conv = rt::conv::Conv {
+                            input: [conv.kernel[0], h, w],
+                            output: [1, conv.output[1], conv.output[2]],
+                            stride: [1, conv.stride[1], conv.stride[2]],
+                            pad: [0, conv.pad[1], conv.pad[2]],
+                            ..conv
+                        };
+                        Some(rt::afv::Next {
+                            conv,
+                            levels: geom.out_shape[2],
+                            stride: geom.strides[0],
+                            pad: geom.pad_begin[0],
+                        })
+                    }
+                    None => None,
+                };
+                let agg = rt::conv::Conv { input: [1, h, w], output: [1, h, w], ..agg };
+                let p = rt::afv::Afv { channels: c, levels, height: h, width: w, eps: a.eps, stem, agg, next };
+                let out = node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
+                let act_storage = self.storage[out].ok_or_else(|| Self::err(node, "the output has no storage"))?;
+                let mut inputs = vec![
+                    self.runtime(node, 0)?,
+                    self.runtime(node, 1)?,
+                    self.runtime(node, 2)?,
+                    self.conv_weight(node, 3, &stem, false)?,
+                    self.weight(node, 4, Format::F32)?,
+                    self.conv_weight(node, 5, &agg, false)?,
+                    self.weight(node, 6, Format::F32)?,
+                ];
+                if let Some(n) = &next {
+                    inputs.push(self.conv_weight(node, 7, &n.conv, false)?);
+                    inputs.push(self.weight(node, 8, Format::F32)?);
+                }
+                let norms = self.scratch(node, "afv_norms", p.norms_len(), Storage::F32);
+                let work = self.scratch(node, "afv_work", p.work_len(), act_storage);
+                let mut s = self.step(node, Kernel::Afv(Box::new(p)), inputs);
+                s.outputs = vec![out, norms, work];
+                vec![s]
             }
             Op::Unary(op) => vec![self.step(
                 node,

@@ -1,7 +1,7 @@
 //! `cgi-stereo-codegen`: inspect a model's plan or generate its module.
 //!
 //! ```text
-//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act]
+//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv]
 //! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME]
 //! ```
 
@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use cgi_stereo_codegen::{report, Builder};
 
 const USAGE: &str = "usage:
-  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act]
-  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act]";
+  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv]
+  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv]";
 
 struct Args {
     command: String,
@@ -22,6 +22,7 @@ struct Args {
     name: String,
     fold_bn: bool,
     fuse_act: bool,
+    fuse_afv: bool,
 }
 
 fn parse_resolution(s: &str) -> Result<(usize, usize), String> {
@@ -51,6 +52,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
         name: "cgi_stereo".into(),
         fold_bn: true,
         fuse_act: true,
+        fuse_afv: true,
     };
     let mut resolution = None;
     while let Some(arg) = it.next() {
@@ -61,6 +63,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
             "--name" => a.name = value("--name")?,
             "--no-fold-bn" => a.fold_bn = false,
             "--no-fuse-act" => a.fuse_act = false,
+            "--no-fuse-afv" => a.fuse_afv = false,
             s if s.starts_with("--") => return Err(format!("unknown option '{s}'")),
             s if a.model.is_empty() => a.model = s.to_string(),
             s => return Err(format!("unexpected argument '{s}'")),
@@ -89,11 +92,13 @@ fn main() -> ExitCode {
         .resolution(args.height, args.width)
         .module_name(&args.name)
         .fold_batchnorm(args.fold_bn)
-        .fuse_activations(args.fuse_act);
+        .fuse_activations(args.fuse_act)
+        .fuse_afv(args.fuse_afv);
     let result = match args.command.as_str() {
         "inspect" => builder.compile().map(|c| {
             print!("{}", report::table(&c));
             print!("{}", report::fp16_report(&c));
+            println!("{}", report::peak(&c));
             println!("{}", report::totals(&c));
         }),
         _ => builder.generate(args.out.as_deref().unwrap_or(".")).map(|g| {

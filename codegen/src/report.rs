@@ -114,3 +114,28 @@ pub fn fp16_report(c: &Compiled) -> String {
     }
     s
 }
+
+/// `peak: step=<i> node=<name> live_bytes=<int> largest=<tensor>:<bytes>,...`: the
+/// step where the most arena bytes are live (the schedule's lower bound) and
+/// the largest tensors live there, to show what bounds the arena.
+pub fn peak(c: &Compiled) -> String {
+    let reqs = &c.buffers.requests;
+    let steps = c.program.steps.len();
+    let live = |s: usize| reqs.iter().enumerate().filter(move |(_, r)| r.first <= s && s <= r.last);
+    let Some((step, bytes)) = (0..steps)
+        .map(|s| (s, live(s).map(|(_, r)| r.size.next_multiple_of(crate::plan::ALIGN)).sum::<usize>()))
+        .max_by_key(|(s, b)| (*b, usize::MAX - s))
+    else {
+        return "peak: no arena tensors".into();
+    };
+    let mut at: Vec<(usize, &str)> =
+        live(step).map(|(i, r)| (r.size, c.program.tensors[c.buffers.tensor[i]].name.as_str())).collect();
+    at.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(b.1)));
+    let largest: Vec<String> = at.iter().take(6).map(|(b, n)| format!("{n}:{b}")).collect();
+    format!(
+        "peak: step={step} node={} live_bytes={bytes} live_tensors={} largest={}",
+        c.program.steps[step].node,
+        at.len(),
+        largest.join(",")
+    )
+}

@@ -25,6 +25,7 @@
 #[cfg(feature = "std")]
 extern crate std;
 
+pub mod afv;
 pub mod arena;
 pub mod conv;
 pub mod element;

@@ -226,6 +226,25 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                     format!("P.check({}, {}, {})", in_lens[0], out_lens[0], out_lens[1]),
                     format!("&P, {}, y0, y1", in_exprs[0]),
                 ),
+                Kernel::Afv(a) => {
+                    // The consumer convolution's weight and bias, when one is fused.
+                    let (next_w, next_b, next) = match (&a.next, in_exprs.get(7), in_exprs.get(8)) {
+                        (Some(n), Some(w), Some(b)) => {
+                            (in_lens[7], format!(" && {} == {}", in_lens[8], n.conv.c_out), format!("Some(({w}, {b}))"))
+                        }
+                        _ => (0, String::new(), "None".into()),
+                    };
+                    (
+                        format!(
+                            "P.check({}, {}, {}, {}, {}, {next_w}, {}, {}, {}) && {} == P.stem.c_out && {} == P.agg.c_out{next_b}",
+                            in_lens[0], in_lens[1], in_lens[2], in_lens[3], in_lens[5], out_lens[0], out_lens[1], out_lens[2], in_lens[4], in_lens[6]
+                        ),
+                        format!(
+                            "par, &P, {}, {}, {}, ({}, {}), ({}, {}), {next}, y0, y1, y2",
+                            in_exprs[0], in_exprs[1], in_exprs[2], in_exprs[3], in_exprs[4], in_exprs[5], in_exprs[6]
+                        ),
+                    )
+                }
                 Kernel::Resize(_) | Kernel::Gather(_) => (
                     format!("P.check({}, {}, {})", in_lens[0], in_lens[1], out_lens[0]),
                     format!("&P, {}, {}, y0", in_exprs[0], in_exprs[1]),
@@ -239,7 +258,7 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
     }
     // Report each output and every view of it (same buffer, own name and shape).
     // A concatenation is reported after each placement; the last report is complete.
-    for (k, o) in s.outputs.iter().enumerate() {
+    for (k, o) in s.outputs.iter().enumerate().filter(|(_, o)| !p.tensors[**o].scratch) {
         for t in std::iter::once(o).chain(views.get(o).into_iter().flatten()) {
             let info = &p.tensors[*t];
             lines.push(format!("probe.tensor({:?}, &{:?}, rt::Element::probe_data(&*y{k}));", info.name, info.shape));

@@ -54,26 +54,51 @@ fn unary(op: UnaryOp) -> String {
     format!("rt::elementwise::UnaryOp::{name}")
 }
 
+/// A convolution's parameter literal.
+fn conv(p: &rt::conv::Conv) -> String {
+    format!(
+        "rt::conv::Conv {{ batch: {}, c_in: {}, c_out: {}, groups: {}, input: {}, output: {}, kernel: {}, stride: {}, dilation: {}, pad: {}, act: {}, layout: rt::conv::WeightLayout::{:?} }}",
+        p.batch,
+        p.c_in,
+        p.c_out,
+        p.groups,
+        arr(&p.input),
+        arr(&p.output),
+        arr(&p.kernel),
+        arr(&p.stride),
+        arr(&p.dilation),
+        arr(&p.pad),
+        act(p.act),
+        p.layout
+    )
+}
+
 /// `(type path, struct literal)` of a kernel's parameters; `None` for the input step.
 pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
     Some(match k {
         Kernel::Input { .. } | Kernel::Tensor { .. } => return None,
-        Kernel::Conv(p) | Kernel::ConvTranspose(p) => (
-            "rt::conv::Conv",
+        Kernel::Conv(p) | Kernel::ConvTranspose(p) => ("rt::conv::Conv", conv(p)),
+        Kernel::Afv(p) => (
+            "rt::afv::Afv",
             format!(
-                "rt::conv::Conv {{ batch: {}, c_in: {}, c_out: {}, groups: {}, input: {}, output: {}, kernel: {}, stride: {}, dilation: {}, pad: {}, act: {}, layout: rt::conv::WeightLayout::{:?} }}",
-                p.batch,
-                p.c_in,
-                p.c_out,
-                p.groups,
-                arr(&p.input),
-                arr(&p.output),
-                arr(&p.kernel),
-                arr(&p.stride),
-                arr(&p.dilation),
-                arr(&p.pad),
-                act(p.act),
-                p.layout
+                "rt::afv::Afv {{ channels: {}, levels: {}, height: {}, width: {}, eps: {}, stem: {}, agg: {}, next: {} }}",
+                p.channels,
+                p.levels,
+                p.height,
+                p.width,
+                f32_lit(p.eps),
+                conv(&p.stem),
+                conv(&p.agg),
+                match &p.next {
+                    Some(n) => format!(
+                        "Some(rt::afv::Next {{ conv: {}, levels: {}, stride: {}, pad: {} }})",
+                        conv(&n.conv),
+                        n.levels,
+                        n.stride,
+                        n.pad
+                    ),
+                    None => "None".into(),
+                }
             ),
         ),
         Kernel::Binary(p) => {
@@ -166,5 +191,6 @@ pub fn function(k: &Kernel) -> &'static str {
         Kernel::Pad(_) => "rt::layout::pad",
         Kernel::Gather(_) => "rt::layout::gather",
         Kernel::Select(_) => "rt::elementwise::select",
+        Kernel::Afv(_) => "rt::afv::afv_par",
     }
 }

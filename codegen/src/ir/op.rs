@@ -101,6 +101,22 @@ pub struct SliceAttrs {
     pub axes: Option<Vec<i64>>,
 }
 
+/// Attributes of the fused Attention Feature Volume (see `passes::fuse_afv`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AfvAttrs {
+    /// Disparity levels of the correlation.
+    pub levels: usize,
+    /// Added to each L2 norm before the division.
+    pub eps: f32,
+    /// The corr stem (a 3D convolution from 1 channel), activation fused.
+    pub stem: ConvAttrs,
+    /// The per-level aggregation (a 3D convolution with kernel depth 1), activation fused.
+    pub agg: ConvAttrs,
+    /// The aggregated volume's only consumer, a 3D convolution, when it is
+    /// streamed with the block (inputs 7 and 8: its weight and bias).
+    pub next: Option<ConvAttrs>,
+}
+
 /// A decoded operator.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Op {
@@ -246,6 +262,12 @@ pub enum Op {
     ConstantOfShape(Value),
     /// `start, start + delta, ...` below `limit` (constant folding only).
     Range,
+    /// The Attention Feature Volume as one kernel (made by `passes::fuse_afv`,
+    /// never imported): inputs left and right matching features `[1, C, H, W]`,
+    /// the semantic attention `[1, cs, 1, H, W]`, the stem's weight and bias,
+    /// the aggregation's weight and bias (and the consumer's); output the
+    /// aggregated volume (or the consumer's output).
+    Afv(Box<AfvAttrs>),
 }
 
 impl Op {

@@ -1,10 +1,11 @@
 //! Graph passes, each in its own file, run in this order by [`run_all`]:
 //! specialise (bind the resolution, infer shapes, fold constants), prune,
-//! fold_batchnorm, fuse_activation, prune again. Precision assignment runs
+//! fold_batchnorm, fuse_activation, fuse_afv, prune again. Precision assignment runs
 //! after them, on the final graph.
 
 pub mod fold_batchnorm;
 pub mod fuse_activation;
+pub mod fuse_afv;
 pub mod precision;
 pub mod prune;
 pub mod specialise;
@@ -20,11 +21,14 @@ pub struct PassOptions {
     pub fold_batchnorm: bool,
     /// Fuse activations into convolution epilogues.
     pub fuse_activations: bool,
+    /// Fuse the Attention Feature Volume into one streamed kernel (else its
+    /// correlation, stem, attention and aggregation run as separate steps).
+    pub fuse_afv: bool,
 }
 
 impl Default for PassOptions {
     fn default() -> Self {
-        PassOptions { fold_batchnorm: true, fuse_activations: true }
+        PassOptions { fold_batchnorm: true, fuse_activations: true, fuse_afv: true }
     }
 }
 
@@ -38,6 +42,9 @@ pub fn run_all(g: &mut Graph, io: &GraphIo, height: usize, width: usize, opts: P
     fold_batchnorm::run(g, opts.fold_batchnorm)?;
     if opts.fuse_activations {
         fuse_activation::run(g)?;
+    }
+    if opts.fuse_afv {
+        fuse_afv::run(g)?;
     }
     prune::run(g);
     Ok(())

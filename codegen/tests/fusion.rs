@@ -1,0 +1,151 @@
+//! The Attention Feature Volume fusion: it matches the block by structure,
+//! computes what the unfused steps compute, shrinks the arena, and leaves the
+//! graph alone when an intermediate is read elsewhere.
+
+mod common;
+
+use cgi_stereo_codegen::compile::compile_source;
+use cgi_stereo_codegen::{execute, parse, Compiled, Options};
+use common::{images, Model, A};
+
+const LEVELS: i64 = 12;
+const H: usize = 64;
+const W: usize = 128;
+
+/// A small AFV in the form `tools/` exports: the images themselves are the
+/// matching features (C = 3), four stem channels, a 1x1 attention from the left
+/// image, a 1x3x3 aggregation; the disparity is the mean of the volume over
+/// channels and levels. With `leak`, the stacked correlation is also a graph
+/// output, so the block must stay unfused. With `consumer`, a 3x3x3 stride-2
+/// convolution (as the hourglass's first) reads the volume before the head.
+fn afv_model(leak: bool, swap_operands: bool, consumer: bool) -> Model {
+    let mut m = Model::new();
+    images(&mut m)
+        .init_i64("ax1", &[1], vec![1])
+        .init_i64("ax2", &[1], vec![2])
+        .init_i64("ax12", &[2], vec![1, 2])
+        .init_i64("ax3", &[1], vec![3])
+        .init_f32("eps", &[], vec![1e-5])
+        .init_i64("pads", &[8], vec![0, 0, 0, LEVELS - 1, 0, 0, 0, 0])
+        .init_f32("stem_w", &[4, 1, 3, 3, 3], (0..108).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.05).collect())
+        .init_f32("stem_b", &[4], vec![0.1, -0.1, 0.0, 0.2])
+        .init_f32("att_w", &[4, 3, 1, 1], (0..12).map(|i| ((i * 3 % 7) as f32 - 3.0) * 0.2).collect())
+        .init_f32("agg_w", &[4, 4, 1, 3, 3], (0..144).map(|i| ((i * 5 % 13) as f32 - 6.0) * 0.04).collect())
+        .init_f32("agg_b", &[4], vec![0.05, 0.0, -0.05, 0.1])
+        .init_f32("down_w", &[6, 4, 3, 3, 3], (0..648).map(|i| ((i * 11 % 17) as f32 - 8.0) * 0.02).collect())
+        .init_f32("down_b", &[6], vec![0.0, 0.1, -0.1, 0.2, 0.0, 0.05]);
+    for (side, x) in [("l", "left"), ("r", "right")] {
+        m.node(
+            &format!("{side}_norm"),
+            "ReduceL2",
+            &[x, "ax1"],
+            &[&format!("{side}_n")],
+            vec![("keepdims", A::Int(1))],
+        );
+        let add_in =
+            if swap_operands { ["eps".to_string(), format!("{side}_n")] } else { [format!("{side}_n"), "eps".into()] };
+        m.node(&format!("{side}_add"), "Add", &[&add_in[0], &add_in[1]], &[&format!("{side}_d")], vec![]);
+        m.node(&format!("{side}_div"), "Div", &[x, &format!("{side}_d")], &[&format!("{side}_u")], vec![]);
+    }
+    m.node("pad", "Pad", &["r_u", "pads"], &["rp"], vec![]);
+    let mut planes = Vec::new();
+    for d in 0..LEVELS {
+        let (s, e) = (format!("s{d}"), format!("e{d}"));
+        m.init_i64(&s, &[1], vec![LEVELS - 1 - d]).init_i64(&e, &[1], vec![LEVELS - 1 - d + W as i64]);
+        m.node(&format!("slice{d}"), "Slice", &["rp", &s, &e, "ax3"], &[&format!("sl{d}")], vec![]);
+        let mul_in =
+            if swap_operands { [format!("sl{d}"), "l_u".into()] } else { ["l_u".to_string(), format!("sl{d}")] };
+        m.node(&format!("mul{d}"), "Mul", &[&mul_in[0], &mul_in[1]], &[&format!("p{d}")], vec![]);
+        m.node(
+            &format!("mean{d}"),
+            "ReduceMean",
+            &[&format!("p{d}"), "ax1"],
+            &[&format!("c{d}")],
+            vec![("keepdims", A::Int(1))],
+        );
+        m.node(&format!("unsq{d}"), "Unsqueeze", &[&format!("c{d}"), "ax2"], &[&format!("u{d}")], vec![]);
+        planes.push(format!("u{d}"));
+    }
+    let planes: Vec<&str> = planes.iter().map(String::as_str).collect();
+    m.node("stack", "Concat", &planes, &["corr"], vec![("axis", A::Int(2))])
+        .node("stem", "Conv", &["corr", "stem_w", "stem_b"], &["stem_c"], vec![("pads", A::Ints(vec![1; 6]))])
+        .node("stem_act", "LeakyRelu", &["stem_c"], &["stem_a"], vec![("alpha", A::Float(0.01))])
+        .node("att", "Conv", &["left", "att_w"], &["att2"], vec![])
+        .node("att_unsq", "Unsqueeze", &["att2", "ax2"], &["att"], vec![])
+        .node("weigh", "Mul", &["stem_a", "att"], &["afv"], vec![])
+        .node("agg", "Conv", &["afv", "agg_w", "agg_b"], &["agg_c"], vec![("pads", A::Ints(vec![0, 1, 1, 0, 1, 1]))])
+        .node("agg_act", "LeakyRelu", &["agg_c"], &["vol"], vec![("alpha", A::Float(0.01))]);
+    let head_in = if consumer {
+        let attrs = vec![("pads", A::Ints(vec![1; 6])), ("strides", A::Ints(vec![2, 2, 2]))];
+        m.node("down", "Conv", &["vol", "down_w", "down_b"], &["down_c"], attrs)
+            .node("down_act", "LeakyRelu", &["down_c"], &["down"], vec![("alpha", A::Float(0.01))])
+            .node("up", "Resize", &["down", "", "up_scales"], &["vol_up"], vec![("mode", A::Str("nearest".into()))])
+            .init_f32("up_scales", &[5], vec![1.0, 1.0, 2.0, 2.0, 2.0]);
+        "vol_up"
+    } else {
+        "vol"
+    };
+    m.node("head", "ReduceMean", &[head_in, "ax12"], &["disparity"], vec![("keepdims", A::Int(0))]).output("disparity");
+    if leak {
+        m.output("corr");
+    }
+    m
+}
+
+fn build(m: &Model, fuse: bool) -> Compiled {
+    let src = parse::decode(&m.bytes(), std::path::Path::new("afv.onnx")).expect("decodes");
+    let mut o = Options::new(H, W);
+    o.passes.fuse_afv = fuse;
+    compile_source(&src, &o).expect("compiles")
+}
+
+fn afv_steps(c: &Compiled) -> usize {
+    c.program.steps.iter().filter(|s| s.kernel.name() == "afv").count()
+}
+
+fn run(c: &Compiled) -> Vec<f32> {
+    let n = 3 * H * W;
+    let left: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+    let right: Vec<f32> = (0..n).map(|i| ((i * 53 % 97) as f32 / 48.0) - 1.0).collect();
+    let images = cgi_stereo_runtime::image::Images::F32 { left: &left, right: &right };
+    execute::run(c, images, &mut cgi_stereo_runtime::NoProbe).expect("runs")
+}
+
+#[test]
+fn the_block_fuses_into_one_step_that_computes_the_same_volume() {
+    for (swap, consumer) in [(false, false), (true, false), (false, true)] {
+        let m = afv_model(false, swap, consumer);
+        let (fused, unfused) = (build(&m, true), build(&m, false));
+        assert_eq!(afv_steps(&fused), 1, "operand order swapped: {swap}");
+        assert_eq!(afv_steps(&unfused), 0);
+        // Nothing of the block is left: only inputs, the attention, the fused step and the head.
+        let kinds: Vec<&str> = fused.program.steps.iter().map(|s| s.kernel.name()).collect();
+        let want: &[&str] = if consumer {
+            &["input", "input", "conv", "afv", "resize", "reduce"]
+        } else {
+            &["input", "input", "conv", "afv", "reduce"]
+        };
+        assert_eq!(kinds, want, "the consumer convolution is streamed with the block: {consumer}");
+        assert_eq!(fused.macs(), unfused.macs(), "the stem and aggregation MACs are all still counted");
+        assert!(
+            fused.plan.arena_bytes < unfused.plan.arena_bytes,
+            "{} vs {}",
+            fused.plan.arena_bytes,
+            unfused.plan.arena_bytes
+        );
+        let (a, b) = (run(&fused), run(&unfused));
+        // fp16 activations: both paths round every stored value to fp16 (2^-11
+        // relative); the fused correlation skips the fp16 rounding of the
+        // normalised features and products, so they differ by a few such roundings.
+        let scale = b.iter().fold(0f32, |m, v| m.max(v.abs()));
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            assert!((x - y).abs() <= 8.0 * 2f32.powi(-11) * scale, "pixel {i}: fused {x} vs unfused {y}");
+        }
+    }
+}
+
+#[test]
+fn a_block_whose_correlation_is_read_elsewhere_stays_unfused() {
+    let c = build(&afv_model(true, false, false), true);
+    assert_eq!(afv_steps(&c), 0);
+}

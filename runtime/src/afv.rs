@@ -1,0 +1,646 @@
+//! The Attention Feature Volume as one kernel, streamed over disparity levels.
+//!
+//! Unfused, the block is: normalise the left and right matching features per
+//! pixel, take the mean over channels of their product at every shift `d`
+//! (zero where `x < d`) into a `1 x D x H x W` correlation volume, run the
+//! corr stem (a `kd x kh x kw` convolution from 1 channel to `cs`) over it,
+//! multiply by the semantic attention (`cs x H x W`, broadcast over D), and
+//! aggregate each level with a `1 x kh' x kw'` convolution.
+//!
+//! Fused, only the output volume exists: per level `d` the kernel keeps the
+//! `kd` correlation planes the stem needs in a sliding window, runs the stem
+//! on that window (one output plane per channel), applies the attention, runs
+//! the aggregation on the `cs x H x W` result and copies each output channel's
+//! plane into the volume. The normalisation is computed once per pixel (its
+//! reciprocal, in f32), not once per level. Work memory is
+//! [`Afv::norms_len`] f32 and [`Afv::work_len`] elements, a few planes.
+
+use crate::conv::{conv_par, Conv};
+use crate::error::ensure;
+use crate::parallel::Parallel;
+use crate::{Element, Error};
+
+/// A 3D convolution that consumes the aggregated volume, streamed with it:
+/// the volume then never exists, only a window of `conv.kernel[0]` levels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Next {
+    /// The convolution for one output level: `agg.c_out` input channels,
+    /// input `[kd, H, W]` (the window), output `[1, H', W']`, no padding along
+    /// disparity.
+    pub conv: Conv,
+    /// Output levels.
+    pub levels: usize,
+    /// Stride along disparity.
+    pub stride: usize,
+    /// Begin padding along disparity.
+    pub pad: usize,
+}
+
+impl Next {
+    const fn plane(&self) -> usize {
+        self.conv.output[1] * self.conv.output[2]
+    }
+}
+
+/// Shapes of the fused block.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Afv {
+    /// Channels of each matching feature map (`C`).
+    pub channels: usize,
+    /// Disparity levels (`D`).
+    pub levels: usize,
+    /// Height of the feature maps.
+    pub height: usize,
+    /// Width of the feature maps.
+    pub width: usize,
+    /// Added to each L2 norm before dividing by it.
+    pub eps: f32,
+    /// The corr stem for one level: 1 input channel, input `[kd, H, W]` (the
+    /// window of levels `d - kd/2 ..= d + kd/2`), output `[1, H, W]`, no
+    /// padding along disparity (levels outside `0..D` are zero planes).
+    pub stem: Conv,
+    /// The aggregation for one level: `stem.c_out` input channels, input and
+    /// output `[1, H, W]`.
+    pub agg: Conv,
+    /// The consumer convolution fused in, if any: the output is then its volume.
+    pub next: Option<Next>,
+}
+
+impl Afv {
+    /// Elements of one plane.
+    pub const fn plane(&self) -> usize {
+        self.height * self.width
+    }
+    /// Elements of each matching feature map.
+    pub const fn feature_len(&self) -> usize {
+        self.channels * self.plane()
+    }
+    /// Elements of the semantic attention (`stem.c_out x H x W`).
+    pub const fn attention_len(&self) -> usize {
+        self.stem.c_out * self.plane()
+    }
+    /// Elements of the output volume (`agg.c_out x D x H x W`, or the
+    /// consumer's volume when one is fused).
+    pub const fn out_len(&self) -> usize {
+        match &self.next {
+            Some(n) => n.conv.c_out * n.levels * n.plane(),
+            None => self.agg.c_out * self.levels * self.plane(),
+        }
+    }
+    /// f32 work elements: two reciprocal-norm planes and one accumulator plane.
+    pub const fn norms_len(&self) -> usize {
+        3 * self.plane()
+    }
+    /// Work elements in the activation type: the correlation window, the
+    /// attended stem output, the aggregated level and, with a consumer, its
+    /// window and one output level.
+    pub const fn work_len(&self) -> usize {
+        let own = (self.stem.kernel[0] + self.stem.c_out + self.agg.c_out) * self.plane();
+        match &self.next {
+            Some(n) => own + self.agg.c_out * n.conv.kernel[0] * self.plane() + n.conv.c_out * n.plane(),
+            None => own,
+        }
+    }
+    /// Multiply-accumulates of the three convolutions.
+    pub const fn macs(&self) -> usize {
+        let own = (self.stem.macs(false) + self.agg.macs(false)) * self.levels;
+        match &self.next {
+            Some(n) => own + n.conv.macs(false) * n.levels,
+            None => own,
+        }
+    }
+
+    /// True when the parameters are consistent and the slice lengths match
+    /// (every convolution carries a bias; `next_w` is 0 without a consumer).
+    #[allow(clippy::too_many_arguments)]
+    pub const fn check(
+        &self,
+        left: usize,
+        right: usize,
+        attention: usize,
+        stem_w: usize,
+        agg_w: usize,
+        next_w: usize,
+        out: usize,
+        norms: usize,
+        work: usize,
+    ) -> bool {
+        let (s, a, hw) = (&self.stem, &self.agg, self.plane());
+        let kd = s.kernel[0];
+        let (h, w) = (self.height, self.width);
+        let next_ok = match &self.next {
+            Some(n) => {
+                let c = &n.conv;
+                n.stride > 0
+                    && c.batch == 1
+                    && c.c_in == a.c_out
+                    && c.stride[0] == 1
+                    && c.dilation[0] == 1
+                    && c.pad[0] == 0
+                    && c.output[0] == 1
+                    && is_plane(c.input, c.kernel[0], h, w)
+                    && c.check(a.c_out * c.kernel[0] * hw, next_w, c.c_out, c.c_out * n.plane())
+            }
+            None => next_w == 0,
+        };
+        self.channels > 0
+            && self.levels > 0
+            && hw > 0
+            && s.batch == 1
+            && s.c_in == 1
+            && kd % 2 == 1
+            && s.stride[0] == 1
+            && s.dilation[0] == 1
+            && s.pad[0] == 0
+            && is_plane(s.input, kd, h, w)
+            && is_plane(s.output, 1, h, w)
+            && s.check(kd * hw, stem_w, s.c_out, s.c_out * hw)
+            && a.batch == 1
+            && a.c_in == s.c_out
+            && a.kernel[0] == 1
+            && a.pad[0] == 0
+            && is_plane(a.input, 1, h, w)
+            && is_plane(a.output, 1, h, w)
+            && a.check(s.c_out * hw, agg_w, a.c_out, a.c_out * hw)
+            && next_ok
+            && left == self.feature_len()
+            && right == self.feature_len()
+            && attention == self.attention_len()
+            && out == self.out_len()
+            && norms == self.norms_len()
+            && work == self.work_len()
+    }
+}
+
+/// `v == [d, h, w]`.
+const fn is_plane(v: [usize; 3], d: usize, h: usize, w: usize) -> bool {
+    v[0] == d && v[1] == h && v[2] == w
+}
+
+/// Reciprocal of `||x[:, p]||_2 + eps` for every pixel `p` of a `[C, H, W]` map.
+fn inverse_norms<E: Element>(x: &[E], hw: usize, eps: f32, inv: &mut [f32]) {
+    inv.fill(0.0);
+    for ch in x.chunks_exact(hw) {
+        for (s, v) in inv.iter_mut().zip(ch) {
+            let v = v.to_f32();
+            *s += v * v;
+        }
+    }
+    for s in inv.iter_mut() {
+        *s = 1.0 / (libm::sqrtf(*s) + eps);
+    }
+}
+
+/// Plane of level `level` of the normalised correlation into `slot`; zero
+/// outside `0..levels` and where `x < level`. `acc` is an f32 plane.
+#[allow(clippy::too_many_arguments)]
+fn correlation<E: Element>(
+    p: &Afv,
+    left: &[E],
+    right: &[E],
+    inv_l: &[f32],
+    inv_r: &[f32],
+    acc: &mut [f32],
+    level: isize,
+    slot: &mut [E],
+) {
+    let (hw, w) = (p.plane(), p.width);
+    let d = match usize::try_from(level) {
+        Ok(d) if d < p.levels && d < w => d,
+        _ => {
+            slot.fill(E::default());
+            return;
+        }
+    };
+    acc.fill(0.0);
+    for (lc, rc) in left.chunks_exact(hw).zip(right.chunks_exact(hw)) {
+        for ((a, l), r) in acc.chunks_exact_mut(w).zip(lc.chunks_exact(w)).zip(rc.chunks_exact(w)) {
+            let (a, l) = (a.get_mut(d..).unwrap_or_default(), l.get(d..).unwrap_or_default());
+            for ((a, l), r) in a.iter_mut().zip(l).zip(r) {
+                *a += l.to_f32() * r.to_f32();
+            }
+        }
+    }
+    let scale = 1.0 / p.channels as f32;
+    let rows = slot.chunks_exact_mut(w).zip(acc.chunks_exact(w)).zip(inv_l.chunks_exact(w).zip(inv_r.chunks_exact(w)));
+    for ((s, a), (il, ir)) in rows {
+        let Some((head, tail)) = s.split_at_mut_checked(d) else { continue };
+        head.fill(E::default());
+        let it = tail.iter_mut().zip(a.get(d..).unwrap_or_default()).zip(il.get(d..).unwrap_or_default()).zip(ir);
+        for (((s, a), il), ir) in it {
+            *s = E::from_f32(*a * il * ir * scale);
+        }
+    }
+}
+
+/// Copy `src` into `dst` (up to the shorter; never panics).
+fn copy<E: Copy>(dst: &mut [E], src: &[E]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = *s;
+    }
+}
+
+/// The aggregated volume, one level at a time.
+struct Levels<'a, Q: ?Sized, E, W> {
+    par: &'a Q,
+    p: &'a Afv,
+    left: &'a [E],
+    right: &'a [E],
+    attention: &'a [E],
+    stem: (&'a [W], &'a [f32]),
+    agg: (&'a [W], &'a [f32]),
+    inv_l: &'a [f32],
+    inv_r: &'a [f32],
+    acc: &'a mut [f32],
+    /// Correlation planes of levels `centre - kd/2 ..= centre + kd/2`.
+    window: &'a mut [E],
+    centre: isize,
+    stem_out: &'a mut [E],
+    /// The last aggregated level (`agg.c_out` planes).
+    agg_out: &'a mut [E],
+}
+
+impl<Q: Parallel + ?Sized, E: Element, W: Element> Levels<'_, Q, E, W> {
+    /// Aggregate level `d` into `agg_out`; levels must come in increasing order.
+    fn aggregate(&mut self, d: usize) -> Result<(), Error> {
+        let (p, hw) = (self.p, self.p.plane());
+        let kd = p.stem.kernel[0];
+        let half = (kd / 2) as isize;
+        while self.centre < d as isize {
+            // Slide the correlation window one level on.
+            for s in 1..kd {
+                let Some((lo, hi)) = self.window.split_at_mut_checked(s * hw) else {
+                    return Err(Error::Shape { kernel: "afv" });
+                };
+                copy(lo.get_mut((s - 1) * hw..).unwrap_or_default(), hi);
+            }
+            self.centre += 1;
+            let last = self.window.get_mut((kd - 1) * hw..).unwrap_or_default();
+            correlation(p, self.left, self.right, self.inv_l, self.inv_r, self.acc, self.centre + half, last);
+        }
+        conv_par(self.par, &p.stem, self.window, self.stem.0, Some(self.stem.1), self.stem_out)?;
+        for (v, a) in self.stem_out.iter_mut().zip(self.attention) {
+            *v = E::from_f32(v.to_f32() * a.to_f32());
+        }
+        conv_par(self.par, &p.agg, self.stem_out, self.agg.0, Some(self.agg.1), self.agg_out)
+    }
+}
+
+/// The fused Attention Feature Volume: `out[k, d] = agg(attention * stem(corr[d-kd/2 ..= d+kd/2]))[k]`,
+/// or, with [`Afv::next`], that convolution of it. The convolutions split
+/// their output channels over `par`'s tasks.
+#[allow(clippy::too_many_arguments)]
+pub fn afv_par<Q: Parallel + ?Sized, E: Element, W: Element>(
+    par: &Q,
+    p: &Afv,
+    left: &[E],
+    right: &[E],
+    attention: &[E],
+    stem: (&[W], &[f32]),
+    agg: (&[W], &[f32]),
+    next: Option<(&[W], &[f32])>,
+    out: &mut [E],
+    norms: &mut [f32],
+    work: &mut [E],
+) -> Result<(), Error> {
+    let next_w = next.map_or(0, |n| n.0.len());
+    let ok = p.check(
+        left.len(),
+        right.len(),
+        attention.len(),
+        stem.0.len(),
+        agg.0.len(),
+        next_w,
+        out.len(),
+        norms.len(),
+        work.len(),
+    ) && stem.1.len() == p.stem.c_out
+        && agg.1.len() == p.agg.c_out
+        && match (&p.next, next) {
+            (Some(n), Some((_, b))) => b.len() == n.conv.c_out,
+            (None, None) => true,
+            _ => false,
+        };
+    ensure(ok, "afv")?;
+    let hw = p.plane();
+    let kd = p.stem.kernel[0];
+    let half = (kd / 2) as isize;
+    let bad = Error::Shape { kernel: "afv" };
+    let (inv_l, rest) = norms.split_at_mut_checked(hw).ok_or(bad)?;
+    let (inv_r, acc) = rest.split_at_mut_checked(hw).ok_or(bad)?;
+    inverse_norms(left, hw, p.eps, inv_l);
+    inverse_norms(right, hw, p.eps, inv_r);
+    let (window, rest) = work.split_at_mut_checked(kd * hw).ok_or(bad)?;
+    let (stem_out, rest) = rest.split_at_mut_checked(p.stem.c_out * hw).ok_or(bad)?;
+    let (agg_out, rest) = rest.split_at_mut_checked(p.agg.c_out * hw).ok_or(bad)?;
+    for (k, slot) in window.chunks_exact_mut(hw).enumerate() {
+        correlation(p, left, right, inv_l, inv_r, acc, k as isize - half, slot);
+    }
+    let mut levels =
+        Levels { par, p, left, right, attention, stem, agg, inv_l, inv_r, acc, window, centre: 0, stem_out, agg_out };
+    let (Some(n), Some((next_w, next_b))) = (&p.next, next) else {
+        for d in 0..p.levels {
+            levels.aggregate(d)?;
+            for (k, plane) in levels.agg_out.chunks_exact(hw).enumerate() {
+                let at = (k * p.levels + d) * hw;
+                copy(out.get_mut(at..).unwrap_or_default(), plane);
+            }
+        }
+        return Ok(());
+    };
+    // Stream the consumer: its window holds aggregated levels
+    // `o * stride - pad ..` for output level `o`, channel-major.
+    let kn = n.conv.kernel[0];
+    let (nwin, nout) = rest.split_at_mut_checked(p.agg.c_out * kn * hw).ok_or(bad)?;
+    let np = n.plane();
+    for o in 0..n.levels {
+        for j in 0..kn {
+            let reuse = o > 0 && j + n.stride < kn;
+            let level = (o * n.stride + j) as isize - n.pad as isize;
+            for (k, chan) in nwin.chunks_exact_mut(kn * hw).enumerate() {
+                let (lo, hi) = chan.split_at_mut_checked((j + 1) * hw).ok_or(bad)?;
+                let slot = lo.get_mut(j * hw..).unwrap_or_default();
+                if reuse {
+                    copy(slot, hi.get((n.stride - 1) * hw..).unwrap_or_default());
+                } else if level < 0 || level >= p.levels as isize {
+                    slot.fill(E::default());
+                } else {
+                    if k == 0 {
+                        levels.aggregate(level as usize)?;
+                    }
+                    copy(slot, levels.agg_out.get(k * hw..).unwrap_or_default());
+                }
+            }
+        }
+        conv_par(par, &n.conv, nwin, next_w, Some(next_b), nout)?;
+        for (k, plane) in nout.chunks_exact(np).enumerate() {
+            let at = (k * n.levels + o) * np;
+            copy(out.get_mut(at..).unwrap_or_default(), plane);
+        }
+    }
+    Ok(())
+}
+
+/// [`afv_par`] on one task.
+#[allow(clippy::too_many_arguments)]
+pub fn afv<E: Element, W: Element>(
+    p: &Afv,
+    left: &[E],
+    right: &[E],
+    attention: &[E],
+    stem: (&[W], &[f32]),
+    agg: (&[W], &[f32]),
+    next: Option<(&[W], &[f32])>,
+    out: &mut [E],
+    norms: &mut [f32],
+    work: &mut [E],
+) -> Result<(), Error> {
+    afv_par(&crate::Sequential, p, left, right, attention, stem, agg, next, out, norms, work)
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use std::vec;
+    use std::vec::Vec;
+
+    use super::*;
+    use crate::conv::{Activation, WeightLayout};
+    use crate::testutil::values;
+
+    /// The unfused block in f64, straight from its definition.
+    #[allow(clippy::too_many_arguments)]
+    fn reference(
+        p: &Afv,
+        l: &[f32],
+        r: &[f32],
+        att: &[f32],
+        sw: &[f32],
+        sb: &[f32],
+        aw: &[f32],
+        ab: &[f32],
+    ) -> Vec<f64> {
+        let (c, dl, h, w) = (p.channels, p.levels, p.height, p.width);
+        let hw = h * w;
+        let norm = |x: &[f32], i: usize| -> f64 {
+            (0..c).map(|k| (x[k * hw + i] as f64).powi(2)).sum::<f64>().sqrt() + p.eps as f64
+        };
+        let mut corr = vec![0f64; dl * hw];
+        for d in 0..dl {
+            for y in 0..h {
+                for x in d..w {
+                    let (i, j) = (y * w + x, y * w + x - d);
+                    let s: f64 = (0..c).map(|k| l[k * hw + i] as f64 * r[k * hw + j] as f64).sum();
+                    corr[d * hw + i] = s / (norm(l, i) * norm(r, j)) / c as f64;
+                }
+            }
+        }
+        let leaky = |v: f64| if v < 0.0 { 0.1 * v } else { v };
+        let (cs, [kd, kh, kw]) = (p.stem.c_out, p.stem.kernel);
+        let mut vol = vec![0f64; cs * dl * hw];
+        for o in 0..cs {
+            for d in 0..dl {
+                for y in 0..h {
+                    for x in 0..w {
+                        let mut s = sb[o] as f64;
+                        for a in 0..kd {
+                            for b in 0..kh {
+                                for e in 0..kw {
+                                    let (dd, yy, xx) = (
+                                        d as isize + a as isize - (kd / 2) as isize,
+                                        y as isize + b as isize - p.stem.pad[1] as isize,
+                                        x as isize + e as isize - p.stem.pad[2] as isize,
+                                    );
+                                    if dd < 0
+                                        || yy < 0
+                                        || xx < 0
+                                        || dd >= dl as isize
+                                        || yy >= h as isize
+                                        || xx >= w as isize
+                                    {
+                                        continue;
+                                    }
+                                    let v = corr[dd as usize * hw + yy as usize * w + xx as usize];
+                                    s += sw[((o * kd + a) * kh + b) * kw + e] as f64 * v;
+                                }
+                            }
+                        }
+                        vol[(o * dl + d) * hw + y * w + x] = leaky(s) * att[o * hw + y * w + x] as f64;
+                    }
+                }
+            }
+        }
+        let (co, [_, gh, gw]) = (p.agg.c_out, p.agg.kernel);
+        let mut out = vec![0f64; co * dl * hw];
+        for o in 0..co {
+            for d in 0..dl {
+                for y in 0..h {
+                    for x in 0..w {
+                        let mut s = ab[o] as f64;
+                        for i in 0..cs {
+                            for b in 0..gh {
+                                for e in 0..gw {
+                                    let (yy, xx) = (
+                                        y as isize + b as isize - p.agg.pad[1] as isize,
+                                        x as isize + e as isize - p.agg.pad[2] as isize,
+                                    );
+                                    if yy < 0 || xx < 0 || yy >= h as isize || xx >= w as isize {
+                                        continue;
+                                    }
+                                    let v = vol[(i * dl + d) * hw + yy as usize * w + xx as usize];
+                                    s += aw[((o * cs + i) * gh + b) * gw + e] as f64 * v;
+                                }
+                            }
+                        }
+                        out[(o * dl + d) * hw + y * w + x] = leaky(s);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn case(c: usize, levels: usize, h: usize, w: usize, cs: usize, co: usize) -> Afv {
+        let conv = |c_in, c_out, kernel: [usize; 3], input: [usize; 3]| Conv {
+            batch: 1,
+            c_in,
+            c_out,
+            groups: 1,
+            input,
+            output: [1, h, w],
+            kernel,
+            stride: [1; 3],
+            dilation: [1; 3],
+            pad: [0, kernel[1] / 2, kernel[2] / 2],
+            act: Activation::LeakyRelu(0.1),
+            layout: WeightLayout::Onnx,
+        };
+        Afv {
+            channels: c,
+            levels,
+            height: h,
+            width: w,
+            eps: 1e-5,
+            stem: conv(1, cs, [3, 3, 3], [3, h, w]),
+            agg: conv(cs, co, [1, 5, 5], [1, h, w]),
+            next: None,
+        }
+    }
+
+    /// `[ci, D, H, W]` -> LeakyReLU(conv3d) with a 3x3x3 kernel, stride 2, pad 1, in f64.
+    fn conv3d_s2(x: &[f64], ci: usize, dims: [usize; 3], w: &[f32], b: &[f32], co: usize) -> (Vec<f64>, [usize; 3]) {
+        let od = dims.map(|n| (n + 2 - 3) / 2 + 1);
+        let mut y = vec![0f64; co * od[0] * od[1] * od[2]];
+        for o in 0..co {
+            for (z, row) in y[o * od[0] * od[1] * od[2]..].chunks_mut(od[1] * od[2]).take(od[0]).enumerate() {
+                for (yy, line) in row.chunks_mut(od[2]).enumerate() {
+                    for (xx, v) in line.iter_mut().enumerate() {
+                        let mut s = b[o] as f64;
+                        for i in 0..ci {
+                            for t in 0..27 {
+                                let q = [z * 2 + t / 9, yy * 2 + t / 3 % 3, xx * 2 + t % 3];
+                                if q.iter().zip(&dims).any(|(q, n)| *q < 1 || *q > *n) {
+                                    continue;
+                                }
+                                let at = ((i * dims[0] + q[0] - 1) * dims[1] + q[1] - 1) * dims[2] + q[2] - 1;
+                                s += w[(o * ci + i) * 27 + t] as f64 * x[at];
+                            }
+                        }
+                        *v = if s < 0.0 { 0.1 * s } else { s };
+                    }
+                }
+            }
+        }
+        (y, od)
+    }
+
+    #[test]
+    fn a_fused_consumer_convolution_sees_the_whole_volume() {
+        // Even and odd level counts, so that the last window reads padding or not.
+        for (levels, h, w) in [(6, 4, 8), (5, 6, 6)] {
+            let (c, cs, co, cn) = (4, 8, 8, 16);
+            let mut p = case(c, levels, h, w, cs, co);
+            let (ho, wo) = (h.div_ceil(2), w.div_ceil(2));
+            let next = Conv {
+                batch: 1,
+                c_in: co,
+                c_out: cn,
+                groups: 1,
+                input: [3, h, w],
+                output: [1, ho, wo],
+                kernel: [3, 3, 3],
+                stride: [1, 2, 2],
+                dilation: [1; 3],
+                pad: [0, 1, 1],
+                act: Activation::LeakyRelu(0.1),
+                layout: WeightLayout::Onnx,
+            };
+            p.next = Some(Next { conv: next, levels: levels.div_ceil(2), stride: 2, pad: 1 });
+            let hw = h * w;
+            let (l, r, att) = (values(1, c * hw), values(2, c * hw), values(3, cs * hw));
+            let (sw, sb, aw, ab) = (values(4, cs * 27), values(5, cs), values(6, co * cs * 25), values(7, co));
+            let (nw, nb) = (values(8, cn * co * 27), values(9, cn));
+            let mut out = vec![0f32; p.out_len()];
+            let mut norms = vec![0f32; p.norms_len()];
+            let mut work = vec![0f32; p.work_len()];
+            afv(&p, &l, &r, &att, (&sw, &sb), (&aw, &ab), Some((&nw, &nb)), &mut out, &mut norms, &mut work).unwrap();
+            let vol = reference(&p, &l, &r, &att, &sw, &sb, &aw, &ab);
+            let (want, od) = conv3d_s2(&vol, co, [levels, h, w], &nw, &nb, cn);
+            assert_eq!(od, [levels.div_ceil(2), ho, wo]);
+            assert_eq!(out.len(), want.len());
+            let scale = want.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-3);
+            for (i, (g, w)) in out.iter().zip(&want).enumerate() {
+                assert!((*g as f64 - w).abs() <= 1e-5 * scale, "{levels} levels: element {i}: {g} vs {w}");
+            }
+        }
+    }
+
+    #[test]
+    fn fused_volume_matches_the_unfused_definition() {
+        // Levels at, below and above the width; a channel count off the SIMD blocks.
+        for (c, levels, h, w, cs, co) in [(5, 6, 4, 9, 8, 8), (3, 4, 3, 3, 3, 2), (7, 1, 2, 5, 8, 16)] {
+            let p = case(c, levels, h, w, cs, co);
+            let hw = h * w;
+            let l = values(1, c * hw);
+            let r = values(2, c * hw);
+            let att = values(3, cs * hw);
+            let sw = values(4, cs * 27);
+            let sb = values(5, cs);
+            let aw = values(6, co * cs * 25);
+            let ab = values(7, co);
+            let mut out = vec![0f32; p.out_len()];
+            let mut norms = vec![0f32; p.norms_len()];
+            let mut work = vec![0f32; p.work_len()];
+            afv(&p, &l, &r, &att, (&sw, &sb), (&aw, &ab), None, &mut out, &mut norms, &mut work).unwrap();
+            let want = reference(&p, &l, &r, &att, &sw, &sb, &aw, &ab);
+            let scale = want.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-3);
+            for (i, (g, w)) in out.iter().zip(&want).enumerate() {
+                // f32 arithmetic over a few hundred terms per output: 1e-5 of the volume's scale.
+                assert!((*g as f64 - w).abs() <= 1e-5 * scale, "case {c}x{levels}x{h}x{w}: element {i}: {g} vs {w}");
+            }
+        }
+    }
+
+    #[test]
+    fn wrong_lengths_are_refused() {
+        let p = case(5, 6, 4, 9, 8, 8);
+        let v = vec![0f32; 4096];
+        let mut out = vec![0f32; p.out_len()];
+        let mut norms = vec![0f32; p.norms_len()];
+        let mut work = vec![0f32; p.work_len() - 1];
+        let hw = p.plane();
+        let r = afv(
+            &p,
+            &v[..5 * hw],
+            &v[..5 * hw],
+            &v[..8 * hw],
+            (&v[..8 * 27], &v[..8]),
+            (&v[..8 * 8 * 25], &v[..8]),
+            None,
+            &mut out,
+            &mut norms,
+            &mut work,
+        );
+        assert_eq!(r, Err(Error::Shape { kernel: "afv" }));
+    }
+}
