@@ -15,6 +15,8 @@
 //! reciprocal, in f32), not once per level. Work memory is
 //! [`Afv::norms_len`] f32 and [`Afv::work_len`] elements, a few planes.
 
+use core::num::NonZeroUsize;
+
 use crate::conv::{conv_par, Conv};
 use crate::error::ensure;
 use crate::parallel::Parallel;
@@ -178,9 +180,9 @@ const fn is_plane(v: [usize; 3], d: usize, h: usize, w: usize) -> bool {
 }
 
 /// Reciprocal of `||x[:, p]||_2 + eps` for every pixel `p` of a `[C, H, W]` map.
-fn inverse_norms<E: Element>(x: &[E], hw: usize, eps: f32, inv: &mut [f32]) {
+fn inverse_norms<E: Element>(x: &[E], hw: NonZeroUsize, eps: f32, inv: &mut [f32]) {
     inv.fill(0.0);
-    for ch in x.chunks_exact(hw) {
+    for ch in x.chunks_exact(hw.get()) {
         for (s, v) in inv.iter_mut().zip(ch) {
             let v = v.to_f32();
             *s += v * v;
@@ -204,16 +206,18 @@ fn correlation<E: Element>(
     level: isize,
     slot: &mut [E],
 ) {
-    let (hw, w) = (p.plane(), p.width);
+    // Non-zero chunk sizes, so no chunking can panic.
+    let (Some(hw), Some(wn)) = (NonZeroUsize::new(p.plane()), NonZeroUsize::new(p.width)) else { return };
     let d = match usize::try_from(level) {
-        Ok(d) if d < p.levels && d < w => d,
+        Ok(d) if d < p.levels && d < p.width => d,
         _ => {
             slot.fill(E::default());
             return;
         }
     };
     acc.fill(0.0);
-    for (lc, rc) in left.chunks_exact(hw).zip(right.chunks_exact(hw)) {
+    let w = wn.get();
+    for (lc, rc) in left.chunks_exact(hw.get()).zip(right.chunks_exact(hw.get())) {
         for ((a, l), r) in acc.chunks_exact_mut(w).zip(lc.chunks_exact(w)).zip(rc.chunks_exact(w)) {
             let (a, l) = (a.get_mut(d..).unwrap_or_default(), l.get(d..).unwrap_or_default());
             for ((a, l), r) in a.iter_mut().zip(l).zip(r) {
@@ -322,18 +326,19 @@ pub fn afv_par<Q: Parallel + ?Sized, E: Element, W: Element>(
             _ => false,
         };
     ensure(ok, "afv")?;
-    let hw = p.plane();
+    let bad = Error::Shape { kernel: "afv" };
+    let hw_nz = NonZeroUsize::new(p.plane()).ok_or(bad)?;
+    let hw = hw_nz.get();
     let kd = p.stem.kernel[0];
     let half = (kd / 2) as isize;
-    let bad = Error::Shape { kernel: "afv" };
     let (inv_l, rest) = norms.split_at_mut_checked(hw).ok_or(bad)?;
     let (inv_r, acc) = rest.split_at_mut_checked(hw).ok_or(bad)?;
-    inverse_norms(left, hw, p.eps, inv_l);
-    inverse_norms(right, hw, p.eps, inv_r);
+    inverse_norms(left, hw_nz, p.eps, inv_l);
+    inverse_norms(right, hw_nz, p.eps, inv_r);
     let (window, rest) = work.split_at_mut_checked(kd * hw).ok_or(bad)?;
     let (stem_out, rest) = rest.split_at_mut_checked(p.stem.c_out * hw).ok_or(bad)?;
     let (agg_out, rest) = rest.split_at_mut_checked(p.agg.c_out * hw).ok_or(bad)?;
-    for (k, slot) in window.chunks_exact_mut(hw).enumerate() {
+    for (k, slot) in window.chunks_exact_mut(hw_nz.get()).enumerate() {
         correlation(p, left, right, inv_l, inv_r, acc, k as isize - half, slot);
     }
     let mut levels =
@@ -341,7 +346,7 @@ pub fn afv_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     let (Some(n), Some((next_w, next_b))) = (&p.next, next) else {
         for d in 0..p.levels {
             levels.aggregate(d)?;
-            for (k, plane) in levels.agg_out.chunks_exact(hw).enumerate() {
+            for (k, plane) in levels.agg_out.chunks_exact(hw_nz.get()).enumerate() {
                 let at = (k * p.levels + d) * hw;
                 copy(out.get_mut(at..).unwrap_or_default(), plane);
             }
@@ -352,12 +357,13 @@ pub fn afv_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     // `o * stride - pad ..` for output level `o`, channel-major.
     let kn = n.conv.kernel[0];
     let (nwin, nout) = rest.split_at_mut_checked(p.agg.c_out * kn * hw).ok_or(bad)?;
-    let np = n.plane();
+    let np = NonZeroUsize::new(n.plane()).ok_or(bad)?;
+    let chan_len = NonZeroUsize::new(kn * hw).ok_or(bad)?;
     for o in 0..n.levels {
         for j in 0..kn {
             let reuse = o > 0 && j + n.stride < kn;
             let level = (o * n.stride + j) as isize - n.pad as isize;
-            for (k, chan) in nwin.chunks_exact_mut(kn * hw).enumerate() {
+            for (k, chan) in nwin.chunks_exact_mut(chan_len.get()).enumerate() {
                 let (lo, hi) = chan.split_at_mut_checked((j + 1) * hw).ok_or(bad)?;
                 let slot = lo.get_mut(j * hw..).unwrap_or_default();
                 if reuse {
@@ -373,8 +379,8 @@ pub fn afv_par<Q: Parallel + ?Sized, E: Element, W: Element>(
             }
         }
         conv_par(par, &n.conv, nwin, next_w, Some(next_b), nout)?;
-        for (k, plane) in nout.chunks_exact(np).enumerate() {
-            let at = (k * n.levels + o) * np;
+        for (k, plane) in nout.chunks_exact(np.get()).enumerate() {
+            let at = (k * n.levels + o) * np.get();
             copy(out.get_mut(at..).unwrap_or_default(), plane);
         }
     }

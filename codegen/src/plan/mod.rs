@@ -1,6 +1,6 @@
 //! Static memory planning. The planner sees only buffer sizes and lifetimes
 //! (step intervals), never the IR: [`lifetimes`] derives the requests from a
-//! lowered program, [`greedy_by_size`] places them, and
+//! lowered program, [`smallest_greedy`] places them, and
 //! [`validate`](validate::validate) checks the result independently.
 
 pub mod validate;
@@ -44,10 +44,25 @@ pub struct Plan {
 pub fn greedy_by_size(reqs: &[Request]) -> Plan {
     let mut order: Vec<usize> = (0..reqs.len()).collect();
     order.sort_by(|a, b| reqs[*b].size.cmp(&reqs[*a].size).then(reqs[*a].first.cmp(&reqs[*b].first)));
+    greedy(reqs, &order, Fit::Lowest)
+}
+
+/// Where a buffer goes among the free gaps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Fit {
+    /// The lowest offset that fits.
+    Lowest,
+    /// The smallest gap that fits (the end of the arena counts as unbounded).
+    Best,
+}
+
+/// Place the requests in `order`, each into a gap left by the already placed
+/// buffers whose lifetimes overlap it.
+fn greedy(reqs: &[Request], order: &[usize], fit: Fit) -> Plan {
     let mut offsets = vec![0usize; reqs.len()];
     let mut placed: Vec<usize> = Vec::new();
     let mut arena_bytes = 0;
-    for i in order {
+    for &i in order {
         let r = reqs[i];
         let mut busy: Vec<(usize, usize)> = placed
             .iter()
@@ -56,18 +71,55 @@ pub fn greedy_by_size(reqs: &[Request]) -> Plan {
             .collect();
         busy.sort_unstable();
         let size = r.size.next_multiple_of(ALIGN);
+        // Gaps (start, length) between busy ranges; the last one is unbounded.
+        let mut gaps = Vec::new();
         let mut at = 0;
         for (lo, hi) in busy {
-            if at + size <= lo {
-                break;
+            if lo > at {
+                gaps.push((at, lo - at));
             }
             at = at.max(hi);
         }
-        offsets[i] = at;
-        arena_bytes = arena_bytes.max(at + size);
+        gaps.push((at, usize::MAX));
+        let fits = gaps.into_iter().filter(|(_, len)| *len >= size);
+        let chosen = match fit {
+            Fit::Lowest => fits.min_by_key(|(start, _)| *start),
+            Fit::Best => fits.min_by_key(|(start, len)| (*len, *start)),
+        };
+        offsets[i] = chosen.map_or(at, |(start, _)| start);
+        arena_bytes = arena_bytes.max(offsets[i] + size);
         placed.push(i);
     }
     Plan { offsets, arena_bytes }
+}
+
+/// The smallest of several greedy plans: greedy by size (TFLite Micro's
+/// heuristic), by lifetime length, by size x lifetime and in order of first
+/// use, each placed at the lowest and at the best-fitting gap. Every one is a
+/// valid plan, so the minimum is too; ties keep the earlier heuristic.
+pub fn smallest_greedy(reqs: &[Request]) -> Plan {
+    let span = |r: &Request| r.last - r.first + 1;
+    let keys: [&dyn Fn(&Request) -> (usize, usize); 4] = [
+        &|r| (usize::MAX - r.size, r.first),
+        &|r| (usize::MAX - span(r), usize::MAX - r.size),
+        &|r| (usize::MAX - r.size.saturating_mul(span(r)), r.first),
+        &|r| (r.first, usize::MAX - r.size),
+    ];
+    let mut best = greedy_by_size(reqs);
+    for (k, key) in keys.iter().enumerate() {
+        let mut order: Vec<usize> = (0..reqs.len()).collect();
+        order.sort_by_key(|i| key(&reqs[*i]));
+        for fit in [Fit::Lowest, Fit::Best] {
+            if k == 0 && fit == Fit::Lowest {
+                continue; // greedy by size itself
+            }
+            let plan = greedy(reqs, &order, fit);
+            if plan.arena_bytes < best.arena_bytes {
+                best = plan;
+            }
+        }
+    }
+    best
 }
 
 /// Largest sum of (aligned) live bytes at any step: no plan can be smaller.
@@ -179,6 +231,9 @@ mod tests {
             validate::validate(&reqs, &plan).unwrap();
             assert!(plan.arena_bytes >= lower_bound(&reqs));
             assert!(plan.arena_bytes <= naive(&reqs));
+            let best = smallest_greedy(&reqs);
+            validate::validate(&reqs, &best).unwrap();
+            assert!(best.arena_bytes >= lower_bound(&reqs) && best.arena_bytes <= plan.arena_bytes);
         }
     }
 }
