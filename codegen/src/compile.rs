@@ -149,6 +149,8 @@ pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
             )));
         }
     }
+    let mut program = program;
+    plan::choose_in_place(&mut program);
     let buffers = plan::lifetimes(&program);
     let placed = plan::smallest_greedy(&buffers.requests);
     plan::validate::validate(&buffers.requests, &placed)
@@ -157,9 +159,16 @@ pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
     for (i, t) in buffers.tensor.iter().enumerate() {
         offsets[*t] = Some(placed.offsets[i]);
     }
+    for t in 0..program.tensors.len() {
+        if let Some((top, off)) = plan::container(&program.within, t) {
+            offsets[t] = offsets[top].map(|o| o + off);
+        }
+    }
     for (t, r) in program.roots.iter().enumerate() {
         offsets[t] = offsets[*r];
     }
+    plan::validate::validate_tensors(&program, &offsets, placed.arena_bytes)
+        .map_err(|m| Error::Config(format!("internal error: the memory plan is invalid: {m}")))?;
     Ok(Compiled {
         options: options.clone(),
         source: src.path.clone(),

@@ -160,6 +160,13 @@ pub struct Program {
     pub outputs: Vec<TensorId>,
     /// Blob entry of the RGB8 lookup table.
     pub rgb_lut: usize,
+    /// Tensors whose buffer is a slice of another's, by tensor id: `(container,
+    /// byte offset)`. Set by [`crate::plan::choose_in_place`]: a concat input
+    /// written straight into its place in the concatenation, so nothing copies it.
+    pub within: Vec<Option<(TensorId, usize)>>,
+    /// Concat inputs that may be written in place (see [`in_place_concat`]):
+    /// `input -> (concatenation, byte offset)`. Lowering still emits their copy steps.
+    pub in_place_candidates: std::collections::HashMap<TensorId, (TensorId, usize)>,
 }
 
 impl Program {
@@ -237,6 +244,8 @@ pub fn lower(
             outputs: vec![input.tensor],
         });
     }
+    let disparity = (!generic).then(|| g.outputs.first().map(|o| roots[*o])).flatten();
+    let in_place = in_place_concat(g, &roots, storage, disparity);
     let mut ctx = Ctx { g, roots: &roots, weights: &mut weights, weight_format, storage, scratch: Vec::new() };
     for node in &g.nodes {
         if node.op.is_view() {
@@ -272,7 +281,10 @@ pub fn lower(
         Some(output)
     };
     let outputs = g.outputs.iter().map(|o| roots[*o]).collect();
-    diags.finish(Program { steps, tensors, weights, roots, output, outputs, rgb_lut })
+    let within = vec![None; tensors.len()];
+    let in_place_candidates =
+        in_place.into_iter().filter_map(|(t, (c, elems))| storage[t].map(|st| (t, (c, elems * st.bytes())))).collect();
+    diags.finish(Program { steps, tensors, weights, roots, output, outputs, rgb_lut, within, in_place_candidates })
 }
 
 struct Ctx<'a> {
@@ -722,6 +734,49 @@ impl Ctx<'_> {
             }
         })
     }
+}
+
+/// Concat inputs that can be written straight into the concatenation: the
+/// concatenated axis has only unit axes before it (so each input is one
+/// contiguous slice of the output), the input is a computed tensor (its alias
+/// root) of the output's storage type, used by no other concatenation (the
+/// first one in node order wins) and only once by this one, and neither is the
+/// disparity output. Nested concatenations chain (`a` in `b` in `c`).
+/// Returns `input root -> (output root, element offset)`.
+fn in_place_concat(
+    g: &Graph,
+    roots: &[TensorId],
+    storage: &[Option<Storage>],
+    disparity: Option<TensorId>,
+) -> std::collections::HashMap<TensorId, (TensorId, usize)> {
+    let mut placed = std::collections::HashMap::new();
+    for node in &g.nodes {
+        let (Op::Concat { axis }, Some(out)) = (&node.op, node.outputs.first()) else { continue };
+        let out_shape = g.shape(*out);
+        let Ok(ax) = resolve::axis(node, *axis, out_shape.len()) else { continue };
+        let o = roots[*out];
+        if out_shape[..ax].iter().product::<usize>() != 1 || Some(o) == disparity || storage[o].is_none() {
+            continue;
+        }
+        // An input given twice is copied both times: the copy step writing the
+        // output would otherwise read a slice of its own output.
+        let mut count = std::collections::HashMap::new();
+        for t in node.inputs.iter().flatten() {
+            *count.entry(roots[*t]).or_insert(0) += 1;
+        }
+        let mut offset = 0;
+        for t in &node.inputs {
+            let Some(t) = *t else { continue };
+            let (r, chunk) = (roots[t], g.tensor(t).numel());
+            let computed = g.value(t).is_none() && storage[r] == storage[o] && g.tensor(r).numel() == chunk;
+            let fresh = count[&r] == 1 && !placed.contains_key(&r) && r != o && Some(r) != disparity;
+            if computed && fresh {
+                placed.insert(r, (o, offset));
+            }
+            offset += chunk;
+        }
+    }
+    placed
 }
 
 type Shape6 = [usize; MAX_RANK];

@@ -98,15 +98,18 @@ fn greedy(reqs: &[Request], order: &[usize], fit: Fit) -> Plan {
 /// use, each placed at the lowest and at the best-fitting gap. Every one is a
 /// valid plan, so the minimum is too; ties keep the earlier heuristic.
 pub fn smallest_greedy(reqs: &[Request]) -> Plan {
-    let span = |r: &Request| r.last - r.first + 1;
-    let keys: [&dyn Fn(&Request) -> (usize, usize); 4] = [
-        &|r| (usize::MAX - r.size, r.first),
-        &|r| (usize::MAX - span(r), usize::MAX - r.size),
-        &|r| (usize::MAX - r.size.saturating_mul(span(r)), r.first),
-        &|r| (r.first, usize::MAX - r.size),
+    fn span(r: &Request) -> usize {
+        r.last - r.first + 1
+    }
+    type OrderKey = fn(&Request) -> (usize, usize);
+    let keys: [OrderKey; 4] = [
+        |r| (usize::MAX - r.size, r.first),
+        |r| (usize::MAX - span(r), usize::MAX - r.size),
+        |r| (usize::MAX - r.size.saturating_mul(span(r)), r.first),
+        |r| (r.first, usize::MAX - r.size),
     ];
     let mut best = greedy_by_size(reqs);
-    for (k, key) in keys.iter().enumerate() {
+    for (k, key) in keys.into_iter().enumerate() {
         let mut order: Vec<usize> = (0..reqs.len()).collect();
         order.sort_by_key(|i| key(&reqs[*i]));
         for fit in [Fit::Lowest, Fit::Best] {
@@ -147,12 +150,19 @@ pub struct Buffers {
 
 /// Lifetimes of every arena tensor of `p` (every computed alias root except
 /// the disparity output, which lives in the caller's buffer; a generic graph's
-/// outputs live to the end).
+/// outputs live to the end; a tensor written inside another's buffer extends
+/// that buffer's lifetime instead of having its own).
 pub fn lifetimes(p: &Program) -> Buffers {
+    lifetimes_of(p, &p.within, &vec![false; p.steps.len()])
+}
+
+/// [`lifetimes`] as if `within` were the program's and the steps marked in
+/// `skip` were gone (steps keep their indices: a skipped step is an empty one).
+fn lifetimes_of(p: &Program, within: &[Option<(usize, usize)>], skip: &[bool]) -> Buffers {
     let n = p.tensors.len();
     let mut first = vec![usize::MAX; n];
     let mut last = vec![0usize; n];
-    for (s, step) in p.steps.iter().enumerate() {
+    for (s, step) in p.steps.iter().enumerate().filter(|(s, _)| !skip[*s]) {
         for o in &step.outputs {
             first[*o] = first[*o].min(s);
             last[*o] = last[*o].max(s);
@@ -170,9 +180,19 @@ pub fn lifetimes(p: &Program) -> Buffers {
             last[*o] = end;
         }
     }
+    // A tensor written inside another's buffer keeps that buffer live.
+    for t in 0..n {
+        if first[t] == usize::MAX {
+            continue;
+        }
+        if let Some((top, _)) = container(within, t) {
+            first[top] = first[top].min(first[t]);
+            last[top] = last[top].max(last[t]);
+        }
+    }
     let mut buffers = Buffers { requests: Vec::new(), tensor: Vec::new() };
     for t in 0..n {
-        if first[t] == usize::MAX || Some(t) == p.output {
+        if first[t] == usize::MAX || Some(t) == p.output || within[t].is_some() {
             continue;
         }
         let Some(storage) = p.tensors[t].storage else { continue };
@@ -184,6 +204,72 @@ pub fn lifetimes(p: &Program) -> Buffers {
         buffers.tensor.push(t);
     }
     buffers
+}
+
+/// The outermost buffer `t` is written inside and its byte offset there
+/// (`None` for a tensor with its own buffer).
+pub fn container(within: &[Option<(usize, usize)>], mut t: usize) -> Option<(usize, usize)> {
+    let mut offset = 0;
+    let mut hops = 0;
+    while let Some((c, off)) = within.get(t).copied().flatten() {
+        offset += off;
+        t = c;
+        hops += 1;
+        if hops > within.len() {
+            return None; // a cycle cannot be planned; the lowering never makes one
+        }
+    }
+    (hops > 0).then_some((t, offset))
+}
+
+/// Decide which of the lowering's in-place candidates (a concatenation input
+/// its producer could write straight into the concatenation) to take: one at a
+/// time, largest first, each kept when it makes neither the planned arena
+/// ([`smallest_greedy`]) nor the schedule's peak of live bytes larger (writing
+/// early into a long-lived concatenation can). A taken candidate's copy step
+/// is removed. Returns how many were taken.
+pub fn choose_in_place(p: &mut Program) -> usize {
+    let mut cands: Vec<(usize, usize, usize, usize)> = Vec::new(); // (step, tensor, container, byte offset)
+    for (s, step) in p.steps.iter().enumerate() {
+        let (crate::lower::Kernel::Place(_), [Operand::Tensor(t)], [o]) =
+            (&step.kernel, &step.inputs[..], &step.outputs[..])
+        else {
+            continue;
+        };
+        if let Some(&(c, off)) = p.in_place_candidates.get(t) {
+            if c == *o {
+                cands.push((s, *t, c, off));
+            }
+        }
+    }
+    cands.sort_by_key(|(_, t, ..)| std::cmp::Reverse(p.tensors[*t].numel()));
+    let mut within = p.within.clone();
+    let mut skip = vec![false; p.steps.len()];
+    let cost = |within: &[Option<(usize, usize)>], skip: &[bool]| {
+        let reqs = lifetimes_of(p, within, skip).requests;
+        (smallest_greedy(&reqs).arena_bytes, lower_bound(&reqs))
+    };
+    let mut peak = cost(&within, &skip);
+    let mut taken = 0;
+    for (s, t, c, off) in cands {
+        within[t] = Some((c, off));
+        skip[s] = true;
+        let trial = cost(&within, &skip);
+        if trial.0 <= peak.0 && trial.1 <= peak.1 {
+            peak = trial;
+            taken += 1;
+        } else {
+            within[t] = None;
+            skip[s] = false;
+        }
+    }
+    p.within = within;
+    let mut k = 0;
+    p.steps.retain(|_| {
+        k += 1;
+        !skip[k - 1]
+    });
+    taken
 }
 
 #[cfg(test)]

@@ -43,6 +43,73 @@ pub fn validate(reqs: &[Request], plan: &Plan) -> Result<(), String> {
     Ok(())
 }
 
+/// Tensor-level check of a lowered program's offsets, over its own step
+/// order: every arena tensor is aligned for its type and lies inside the arena, and two tensors live at
+/// the same step share bytes only when one is written inside the other
+/// ([`Program::within`](crate::lower::Program::within), transitively) or one is
+/// a view of the other. It recomputes lifetimes from the steps.
+pub fn validate_tensors(
+    p: &crate::lower::Program,
+    offsets: &[Option<usize>],
+    arena_bytes: usize,
+) -> Result<(), String> {
+    use crate::lower::Operand;
+    let n = p.tensors.len();
+    let mut first = vec![usize::MAX; n];
+    let mut last = vec![0usize; n];
+    for (s, step) in p.steps.iter().enumerate() {
+        let ins = step.inputs.iter().filter_map(|o| if let Operand::Tensor(t) = o { Some(*t) } else { None });
+        for t in step.outputs.iter().copied().chain(ins) {
+            first[t] = first[t].min(s);
+            last[t] = last[t].max(s);
+        }
+    }
+    if p.output.is_none() {
+        for o in &p.outputs {
+            last[*o] = p.steps.len();
+        }
+    }
+    // Inside-of relation, transitively (a chain is short: nested concatenations).
+    let inside = |mut a: usize, b: usize| {
+        for _ in 0..n {
+            match p.within[a] {
+                Some((c, _)) if c == b => return true,
+                Some((c, _)) => a = c,
+                None => return false,
+            }
+        }
+        false
+    };
+    let mut ext = Vec::new();
+    for t in 0..n {
+        if first[t] == usize::MAX || Some(t) == p.output || p.roots[t] != t {
+            continue;
+        }
+        let (Some(off), Some(st)) = (offsets[t], p.tensors[t].storage) else { continue };
+        let size = p.tensors[t].numel() * st.bytes();
+        if off % st.bytes() != 0 || off + size > arena_bytes {
+            return Err(format!(
+                "tensor '{}' ({size} bytes at {off}) is misaligned or outside the arena",
+                p.tensors[t].name
+            ));
+        }
+        ext.push((t, off, size));
+    }
+    for (i, &(a, oa, na)) in ext.iter().enumerate() {
+        for &(b, ob, nb) in &ext[i + 1..] {
+            let in_time = first[a] <= last[b] && first[b] <= last[a];
+            let in_space = oa < ob + nb && ob < oa + na;
+            if in_time && in_space && !inside(a, b) && !inside(b, a) {
+                return Err(format!(
+                    "tensors '{}' and '{}' share bytes while both are live",
+                    p.tensors[a].name, p.tensors[b].name
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
