@@ -18,29 +18,33 @@ fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     let mut index = String::new();
     let mut kernels = Vec::new();
-    // (module, model file, h, w, fold BN + fuse activations and blocks, all-f32 reference build)
-    let mut variants: Vec<(&str, &str, usize, usize, bool, bool)> = vec![
-        ("random_64x128", "cgi_stereo_random.onnx", 64, 128, true, false),
-        ("random_256x512", "cgi_stereo_random.onnx", 256, 512, true, false),
-        ("random_64x128_unfused", "cgi_stereo_random.onnx", 64, 128, false, false),
-        ("random_64x128_f32", "cgi_stereo_random.onnx", 64, 128, true, true),
-        ("random_64x128_unfused_f32", "cgi_stereo_random.onnx", 64, 128, false, true),
+    // (module, model file, h, w, fold BN + fuse activations, fuse the AFV, all-f32 reference build)
+    let mut variants: Vec<(&str, &str, usize, usize, bool, bool, bool)> = vec![
+        ("random_64x128", "cgi_stereo_random.onnx", 64, 128, true, true, false),
+        ("random_256x512", "cgi_stereo_random.onnx", 256, 512, true, true, false),
+        ("random_64x128_unfused", "cgi_stereo_random.onnx", 64, 128, false, false, false),
+        ("random_64x128_f32", "cgi_stereo_random.onnx", 64, 128, true, true, true),
+        ("random_64x128_unfused_f32", "cgi_stereo_random.onnx", 64, 128, false, false, true),
     ];
     // The trained model, the default of the demo: also at the second benchmark
-    // resolution.
+    // resolution, and with the AFV unfused (everything else as the default) to
+    // check and time both paths.
     variants.extend([
-        ("synth_64x128", "cgi_stereo_synth.onnx", 64, 128, true, false),
-        ("synth_256x512", "cgi_stereo_synth.onnx", 256, 512, true, false),
-        ("synth_384x1248", "cgi_stereo_synth.onnx", 384, 1248, true, false),
+        ("synth_64x128", "cgi_stereo_synth.onnx", 64, 128, true, true, false),
+        ("synth_256x512", "cgi_stereo_synth.onnx", 256, 512, true, true, false),
+        ("synth_384x1248", "cgi_stereo_synth.onnx", 384, 1248, true, true, false),
+        ("synth_64x128_afv_unfused", "cgi_stereo_synth.onnx", 64, 128, true, false, false),
+        ("synth_256x512_afv_unfused", "cgi_stereo_synth.onnx", 256, 512, true, false, false),
+        ("synth_384x1248_afv_unfused", "cgi_stereo_synth.onnx", 384, 1248, true, false, false),
     ]);
-    for (name, file, h, w, fold, f32_reference) in variants {
+    for (name, file, h, w, fold, afv, f32_reference) in variants {
         let model = root.join("models").join(file);
         let g = cgi_stereo_codegen::Builder::new(&model)
             .resolution(h, w)
             .module_name(name)
             .fold_batchnorm(fold)
             .fuse_activations(fold)
-            .fuse_afv(fold)
+            .fuse_afv(afv)
             .f32_reference(f32_reference)
             .generate(&out)
             .unwrap_or_else(|e| fail(format!("{}: {e}", model.display())));
