@@ -45,6 +45,7 @@ fn main() {
             .fold_batchnorm(fold)
             .fuse_activations(fold)
             .fuse_afv(afv)
+            .fuse_expand_depthwise(fold)
             .f32_reference(f32_reference)
             .generate(&out)
             .unwrap_or_else(|e| fail(format!("{}: {e}", model.display())));

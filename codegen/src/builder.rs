@@ -75,6 +75,13 @@ impl Builder {
         self
     }
 
+    /// Stream each inverted-residual expansion with its depthwise reader row by
+    /// row (default on; off computes the expanded tensor whole).
+    pub fn fuse_expand_depthwise(mut self, on: bool) -> Self {
+        self.options.passes.fuse_expand_depthwise = on;
+        self
+    }
+
     /// Keep these tensors (ONNX names) in f32 instead of fp16.
     pub fn keep_f32<I: IntoIterator<Item = S>, S: Into<String>>(mut self, names: I) -> Self {
         self.options.keep_f32.extend(names.into_iter().map(Into::into));

@@ -152,7 +152,7 @@ pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
     let mut program = program;
     plan::choose_in_place(&mut program);
     let buffers = plan::lifetimes(&program);
-    let placed = plan::smallest_greedy(&buffers.requests);
+    let placed = plan::searched_greedy(&buffers.requests);
     plan::validate::validate(&buffers.requests, &placed)
         .map_err(|m| Error::Config(format!("internal error: the memory plan is invalid: {m}")))?;
     let mut offsets = vec![None; program.tensors.len()];

@@ -323,6 +323,20 @@ fn dispatch(
                 _ => Err(bad),
             }
         }
+        Kernel::ConvPair(p) => {
+            let [x, wa, View::F32(ba), wb, View::F32(bb)] = ins[..] else { return Err(bad) };
+            let [work] = rest else { return Err(bad) };
+            let seq = &rt::Sequential;
+            match (x, wa, wb, y, work) {
+                (View::F16(x), View::F16(wa), View::F16(wb), ViewMut::F16(y), ViewMut::F16(work)) => {
+                    rt::pair::conv_pair_par(seq, p, x, (wa, ba), (wb, bb), y, work)
+                }
+                (View::F32(x), View::F32(wa), View::F32(wb), ViewMut::F32(y), ViewMut::F32(work)) => {
+                    rt::pair::conv_pair_par(seq, p, x, (wa, ba), (wb, bb), y, work)
+                }
+                _ => Err(bad),
+            }
+        }
         Kernel::Afv(p) => {
             let [l, r, a, sw, View::F32(sb), aw, View::F32(ab), ref next @ ..] = ins[..] else { return Err(bad) };
             let next_b = match next {

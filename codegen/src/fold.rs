@@ -298,7 +298,8 @@ pub fn eval(g: &Graph, node: &Node) -> Option<Vec<Value>> {
         | Op::Softmax { .. }
         | Op::TopK { .. }
         | Op::Resize { .. }
-        | Op::Afv(_) => return None,
+        | Op::Afv(_)
+        | Op::ConvPair(_) => return None,
     };
     Some(vec![v])
 }

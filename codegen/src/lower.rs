@@ -72,6 +72,9 @@ pub enum Kernel {
     /// The fused Attention Feature Volume (outputs: the volume, then its f32
     /// and activation-typed work buffers).
     Afv(Box<rt::afv::Afv>),
+    /// Two 2D convolutions streamed over rows (outputs: the second's output,
+    /// then the work buffer).
+    ConvPair(Box<rt::pair::ConvPair>),
 }
 
 impl Kernel {
@@ -93,6 +96,7 @@ impl Kernel {
             Kernel::Gather(_) => "gather",
             Kernel::Select(_) => "select",
             Kernel::Afv(_) => "afv",
+            Kernel::ConvPair(_) => "conv_pair",
         }
     }
 
@@ -102,6 +106,7 @@ impl Kernel {
             Kernel::Conv(p) => p.macs(false) as u64,
             Kernel::ConvTranspose(p) => p.macs(true) as u64,
             Kernel::Afv(p) => p.macs() as u64,
+            Kernel::ConvPair(p) => p.macs() as u64,
             _ => 0,
         }
     }
@@ -516,6 +521,25 @@ impl Ctx<'_> {
                 let work = self.scratch(node, "afv_work", p.work_len(), act_storage);
                 let mut s = self.step(node, Kernel::Afv(Box::new(p)), inputs);
                 s.outputs = vec![out, norms, work];
+                vec![s]
+            }
+            Op::ConvPair(c) => {
+                let a = Self::conv_params(node, &c[0], &x_shape(0), &x_shape(1), false)?;
+                let mid = [1, a.c_out, a.output[1], a.output[2]];
+                let b = Self::conv_params(node, &c[1], &mid, &x_shape(3), false)?;
+                let p = rt::pair::ConvPair { a, b };
+                let out = node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
+                let act_storage = self.storage[out].ok_or_else(|| Self::err(node, "the output has no storage"))?;
+                let inputs = vec![
+                    self.runtime(node, 0)?,
+                    self.conv_weight(node, 1, &a, false)?,
+                    self.weight(node, 2, Format::F32)?,
+                    self.conv_weight(node, 3, &b, false)?,
+                    self.weight(node, 4, Format::F32)?,
+                ];
+                let work = self.scratch(node, "rows", p.work_len(), act_storage);
+                let mut s = self.step(node, Kernel::ConvPair(Box::new(p)), inputs);
+                s.outputs = vec![out, work];
                 vec![s]
             }
             Op::Unary(op) => vec![self.step(

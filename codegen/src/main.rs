@@ -1,7 +1,7 @@
 //! `cgi-stereo-codegen`: inspect a model's plan or generate its module.
 //!
 //! ```text
-//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv]
+//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand]
 //! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME]
 //! ```
 
@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use cgi_stereo_codegen::{report, Builder};
 
 const USAGE: &str = "usage:
-  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv]
-  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv]";
+  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand]
+  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand]";
 
 struct Args {
     command: String,
@@ -23,6 +23,7 @@ struct Args {
     fold_bn: bool,
     fuse_act: bool,
     fuse_afv: bool,
+    fuse_expand: bool,
 }
 
 fn parse_resolution(s: &str) -> Result<(usize, usize), String> {
@@ -53,6 +54,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
         fold_bn: true,
         fuse_act: true,
         fuse_afv: true,
+        fuse_expand: true,
     };
     let mut resolution = None;
     while let Some(arg) = it.next() {
@@ -64,6 +66,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
             "--no-fold-bn" => a.fold_bn = false,
             "--no-fuse-act" => a.fuse_act = false,
             "--no-fuse-afv" => a.fuse_afv = false,
+            "--no-fuse-expand" => a.fuse_expand = false,
             s if s.starts_with("--") => return Err(format!("unknown option '{s}'")),
             s if a.model.is_empty() => a.model = s.to_string(),
             s => return Err(format!("unexpected argument '{s}'")),
@@ -93,7 +96,8 @@ fn main() -> ExitCode {
         .module_name(&args.name)
         .fold_batchnorm(args.fold_bn)
         .fuse_activations(args.fuse_act)
-        .fuse_afv(args.fuse_afv);
+        .fuse_afv(args.fuse_afv)
+        .fuse_expand_depthwise(args.fuse_expand);
     let result = match args.command.as_str() {
         "inspect" => builder.compile().map(|c| {
             print!("{}", report::table(&c));

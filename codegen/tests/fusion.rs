@@ -149,3 +149,48 @@ fn a_block_whose_correlation_is_read_elsewhere_stays_unfused() {
     let c = build(&afv_model(true, false, false), true);
     assert_eq!(afv_steps(&c), 0);
 }
+
+/// left -> 1x1 expansion 3 -> 18 (ReLU6) -> depthwise 3x3 (ReLU6) -> 1x1 to one channel.
+fn inverted_residual() -> Model {
+    let mut m = Model::new();
+    images(&mut m)
+        .init_f32("we", &[18, 3, 1, 1], (0..54).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.1).collect())
+        .init_f32("wd", &[18, 1, 3, 3], (0..162).map(|i| ((i * 5 % 13) as f32 - 6.0) * 0.05).collect())
+        .init_f32("wp", &[1, 18, 1, 1], (0..18).map(|i| (i as f32 - 9.0) * 0.02).collect())
+        .init_f32("lo", &[], vec![0.0])
+        .init_f32("hi", &[], vec![6.0])
+        .init_i64("axes", &[1], vec![1])
+        .node("expand", "Conv", &["left", "we"], &["e"], vec![])
+        .node("e6", "Clip", &["e", "lo", "hi"], &["e_a"], vec![])
+        .node("dw", "Conv", &["e_a", "wd"], &["d"], vec![("group", A::Int(18)), ("pads", A::Ints(vec![1; 4]))])
+        .node("d6", "Clip", &["d", "lo", "hi"], &["d_a"], vec![])
+        .node("project", "Conv", &["d_a", "wp"], &["p"], vec![])
+        .node("sq", "Squeeze", &["p", "axes"], &["disparity"], vec![])
+        .output("disparity");
+    m
+}
+
+#[test]
+fn an_expansion_and_its_depthwise_reader_stream_bit_identically() {
+    let m = inverted_residual();
+    let src = parse::decode(&m.bytes(), std::path::Path::new("ir.onnx")).expect("decodes");
+    let build = |on: bool| {
+        let mut o = Options::new(H, W);
+        o.passes.fuse_expand_depthwise = on;
+        compile_source(&src, &o).expect("compiles")
+    };
+    let (fused, unfused) = (build(true), build(false));
+    let kinds: Vec<&str> = fused.program.steps.iter().map(|s| s.kernel.name()).collect();
+    assert_eq!(kinds, ["input", "input", "conv_pair", "conv"]);
+    assert_eq!(fused.macs(), unfused.macs());
+    // The 18-channel expanded tensor is gone: only a few rows of it are kept.
+    let expanded = 18 * H * W * 2;
+    assert!(
+        fused.plan.arena_bytes + expanded / 2 < unfused.plan.arena_bytes,
+        "{} vs {}",
+        fused.plan.arena_bytes,
+        unfused.plan.arena_bytes
+    );
+    let (a, b) = (run(&fused), run(&unfused));
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "fused and unfused differ");
+}

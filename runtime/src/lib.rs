@@ -33,6 +33,7 @@ pub mod elementwise;
 pub mod error;
 pub mod image;
 pub mod layout;
+pub mod pair;
 pub mod parallel;
 pub mod probe;
 pub mod reduce;

@@ -226,6 +226,16 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                     format!("P.check({}, {}, {})", in_lens[0], out_lens[0], out_lens[1]),
                     format!("&P, {}, y0, y1", in_exprs[0]),
                 ),
+                Kernel::ConvPair(_) => (
+                    format!(
+                        "P.check({}, {}, {}, {}, {}, {}, {})",
+                        in_lens[0], in_lens[1], in_lens[2], in_lens[3], in_lens[4], out_lens[0], out_lens[1]
+                    ),
+                    format!(
+                        "par, &P, {}, ({}, {}), ({}, {}), y0, y1",
+                        in_exprs[0], in_exprs[1], in_exprs[2], in_exprs[3], in_exprs[4]
+                    ),
+                ),
                 Kernel::Afv(a) => {
                     // The consumer convolution's weight and bias, when one is fused.
                     let (next_w, next_b, next) = match (&a.next, in_exprs.get(7), in_exprs.get(8)) {

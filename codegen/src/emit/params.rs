@@ -78,6 +78,9 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
     Some(match k {
         Kernel::Input { .. } | Kernel::Tensor { .. } => return None,
         Kernel::Conv(p) | Kernel::ConvTranspose(p) => ("rt::conv::Conv", conv(p)),
+        Kernel::ConvPair(p) => {
+            ("rt::pair::ConvPair", format!("rt::pair::ConvPair {{ a: {}, b: {} }}", conv(&p.a), conv(&p.b)))
+        }
         Kernel::Afv(p) => (
             "rt::afv::Afv",
             format!(
@@ -192,5 +195,6 @@ pub fn function(k: &Kernel) -> &'static str {
         Kernel::Gather(_) => "rt::layout::gather",
         Kernel::Select(_) => "rt::elementwise::select",
         Kernel::Afv(_) => "rt::afv::afv_par",
+        Kernel::ConvPair(_) => "rt::pair::conv_pair_par",
     }
 }

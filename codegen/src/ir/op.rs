@@ -268,6 +268,10 @@ pub enum Op {
     /// the aggregation's weight and bias (and the consumer's); output the
     /// aggregated volume (or the consumer's output).
     Afv(Box<AfvAttrs>),
+    /// Two 2D convolutions streamed over output rows (made by
+    /// `passes::fuse_expand_depthwise`, never imported): inputs x, the first's
+    /// weight and bias, the second's weight and bias; output the second's.
+    ConvPair(Box<[ConvAttrs; 2]>),
 }
 
 impl Op {

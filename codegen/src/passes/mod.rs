@@ -1,11 +1,12 @@
 //! Graph passes, each in its own file, run in this order by [`run_all`]:
 //! specialise (bind the resolution, infer shapes, fold constants), prune,
-//! fold_batchnorm, fuse_activation, fuse_afv, prune again. Precision assignment runs
+//! fold_batchnorm, fuse_activation, fuse_afv, fuse_expand_depthwise, prune again. Precision assignment runs
 //! after them, on the final graph.
 
 pub mod fold_batchnorm;
 pub mod fuse_activation;
 pub mod fuse_afv;
+pub mod fuse_expand_depthwise;
 pub mod precision;
 pub mod prune;
 pub mod specialise;
@@ -24,11 +25,14 @@ pub struct PassOptions {
     /// Fuse the Attention Feature Volume into one streamed kernel (else its
     /// correlation, stem, attention and aggregation run as separate steps).
     pub fuse_afv: bool,
+    /// Stream each inverted-residual expansion with its depthwise reader, row
+    /// by row, so the expanded tensor never exists whole.
+    pub fuse_expand_depthwise: bool,
 }
 
 impl Default for PassOptions {
     fn default() -> Self {
-        PassOptions { fold_batchnorm: true, fuse_activations: true, fuse_afv: true }
+        PassOptions { fold_batchnorm: true, fuse_activations: true, fuse_afv: true, fuse_expand_depthwise: true }
     }
 }
 
@@ -45,6 +49,9 @@ pub fn run_all(g: &mut Graph, io: &GraphIo, height: usize, width: usize, opts: P
     }
     if opts.fuse_afv {
         fuse_afv::run(g)?;
+    }
+    if opts.fuse_expand_depthwise {
+        fuse_expand_depthwise::run(g)?;
     }
     prune::run(g);
     Ok(())

@@ -1,6 +1,6 @@
 //! Static memory planning. The planner sees only buffer sizes and lifetimes
 //! (step intervals), never the IR: [`lifetimes`] derives the requests from a
-//! lowered program, [`smallest_greedy`] places them, and
+//! lowered program, [`searched_greedy`] places them, and
 //! [`validate`](validate::validate) checks the result independently.
 
 pub mod validate;
@@ -93,6 +93,9 @@ fn greedy(reqs: &[Request], order: &[usize], fit: Fit) -> Plan {
     Plan { offsets, arena_bytes }
 }
 
+/// Perturbed orders [`searched_greedy`] tries after the fixed heuristics.
+const RANDOM_TRIES: usize = 400;
+
 /// The smallest of several greedy plans: greedy by size (TFLite Micro's
 /// heuristic), by lifetime length, by size x lifetime and in order of first
 /// use, each placed at the lowest and at the best-fitting gap. Every one is a
@@ -120,6 +123,35 @@ pub fn smallest_greedy(reqs: &[Request]) -> Plan {
             if plan.arena_bytes < best.arena_bytes {
                 best = plan;
             }
+        }
+    }
+    best
+}
+
+/// [`smallest_greedy`], then, until a plan reaches the lower bound, greedy
+/// plans of randomly perturbed size orders ([`RANDOM_TRIES`] of them, from a
+/// fixed seed so builds are reproducible): each size is scaled by a factor in
+/// [0.5, 1.5) before sorting. This is the plan the generator uses.
+pub fn searched_greedy(reqs: &[Request]) -> Plan {
+    let mut best = smallest_greedy(reqs);
+    let lb = lower_bound(reqs);
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    for _ in 0..RANDOM_TRIES {
+        if best.arena_bytes <= lb {
+            break;
+        }
+        let mut keyed: Vec<(u64, usize)> = (0..reqs.len())
+            .map(|i| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                let f = 512 + (state >> 54); // 512..1535, i.e. 0.5..1.5 in 1/1024
+                (reqs[i].size as u64 * f, i)
+            })
+            .collect();
+        keyed.sort_by(|a, b| b.cmp(a));
+        let order: Vec<usize> = keyed.into_iter().map(|(_, i)| i).collect();
+        let plan = greedy(reqs, &order, Fit::Lowest);
+        if plan.arena_bytes < best.arena_bytes {
+            best = plan;
         }
     }
     best
@@ -225,7 +257,7 @@ pub fn container(within: &[Option<(usize, usize)>], mut t: usize) -> Option<(usi
 /// Decide which of the lowering's in-place candidates (a concatenation input
 /// its producer could write straight into the concatenation) to take: one at a
 /// time, largest first, each kept when it makes neither the planned arena
-/// ([`smallest_greedy`]) nor the schedule's peak of live bytes larger (writing
+/// ([`searched_greedy`]) nor the schedule's peak of live bytes larger (writing
 /// early into a long-lived concatenation can). A taken candidate's copy step
 /// is removed. Returns how many were taken.
 pub fn choose_in_place(p: &mut Program) -> usize {
@@ -247,7 +279,7 @@ pub fn choose_in_place(p: &mut Program) -> usize {
     let mut skip = vec![false; p.steps.len()];
     let cost = |within: &[Option<(usize, usize)>], skip: &[bool]| {
         let reqs = lifetimes_of(p, within, skip).requests;
-        (smallest_greedy(&reqs).arena_bytes, lower_bound(&reqs))
+        (searched_greedy(&reqs).arena_bytes, lower_bound(&reqs))
     };
     let mut peak = cost(&within, &skip);
     let mut taken = 0;
@@ -320,6 +352,9 @@ mod tests {
             let best = smallest_greedy(&reqs);
             validate::validate(&reqs, &best).unwrap();
             assert!(best.arena_bytes >= lower_bound(&reqs) && best.arena_bytes <= plan.arena_bytes);
+            let searched = searched_greedy(&reqs);
+            validate::validate(&reqs, &searched).unwrap();
+            assert!(searched.arena_bytes >= lower_bound(&reqs) && searched.arena_bytes <= best.arena_bytes);
         }
     }
 }

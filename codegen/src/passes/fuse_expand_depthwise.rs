@@ -1,0 +1,75 @@
+//! Stream inverted-residual expansions: a 2D convolution that widens the
+//! channels (`c_out > c_in`, the 1x1 "expand" of a MobileNetV2 block) whose
+//! only reader is a depthwise 2D convolution becomes one [`Op::ConvPair`],
+//! computed row by row (`rt::pair`) so the expanded tensor never exists whole.
+//! Matched on structure (operators, groups, channel counts); the result is
+//! bit-identical to the two convolutions.
+
+use crate::error::Result;
+use crate::ir::{ConvAttrs, Graph, Node, Op, Value};
+use crate::resolve;
+
+/// Run the pass; returns how many pairs were fused.
+pub fn run(g: &mut Graph) -> Result<usize> {
+    let mut fused = 0;
+    let mut i = 0;
+    while i < g.nodes.len() {
+        match pair(g, i) {
+            Some((b, attrs)) => {
+                apply(g, i, b, attrs);
+                fused += 1;
+            }
+            None => i += 1,
+        }
+    }
+    Ok(fused)
+}
+
+/// Groups and channels of a 2D convolution of one image with constant weights.
+fn conv2d(g: &Graph, n: &Node) -> Option<(ConvAttrs, usize, usize, usize)> {
+    let Op::Conv(a) = &n.op else { return None };
+    let (x, w) = (g.shape(n.input(0)?), g.shape(n.input(1)?));
+    let geom = resolve::conv(n, a, x, w, false).ok()?;
+    let ok =
+        geom.input.len() == 2 && geom.batch == 1 && g.value(n.input(1)?).is_some() && g.value(n.input(0)?).is_none();
+    ok.then(|| (a.clone(), geom.groups, geom.c_in, geom.c_out))
+}
+
+/// The depthwise reader of expansion node `i`, if `i` starts a pair.
+fn pair(g: &Graph, i: usize) -> Option<(usize, [ConvAttrs; 2])> {
+    let a = &g.nodes[i];
+    let (aa, ga, cin, cout) = conv2d(g, a)?;
+    let y = *a.outputs.first()?;
+    if ga != 1 || cout <= cin || g.is_output(y) {
+        return None;
+    }
+    let consumers = g.consumers();
+    let [j] = consumers[y][..] else { return None };
+    let b = &g.nodes[j];
+    let (ab, gb, bin, bout) = conv2d(g, b)?;
+    (b.input(0)? == y && gb == bin && bin == cout && bout == cout).then_some((j, [aa, ab]))
+}
+
+/// A convolution's bias, or zeros when it has none.
+fn bias(g: &mut Graph, n: usize) -> Option<usize> {
+    let node = &g.nodes[n];
+    if let Some(b) = node.input(2) {
+        return Some(b);
+    }
+    let c_out = g.shape(node.input(1)?)[0];
+    let name = format!("{}.zero_bias", node.name);
+    Some(g.add_const(name, Value::f32(vec![c_out], vec![0.0; c_out])))
+}
+
+/// Replace expansion `i` and its reader `j` by one node at `j`'s place.
+fn apply(g: &mut Graph, i: usize, j: usize, attrs: [ConvAttrs; 2]) {
+    let (Some(x), Some(wa), Some(wb)) = (g.nodes[i].input(0), g.nodes[i].input(1), g.nodes[j].input(1)) else {
+        return;
+    };
+    let (Some(ba), Some(bb)) = (bias(g, i), bias(g, j)) else { return };
+    let node = &mut g.nodes[j];
+    node.op = Op::ConvPair(Box::new(attrs));
+    node.op_type = "ExpandDepthwise".into();
+    node.inputs = [x, wa, ba, wb, bb].into_iter().map(Some).collect();
+    g.nodes.remove(i);
+}

@@ -1,0 +1,268 @@
+//! Two 2D convolutions in a row, streamed over output rows so that the first
+//! one's output never exists whole: the inverted-residual pattern (a 1x1
+//! expansion to 6x the channels, then a depthwise 3x3), whose expanded tensor
+//! is the largest activation of the feature network.
+//!
+//! For each output row of the second convolution `b`, the rows of `a`'s output
+//! it reads are kept in a window of `b.kernel[1]` rows (rows shared with the
+//! previous output row are moved, not recomputed); each new row of `a` is
+//! computed from a window of its own input rows. Both convolutions run through
+//! [`conv_par`] on those windows, so every output element is accumulated in
+//! the same order as by the unfused pair and the result is bit-identical.
+
+use core::num::NonZeroUsize;
+
+use crate::conv::{conv_par, Conv};
+use crate::error::ensure;
+use crate::parallel::Parallel;
+use crate::{Element, Error};
+
+/// The pair: `y = b(a(x))`, both 2D (`input[0] == output[0] == kernel[0] == 1`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConvPair {
+    /// The first convolution, on the whole input.
+    pub a: Conv,
+    /// The second convolution, on `a`'s output.
+    pub b: Conv,
+}
+
+/// A 2D convolution of one image.
+const fn is_2d(c: &Conv) -> bool {
+    c.batch == 1 && c.input[0] == 1 && c.output[0] == 1 && c.kernel[0] == 1
+}
+
+/// `c` for one output row, on a compact window of its `kernel[1]` input rows.
+const fn one_row(c: &Conv) -> Conv {
+    Conv {
+        input: [1, c.kernel[1], c.input[2]],
+        output: [1, 1, c.output[2]],
+        stride: [1, 1, c.stride[2]],
+        dilation: [1, 1, c.dilation[2]],
+        pad: [0, 0, c.pad[2]],
+        ..*c
+    }
+}
+
+impl ConvPair {
+    /// Work elements: `a`'s input window and output row, `b`'s input window and output row.
+    pub const fn work_len(&self) -> usize {
+        let (a, b) = (&self.a, &self.b);
+        a.c_in * a.kernel[1] * a.input[2]
+            + a.c_out * a.output[2]
+            + b.c_in * b.kernel[1] * b.input[2]
+            + b.c_out * b.output[2]
+    }
+
+    /// Multiply-accumulates of both convolutions.
+    pub const fn macs(&self) -> usize {
+        self.a.macs(false) + self.b.macs(false)
+    }
+
+    /// True when the pair is consistent (both 2D, `b` reads `a`'s output, both
+    /// carry a bias) and the slice lengths match.
+    #[allow(clippy::too_many_arguments)]
+    pub const fn check(&self, x: usize, wa: usize, ba: usize, wb: usize, bb: usize, y: usize, work: usize) -> bool {
+        let (a, b) = (&self.a, &self.b);
+        is_2d(a)
+            && is_2d(b)
+            && b.c_in == a.c_out
+            && b.input[1] == a.output[1]
+            && b.input[2] == a.output[2]
+            && a.check(x, wa, ba, a.y_len())
+            && ba == a.c_out
+            && b.check(a.y_len(), wb, bb, y)
+            && bb == b.c_out
+            && work == self.work_len()
+    }
+}
+
+/// Fill the compact window `win` (`[c, k, w]`) with rows `first + t * step`
+/// (`t < k`) of `x` (`[c, h, w]`), zero rows outside `0..h`.
+#[allow(clippy::too_many_arguments)]
+fn gather_rows<E: Element>(x: &[E], h: usize, w: NonZeroUsize, k: usize, first: isize, step: usize, win: &mut [E]) {
+    let wn = w.get();
+    let Some(plane) = NonZeroUsize::new(h * wn) else { return };
+    let Some(chan) = NonZeroUsize::new(k * wn) else { return };
+    for (xc, wc) in x.chunks_exact(plane.get()).zip(win.chunks_exact_mut(chan.get())) {
+        for (t, row) in wc.chunks_exact_mut(wn).enumerate() {
+            let r = first + (t * step) as isize;
+            match usize::try_from(r) {
+                Ok(r) if r < h => {
+                    for (d, s) in row.iter_mut().zip(xc.get(r * wn..).unwrap_or_default()) {
+                        *d = *s;
+                    }
+                }
+                _ => row.fill(E::default()),
+            }
+        }
+    }
+}
+
+/// Copy row `src` (`[c, w]`) into row `slot` of the window `win` (`[c, k, w]`).
+fn put_row<E: Copy>(src: &[E], w: NonZeroUsize, k: usize, slot: usize, win: &mut [E]) {
+    let Some(chan) = NonZeroUsize::new(k * w.get()) else { return };
+    for (s, wc) in src.chunks_exact(w.get()).zip(win.chunks_exact_mut(chan.get())) {
+        for (d, v) in wc.get_mut(slot * w.get()..).unwrap_or_default().iter_mut().zip(s) {
+            *d = *v;
+        }
+    }
+}
+
+/// `y = b(a(x))` streamed over `b`'s output rows; the convolutions split their
+/// output channels over `par`'s tasks.
+pub fn conv_pair_par<Q: Parallel + ?Sized, E: Element, W: Element>(
+    par: &Q,
+    p: &ConvPair,
+    x: &[E],
+    a_wb: (&[W], &[f32]),
+    b_wb: (&[W], &[f32]),
+    y: &mut [E],
+    work: &mut [E],
+) -> Result<(), Error> {
+    let ok = p.check(x.len(), a_wb.0.len(), a_wb.1.len(), b_wb.0.len(), b_wb.1.len(), y.len(), work.len());
+    ensure(ok, "conv_pair")?;
+    let bad = Error::Shape { kernel: "conv_pair" };
+    let (a, b) = (&p.a, &p.b);
+    let (ar, br) = (one_row(a), one_row(b));
+    let (xw, aw, bw) = (
+        NonZeroUsize::new(a.input[2]).ok_or(bad)?,
+        NonZeroUsize::new(a.output[2]).ok_or(bad)?,
+        NonZeroUsize::new(b.output[2]).ok_or(bad)?,
+    );
+    let (ka, kb) = (a.kernel[1], b.kernel[1]);
+    let (xwin, rest) = work.split_at_mut_checked(ar.x_len()).ok_or(bad)?;
+    let (arow, rest) = rest.split_at_mut_checked(ar.y_len()).ok_or(bad)?;
+    let (bwin, brow) = rest.split_at_mut_checked(br.x_len()).ok_or(bad)?;
+    let (sb, db) = (b.stride[1], b.dilation[1]);
+    let out_plane = NonZeroUsize::new(b.output[1] * bw.get()).ok_or(bad)?;
+    for yo in 0..b.output[1] {
+        for j in 0..kb {
+            // Row `j` of b's window: a's output row `yo * sb - pad + j * db`.
+            let r = (yo * sb + j * db) as isize - b.pad[1] as isize;
+            // With unit dilation, windows of consecutive rows overlap by `kb - sb` rows.
+            if yo > 0 && db == 1 && j + sb < kb {
+                let Some(chan) = NonZeroUsize::new(kb * aw.get()) else { return Err(bad) };
+                for wc in bwin.chunks_exact_mut(chan.get()) {
+                    let (lo, hi) = wc.split_at_mut_checked((j + 1) * aw.get()).ok_or(bad)?;
+                    let src = hi.get((sb - 1) * aw.get()..).unwrap_or_default();
+                    for (d, s) in lo.get_mut(j * aw.get()..).unwrap_or_default().iter_mut().zip(src) {
+                        *d = *s;
+                    }
+                }
+                continue;
+            }
+            match usize::try_from(r) {
+                Ok(r) if r < a.output[1] => {
+                    let first = (r * a.stride[1]) as isize - a.pad[1] as isize;
+                    gather_rows(x, a.input[1], xw, ka, first, a.dilation[1], xwin);
+                    conv_par(par, &ar, xwin, a_wb.0, Some(a_wb.1), arow)?;
+                    put_row(arow, aw, kb, j, bwin);
+                }
+                _ => {
+                    let Some(chan) = NonZeroUsize::new(kb * aw.get()) else { return Err(bad) };
+                    for wc in bwin.chunks_exact_mut(chan.get()) {
+                        wc.get_mut(j * aw.get()..(j + 1) * aw.get()).unwrap_or_default().fill(E::default());
+                    }
+                }
+            }
+        }
+        conv_par(par, &br, bwin, b_wb.0, Some(b_wb.1), brow)?;
+        for (yc, row) in y.chunks_exact_mut(out_plane.get()).zip(brow.chunks_exact(bw.get())) {
+            for (d, s) in yc.get_mut(yo * bw.get()..).unwrap_or_default().iter_mut().zip(row) {
+                *d = *s;
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use std::vec;
+    use std::vec::Vec;
+
+    use half::f16;
+
+    use super::*;
+    use crate::conv::{conv, Activation, WeightLayout};
+    use crate::testutil::{to_f16, values};
+
+    #[allow(clippy::too_many_arguments)]
+    fn conv2d(
+        c_in: usize,
+        c_out: usize,
+        groups: usize,
+        hw: [usize; 2],
+        k: usize,
+        s: usize,
+        pad: usize,
+        dil: usize,
+    ) -> Conv {
+        let out = |n: usize| (n + 2 * pad - dil * (k - 1) - 1) / s + 1;
+        Conv {
+            batch: 1,
+            c_in,
+            c_out,
+            groups,
+            input: [1, hw[0], hw[1]],
+            output: [1, out(hw[0]), out(hw[1])],
+            kernel: [1, k, k],
+            stride: [1, s, s],
+            dilation: [1, dil, dil],
+            pad: [0, pad, pad],
+            act: Activation::Clip(0.0, 6.0),
+            layout: WeightLayout::Onnx,
+        }
+    }
+
+    #[test]
+    fn the_streamed_pair_is_bit_identical_to_two_convolutions() {
+        let cases = [
+            // Inverted residual at stride 2 and 1: 1x1 expansion, depthwise 3x3.
+            (conv2d(4, 24, 1, [9, 13], 1, 1, 0, 1), 24, 3, 2, 1, 1),
+            (conv2d(8, 48, 1, [6, 10], 1, 1, 0, 1), 48, 3, 1, 1, 1),
+            // A 3x3 producer at stride 2 and a dilated 5x5 consumer (no window reuse).
+            (conv2d(3, 16, 1, [12, 9], 3, 2, 1, 1), 16, 5, 1, 4, 2),
+        ];
+        for (i, (a, groups, kb, sb, pb, db)) in cases.into_iter().enumerate() {
+            let mut b = conv2d(a.c_out, a.c_out, groups, [a.output[1], a.output[2]], kb, sb, pb, db);
+            b.act = Activation::None;
+            let p = ConvPair { a, b };
+            let x = to_f16(&values(1 + i as u64, a.x_len()));
+            let wa = to_f16(&values(2, a.w_len()));
+            let wb = to_f16(&values(3, b.w_len()));
+            let (ba, bb) = (values(4, a.c_out), values(5, b.c_out));
+            let mut mid = vec![f16::ZERO; a.y_len()];
+            let mut want = vec![f16::ZERO; b.y_len()];
+            conv(&a, &x, &wa, Some(&ba), &mut mid).unwrap();
+            conv(&b, &mid, &wb, Some(&bb), &mut want).unwrap();
+            let mut got = vec![f16::ZERO; b.y_len()];
+            let mut work = vec![f16::ZERO; p.work_len()];
+            conv_pair_par(&crate::Sequential, &p, &x, (&wa, &ba), (&wb, &bb), &mut got, &mut work).unwrap();
+            let (g, w): (Vec<u16>, Vec<u16>) =
+                (got.iter().map(|v| v.to_bits()).collect(), want.iter().map(|v| v.to_bits()).collect());
+            assert_eq!(g, w, "case {i}");
+        }
+    }
+
+    #[test]
+    fn wrong_lengths_are_refused() {
+        let a = conv2d(4, 24, 1, [9, 13], 1, 1, 0, 1);
+        let b = conv2d(24, 24, 24, [9, 13], 3, 2, 1, 1);
+        let p = ConvPair { a, b };
+        let v = vec![0f32; 10_000];
+        let mut y = vec![0f32; b.y_len()];
+        let mut work = vec![0f32; p.work_len() + 1];
+        let r = conv_pair_par(
+            &crate::Sequential,
+            &p,
+            &v[..a.x_len()],
+            (&v[..a.w_len()], &v[..24]),
+            (&v[..b.w_len()], &v[..24]),
+            &mut y,
+            &mut work,
+        );
+        assert_eq!(r, Err(Error::Shape { kernel: "conv_pair" }));
+    }
+}
