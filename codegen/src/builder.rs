@@ -82,6 +82,14 @@ impl Builder {
         self
     }
 
+    /// Calibrate precision on `pairs` synthetic stereo pairs (default 0: off):
+    /// every tensor that would overflow fp16 or fall mostly in its subnormal
+    /// range in the all-f32 build is kept in f32 (see [`crate::calibrate`]).
+    pub fn calibrate(mut self, pairs: usize) -> Self {
+        self.options.calibrate = pairs;
+        self
+    }
+
     /// Keep these tensors (ONNX names) in f32 instead of fp16.
     pub fn keep_f32<I: IntoIterator<Item = S>, S: Into<String>>(mut self, names: I) -> Self {
         self.options.keep_f32.extend(names.into_iter().map(Into::into));

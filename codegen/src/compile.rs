@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use crate::calibrate::{self, Calibration};
 use crate::error::{Error, Result};
 use crate::lower::{self, Normalisation, Program};
 use crate::parse::{self, Source};
@@ -45,6 +46,9 @@ pub struct Options {
     pub weights_section: Option<String>,
     /// The maxdisp the caller expects (checked against the cost volume's levels x 4).
     pub maxdisp: Option<usize>,
+    /// Synthetic pairs to calibrate precision on (0: no calibration; see
+    /// [`crate::calibrate`]): tensors unsafe in fp16 are then kept in f32.
+    pub calibrate: usize,
 }
 
 impl Options {
@@ -60,6 +64,7 @@ impl Options {
             f32_reference: false,
             weights_section: None,
             maxdisp: None,
+            calibrate: 0,
         }
     }
 }
@@ -90,6 +95,8 @@ pub struct Compiled {
     pub naive: usize,
     /// Weights that do not survive fp16 intact.
     pub fp16_issues: Vec<Fp16Issue>,
+    /// The precision calibration, when one ran.
+    pub calibration: Option<Calibration>,
 }
 
 /// Check the resolution: positive multiples of 32, at most [`MAX_SIDE`].
@@ -123,6 +130,19 @@ pub fn compile(path: &std::path::Path, options: &Options) -> Result<Compiled> {
 pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
     if options.io == GraphIo::Stereo {
         check_resolution(options.height, options.width)?;
+    }
+    if options.calibrate > 0 && options.io == GraphIo::Stereo && !options.f32_reference {
+        // Calibrate on the all-f32 build, then build again keeping unsafe tensors in f32.
+        let once = Options { calibrate: 0, ..options.clone() };
+        let reference = compile_source(src, &Options { f32_reference: true, ..once.clone() })?;
+        let pairs = calibrate::synthetic_pairs(options.height, options.width, options.calibrate);
+        let calibration = calibrate::run(&reference, &pairs)?;
+        let mut keep = once.clone();
+        keep.keep_f32.extend(calibration.keep_f32().into_iter().filter(|n| !once.keep_f32.contains(n)));
+        let mut c = compile_source(src, &keep)?;
+        c.options = options.clone();
+        c.calibration = Some(calibration);
+        return Ok(c);
     }
     let mut graph = import::import(src)?;
     passes::run_all(&mut graph, &options.io, options.height, options.width, options.passes)?;
@@ -175,6 +195,7 @@ pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
         lower_bound: plan::lower_bound(&buffers.requests),
         naive: plan::naive(&buffers.requests),
         fp16_issues: program.weights.fp16_issues(),
+        calibration: None,
         graph,
         program,
         buffers,

@@ -14,6 +14,7 @@
 //! at once.
 
 pub mod builder;
+pub mod calibrate;
 pub mod compile;
 pub mod emit;
 pub mod error;

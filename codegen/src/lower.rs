@@ -429,6 +429,30 @@ impl Ctx<'_> {
         })
     }
 
+    /// The one storage type of a fused kernel's activations (its output's),
+    /// or an error naming the tensor stored otherwise (e.g. kept in f32).
+    fn fused_storage(&self, node: &Node, activations: &[usize]) -> std::result::Result<Storage, Diagnostic> {
+        let out = node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
+        let st = self.storage[out].ok_or_else(|| Self::err(node, "the output has no storage"))?;
+        for i in activations {
+            let t = node
+                .input(*i)
+                .map(|t| self.roots[t])
+                .ok_or_else(|| Self::err(node, format!("input {i} is missing")))?;
+            if self.storage[t] != Some(st) {
+                return Err(Self::err(
+                    node,
+                    format!(
+                        "the fused kernel needs one storage type, but '{}' is {:?} and the output {st:?}; build without this fusion to keep it in another type",
+                        self.g.tensor(t).name,
+                        self.storage[t]
+                    ),
+                ));
+            }
+        }
+        Ok(st)
+    }
+
     /// A work buffer for `node`'s step.
     fn scratch(&mut self, node: &Node, what: &str, len: usize, storage: Storage) -> TensorId {
         self.scratch.push(TensorInfo {
@@ -503,7 +527,7 @@ impl Ctx<'_> {
                 let agg = rt::conv::Conv { input: [1, h, w], output: [1, h, w], ..agg };
                 let p = rt::afv::Afv { channels: c, levels, height: h, width: w, eps: a.eps, stem, agg, next };
                 let out = node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
-                let act_storage = self.storage[out].ok_or_else(|| Self::err(node, "the output has no storage"))?;
+                let act_storage = self.fused_storage(node, &[0, 1, 2])?;
                 let mut inputs = vec![
                     self.runtime(node, 0)?,
                     self.runtime(node, 1)?,
@@ -529,7 +553,7 @@ impl Ctx<'_> {
                 let b = Self::conv_params(node, &c[1], &mid, &x_shape(3), false)?;
                 let p = rt::pair::ConvPair { a, b };
                 let out = node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
-                let act_storage = self.storage[out].ok_or_else(|| Self::err(node, "the output has no storage"))?;
+                let act_storage = self.fused_storage(node, &[0])?;
                 let inputs = vec![
                     self.runtime(node, 0)?,
                     self.conv_weight(node, 1, &a, false)?,

@@ -1,8 +1,8 @@
 //! `cgi-stereo-codegen`: inspect a model's plan or generate its module.
 //!
 //! ```text
-//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand]
-//! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME]
+//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--calibrate N]
+//! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [same options]
 //! ```
 
 use std::process::ExitCode;
@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use cgi_stereo_codegen::{report, Builder};
 
 const USAGE: &str = "usage:
-  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand]
-  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand]";
+  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--calibrate N]
+  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--calibrate N]";
 
 struct Args {
     command: String,
@@ -24,6 +24,7 @@ struct Args {
     fuse_act: bool,
     fuse_afv: bool,
     fuse_expand: bool,
+    calibrate: usize,
 }
 
 fn parse_resolution(s: &str) -> Result<(usize, usize), String> {
@@ -55,6 +56,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
         fuse_act: true,
         fuse_afv: true,
         fuse_expand: true,
+        calibrate: 0,
     };
     let mut resolution = None;
     while let Some(arg) = it.next() {
@@ -67,6 +69,10 @@ fn parse(args: &[String]) -> Result<Args, String> {
             "--no-fuse-act" => a.fuse_act = false,
             "--no-fuse-afv" => a.fuse_afv = false,
             "--no-fuse-expand" => a.fuse_expand = false,
+            "--calibrate" => {
+                let v = value("--calibrate")?;
+                a.calibrate = v.parse().map_err(|_| format!("--calibrate '{v}' is not a number of pairs"))?;
+            }
             s if s.starts_with("--") => return Err(format!("unknown option '{s}'")),
             s if a.model.is_empty() => a.model = s.to_string(),
             s => return Err(format!("unexpected argument '{s}'")),
@@ -97,11 +103,13 @@ fn main() -> ExitCode {
         .fold_batchnorm(args.fold_bn)
         .fuse_activations(args.fuse_act)
         .fuse_afv(args.fuse_afv)
-        .fuse_expand_depthwise(args.fuse_expand);
+        .fuse_expand_depthwise(args.fuse_expand)
+        .calibrate(args.calibrate);
     let result = match args.command.as_str() {
         "inspect" => builder.compile().map(|c| {
             print!("{}", report::table(&c));
             print!("{}", report::fp16_report(&c));
+            print!("{}", report::calibration(&c));
             println!("{}", report::peak(&c));
             println!("{}", report::totals(&c));
         }),

@@ -139,3 +139,32 @@ pub fn peak(c: &Compiled) -> String {
         largest.join(",")
     )
 }
+
+/// The precision calibration, when one ran: one `precision:` line per tensor
+/// kept in f32, then `calibration: pairs=<n> float_tensors=<n> kept_f32=<n>
+/// max_abs=<value> max_abs_tensor=<name>`. Empty without calibration.
+pub fn calibration(c: &Compiled) -> String {
+    let Some(cal) = &c.calibration else { return String::new() };
+    let mut s = String::new();
+    for t in cal.tensors.iter().filter(|t| t.keep_f32.is_some()) {
+        let _ = writeln!(
+            s,
+            "precision: tensor={} max_abs={:.4e} subnormal_pct={:.2} storage=f32 reason={}",
+            t.name,
+            t.max_abs,
+            100.0 * t.subnormal_fraction,
+            t.keep_f32.unwrap_or("")
+        );
+    }
+    let top = cal.tensors.iter().max_by(|a, b| a.max_abs.total_cmp(&b.max_abs));
+    let _ = writeln!(
+        s,
+        "calibration: pairs={} float_tensors={} kept_f32={} max_abs={:.4e} max_abs_tensor={}",
+        cal.pairs,
+        cal.tensors.len(),
+        cal.keep_f32().len(),
+        top.map_or(0.0, |t| t.max_abs),
+        top.map_or("-", |t| t.name.as_str())
+    );
+    s
+}
