@@ -18,7 +18,7 @@ fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     let mut index = String::new();
     let mut kernels = Vec::new();
-    // (module, model file, h, w, fold BN + fuse activations, fuse the AFV, all-f32 reference build)
+    // (module, model file, h, w, fold BN + fuse activations, fuse the AFV and the expansions, all-f32 reference build)
     let mut variants: Vec<(&str, &str, usize, usize, bool, bool, bool)> = vec![
         ("random_64x128", "cgi_stereo_random.onnx", 64, 128, true, true, false),
         ("random_256x512", "cgi_stereo_random.onnx", 256, 512, true, true, false),
@@ -27,25 +27,25 @@ fn main() {
         ("random_64x128_unfused_f32", "cgi_stereo_random.onnx", 64, 128, false, false, true),
     ];
     // The trained model, the default of the demo: also at the second benchmark
-    // resolution, and with the AFV unfused (everything else as the default) to
-    // check and time both paths.
+    // resolution, and with the fused blocks (AFV, expansion + depthwise) off,
+    // BatchNorm and activations still folded, to check and time both paths.
     variants.extend([
         ("synth_64x128", "cgi_stereo_synth.onnx", 64, 128, true, true, false),
         ("synth_256x512", "cgi_stereo_synth.onnx", 256, 512, true, true, false),
         ("synth_384x1248", "cgi_stereo_synth.onnx", 384, 1248, true, true, false),
-        ("synth_64x128_afv_unfused", "cgi_stereo_synth.onnx", 64, 128, true, false, false),
-        ("synth_256x512_afv_unfused", "cgi_stereo_synth.onnx", 256, 512, true, false, false),
-        ("synth_384x1248_afv_unfused", "cgi_stereo_synth.onnx", 384, 1248, true, false, false),
+        ("synth_64x128_blocks_unfused", "cgi_stereo_synth.onnx", 64, 128, true, false, false),
+        ("synth_256x512_blocks_unfused", "cgi_stereo_synth.onnx", 256, 512, true, false, false),
+        ("synth_384x1248_blocks_unfused", "cgi_stereo_synth.onnx", 384, 1248, true, false, false),
     ]);
-    for (name, file, h, w, fold, afv, f32_reference) in variants {
+    for (name, file, h, w, fold, blocks, f32_reference) in variants {
         let model = root.join("models").join(file);
         let g = cgi_stereo_codegen::Builder::new(&model)
             .resolution(h, w)
             .module_name(name)
             .fold_batchnorm(fold)
             .fuse_activations(fold)
-            .fuse_afv(afv)
-            .fuse_expand_depthwise(fold)
+            .fuse_afv(blocks)
+            .fuse_expand_depthwise(blocks)
             .f32_reference(f32_reference)
             .generate(&out)
             .unwrap_or_else(|e| fail(format!("{}: {e}", model.display())));

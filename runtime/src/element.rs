@@ -45,12 +45,30 @@ pub trait Element: bytemuck::Pod + Default + Send + Sync + 'static {
 impl Element for f16 {
     #[inline(always)]
     fn to_f32(self) -> f32 {
-        widen_f16_bits(self.to_bits())
+        // With FEAT_FP16 (e.g. `-C target-cpu=cortex-a76`) `half` converts with
+        // one hardware `fcvt`; elsewhere the branch-free bit code. Both are exact.
+        #[cfg(all(target_arch = "aarch64", target_feature = "fp16"))]
+        {
+            f16::to_f32(self)
+        }
+        #[cfg(not(all(target_arch = "aarch64", target_feature = "fp16")))]
+        {
+            widen_f16_bits(self.to_bits())
+        }
     }
     #[inline(always)]
     fn from_f32(v: f32) -> Self {
         // `clamp` keeps NaN as NaN; its bounds are constants, so it cannot panic.
-        f16::from_bits(narrow_f16_bits(v.clamp(-65504.0, 65504.0)))
+        let v = v.clamp(-65504.0, 65504.0);
+        // Round to nearest even either way (the tests compare the bit code with `half`).
+        #[cfg(all(target_arch = "aarch64", target_feature = "fp16"))]
+        {
+            f16::from_f32(v)
+        }
+        #[cfg(not(all(target_arch = "aarch64", target_feature = "fp16")))]
+        {
+            f16::from_bits(narrow_f16_bits(v))
+        }
     }
     fn probe_data(data: &[Self]) -> crate::TensorData<'_> {
         crate::TensorData::F16(data)

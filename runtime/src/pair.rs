@@ -83,7 +83,10 @@ fn gather_rows<E: Element>(x: &[E], h: usize, w: NonZeroUsize, k: usize, first: 
     let wn = w.get();
     let Some(plane) = NonZeroUsize::new(h * wn) else { return };
     let Some(chan) = NonZeroUsize::new(k * wn) else { return };
-    for (xc, wc) in x.chunks_exact(plane.get()).zip(win.chunks_exact_mut(chan.get())) {
+    // Channel by channel through `get`: zipping two chunk iterators divides by
+    // their chunk sizes, which the no_std images must not be able to panic on.
+    for (c, wc) in win.chunks_exact_mut(chan.get()).enumerate() {
+        let xc = x.get(c * plane.get()..).unwrap_or_default();
         for (t, row) in wc.chunks_exact_mut(wn).enumerate() {
             let r = first + (t * step) as isize;
             match usize::try_from(r) {
@@ -101,7 +104,8 @@ fn gather_rows<E: Element>(x: &[E], h: usize, w: NonZeroUsize, k: usize, first: 
 /// Copy row `src` (`[c, w]`) into row `slot` of the window `win` (`[c, k, w]`).
 fn put_row<E: Copy>(src: &[E], w: NonZeroUsize, k: usize, slot: usize, win: &mut [E]) {
     let Some(chan) = NonZeroUsize::new(k * w.get()) else { return };
-    for (s, wc) in src.chunks_exact(w.get()).zip(win.chunks_exact_mut(chan.get())) {
+    for (c, wc) in win.chunks_exact_mut(chan.get()).enumerate() {
+        let s = src.get(c * w.get()..(c + 1) * w.get()).unwrap_or_default();
         for (d, v) in wc.get_mut(slot * w.get()..).unwrap_or_default().iter_mut().zip(s) {
             *d = *v;
         }
@@ -167,7 +171,8 @@ pub fn conv_pair_par<Q: Parallel + ?Sized, E: Element, W: Element>(
             }
         }
         conv_par(par, &br, bwin, b_wb.0, Some(b_wb.1), brow)?;
-        for (yc, row) in y.chunks_exact_mut(out_plane.get()).zip(brow.chunks_exact(bw.get())) {
+        for (c, yc) in y.chunks_exact_mut(out_plane.get()).enumerate() {
+            let row = brow.get(c * bw.get()..(c + 1) * bw.get()).unwrap_or_default();
             for (d, s) in yc.get_mut(yo * bw.get()..).unwrap_or_default().iter_mut().zip(row) {
                 *d = *s;
             }

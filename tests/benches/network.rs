@@ -53,10 +53,10 @@ fn network(c: &mut Criterion, name: &str) {
             b.iter(|| (k.run_threads)(images, threads).expect("ours"))
         });
     }
-    // The same model with the Attention Feature Volume unfused, in the same run.
-    let unfused: Kernel = kernel(&format!("{name}_afv_unfused"));
-    g.bench_function("ours_1_thread_afv_unfused", |b| {
-        b.iter(|| (unfused.run_threads)(images, 1).expect("ours, AFV unfused"))
+    // The same model with the fused blocks (AFV, expansion + depthwise) off, in the same run.
+    let unfused: Kernel = kernel(&format!("{name}_blocks_unfused"));
+    g.bench_function("ours_1_thread_unfused_blocks", |b| {
+        b.iter(|| (unfused.run_threads)(images, 1).expect("ours, blocks unfused"))
     });
     let tract = Reference::new(std::path::Path::new(k.onnx), k.h, k.w, &[]).expect("tract");
     g.bench_function("tract", |b| b.iter(|| tract.run(&pair.left_f32, &pair.right_f32).expect("tract")));

@@ -57,18 +57,18 @@ fn synth_384x1248() {
 }
 
 #[test]
-fn synth_64x128_afv_unfused() {
-    check("synth_64x128_afv_unfused");
+fn synth_64x128_blocks_unfused() {
+    check("synth_64x128_blocks_unfused");
 }
 
 #[test]
-fn synth_256x512_afv_unfused() {
-    check("synth_256x512_afv_unfused");
+fn synth_256x512_blocks_unfused() {
+    check("synth_256x512_blocks_unfused");
 }
 
 #[test]
-fn synth_384x1248_afv_unfused() {
-    check("synth_384x1248_afv_unfused");
+fn synth_384x1248_blocks_unfused() {
+    check("synth_384x1248_blocks_unfused");
 }
 
 #[test]
@@ -82,9 +82,9 @@ fn every_generated_kernel_is_tested() {
         "synth_64x128",
         "synth_256x512",
         "synth_384x1248",
-        "synth_64x128_afv_unfused",
-        "synth_256x512_afv_unfused",
-        "synth_384x1248_afv_unfused",
+        "synth_64x128_blocks_unfused",
+        "synth_256x512_blocks_unfused",
+        "synth_384x1248_blocks_unfused",
     ];
     for k in all() {
         assert!(tested.contains(&k.name), "kernel {} has no test in against_tract.rs", k.name);
