@@ -174,14 +174,21 @@ impl<'a> Matcher<'a> {
         let slice = self.take(sliced)?;
         let padded = slice.input(0)?;
         let ps = self.g.shape(padded).to_vec();
-        let sg = resolve::slice(self.g, slice, &ps).ok()?;
-        let only_width = sg.steps.iter().all(|s| *s == 1) && sg.starts[..3].iter().all(|s| *s == 0);
         let pad = self.take(padded)?;
         let rn = pad.input(0)?;
+        // Everything below indexes four axes.
+        if ps.len() != 4 || self.g.shape(rn) != x {
+            return None;
+        }
+        let sg = resolve::slice(self.g, slice, &ps).ok()?;
         let pg = resolve::pad(self.g, pad, self.g.shape(rn)).ok()?;
+        if sg.starts.len() != 4 || sg.steps.len() != 4 || pg.begin.len() != 4 || pg.out_shape.len() != 4 {
+            return None;
+        }
+        let only_width = sg.steps.iter().all(|s| *s == 1) && sg.starts[..3].iter().all(|s| *s == 0);
         let width_start_only = pg.begin[..3].iter().all(|b| *b == 0) && pg.value == 0.0 && pg.out_shape[..3] == x[..3];
         let shift = pg.begin[3] - sg.starts[3];
-        (only_width && width_start_only && shift == d as i64 && self.g.shape(rn) == x).then_some((ln, rn))
+        (only_width && width_start_only && shift == d as i64).then_some((ln, rn))
     }
 
     /// Match the block anchored at node `anchor` (the aggregation).
