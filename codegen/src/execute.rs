@@ -355,7 +355,7 @@ fn dispatch(
                                 (None, None) => None,
                                 _ => return Err(bad),
                             };
-                            rt::afv::afv(p, l, r, a, (sw, sb), (aw, ab), nw, $y, norms, $work)
+                            rt::afv::afv_par(&rt::Sequential, p, l, r, a, (sw, sb), (aw, ab), nw, $y, norms, $work)
                         }
                         (View::F32(sw), View::F32(aw), nw) => {
                             let nw = match (nw, next_b) {
@@ -363,7 +363,7 @@ fn dispatch(
                                 (None, None) => None,
                                 _ => return Err(bad),
                             };
-                            rt::afv::afv(p, l, r, a, (sw, sb), (aw, ab), nw, $y, norms, $work)
+                            rt::afv::afv_par(&rt::Sequential, p, l, r, a, (sw, sb), (aw, ab), nw, $y, norms, $work)
                         }
                         _ => Err(bad),
                     }

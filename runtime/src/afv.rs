@@ -387,26 +387,10 @@ pub fn afv_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     Ok(())
 }
 
-/// [`afv_par`] on one task.
-#[allow(clippy::too_many_arguments)]
-pub fn afv<E: Element, W: Element>(
-    p: &Afv,
-    left: &[E],
-    right: &[E],
-    attention: &[E],
-    stem: (&[W], &[f32]),
-    agg: (&[W], &[f32]),
-    next: Option<(&[W], &[f32])>,
-    out: &mut [E],
-    norms: &mut [f32],
-    work: &mut [E],
-) -> Result<(), Error> {
-    afv_par(&crate::Sequential, p, left, right, attention, stem, agg, next, out, norms, work)
-}
-
 #[cfg(test)]
 mod tests {
     extern crate std;
+    use std::format;
     use std::vec;
     use std::vec::Vec;
 
@@ -560,6 +544,49 @@ mod tests {
         (y, od)
     }
 
+    /// Deterministic inputs of case `p`: features, attention, stem and aggregation weights and biases.
+    struct Data {
+        l: Vec<f32>,
+        r: Vec<f32>,
+        att: Vec<f32>,
+        sw: Vec<f32>,
+        sb: Vec<f32>,
+        aw: Vec<f32>,
+        ab: Vec<f32>,
+    }
+
+    fn data(p: &Afv) -> Data {
+        let (c, cs, co, hw) = (p.channels, p.stem.c_out, p.agg.c_out, p.plane());
+        Data {
+            l: values(1, c * hw),
+            r: values(2, c * hw),
+            att: values(3, cs * hw),
+            sw: values(4, cs * 27),
+            sb: values(5, cs),
+            aw: values(6, co * cs * 25),
+            ab: values(7, co),
+        }
+    }
+
+    /// The kernel's output, and the reference volume before any consumer.
+    fn fused_and_reference(p: &Afv, d: &Data, next: Option<(&[f32], &[f32])>) -> (Vec<f32>, Vec<f64>) {
+        let mut out = vec![0f32; p.out_len()];
+        let mut norms = vec![0f32; p.norms_len()];
+        let mut work = vec![0f32; p.work_len()];
+        let (stem, agg) = ((&d.sw[..], &d.sb[..]), (&d.aw[..], &d.ab[..]));
+        afv_par(&crate::Sequential, p, &d.l, &d.r, &d.att, stem, agg, next, &mut out, &mut norms, &mut work).unwrap();
+        (out, reference(p, &d.l, &d.r, &d.att, &d.sw, &d.sb, &d.aw, &d.ab))
+    }
+
+    /// f32 arithmetic over a few hundred terms per output: within 1e-5 of the result's scale.
+    fn assert_close(got: &[f32], want: &[f64], what: &str) {
+        assert_eq!(got.len(), want.len(), "{what}: length");
+        let scale = want.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-3);
+        for (i, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!((*g as f64 - w).abs() <= 1e-5 * scale, "{what}: element {i}: {g} vs {w}");
+        }
+    }
+
     #[test]
     fn a_fused_consumer_convolution_sees_the_whole_volume() {
         // Even and odd level counts, so that the last window reads padding or not.
@@ -582,22 +609,12 @@ mod tests {
                 layout: WeightLayout::Onnx,
             };
             p.next = Some(Next { conv: next, levels: levels.div_ceil(2), stride: 2, pad: 1 });
-            let hw = h * w;
-            let (l, r, att) = (values(1, c * hw), values(2, c * hw), values(3, cs * hw));
-            let (sw, sb, aw, ab) = (values(4, cs * 27), values(5, cs), values(6, co * cs * 25), values(7, co));
+            let d = data(&p);
             let (nw, nb) = (values(8, cn * co * 27), values(9, cn));
-            let mut out = vec![0f32; p.out_len()];
-            let mut norms = vec![0f32; p.norms_len()];
-            let mut work = vec![0f32; p.work_len()];
-            afv(&p, &l, &r, &att, (&sw, &sb), (&aw, &ab), Some((&nw, &nb)), &mut out, &mut norms, &mut work).unwrap();
-            let vol = reference(&p, &l, &r, &att, &sw, &sb, &aw, &ab);
+            let (out, vol) = fused_and_reference(&p, &d, Some((&nw, &nb)));
             let (want, od) = conv3d_s2(&vol, co, [levels, h, w], &nw, &nb, cn);
             assert_eq!(od, [levels.div_ceil(2), ho, wo]);
-            assert_eq!(out.len(), want.len());
-            let scale = want.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-3);
-            for (i, (g, w)) in out.iter().zip(&want).enumerate() {
-                assert!((*g as f64 - w).abs() <= 1e-5 * scale, "{levels} levels: element {i}: {g} vs {w}");
-            }
+            assert_close(&out, &want, &format!("{levels} levels"));
         }
     }
 
@@ -606,24 +623,8 @@ mod tests {
         // Levels at, below and above the width; a channel count off the SIMD blocks.
         for (c, levels, h, w, cs, co) in [(5, 6, 4, 9, 8, 8), (3, 4, 3, 3, 3, 2), (7, 1, 2, 5, 8, 16)] {
             let p = case(c, levels, h, w, cs, co);
-            let hw = h * w;
-            let l = values(1, c * hw);
-            let r = values(2, c * hw);
-            let att = values(3, cs * hw);
-            let sw = values(4, cs * 27);
-            let sb = values(5, cs);
-            let aw = values(6, co * cs * 25);
-            let ab = values(7, co);
-            let mut out = vec![0f32; p.out_len()];
-            let mut norms = vec![0f32; p.norms_len()];
-            let mut work = vec![0f32; p.work_len()];
-            afv(&p, &l, &r, &att, (&sw, &sb), (&aw, &ab), None, &mut out, &mut norms, &mut work).unwrap();
-            let want = reference(&p, &l, &r, &att, &sw, &sb, &aw, &ab);
-            let scale = want.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-3);
-            for (i, (g, w)) in out.iter().zip(&want).enumerate() {
-                // f32 arithmetic over a few hundred terms per output: 1e-5 of the volume's scale.
-                assert!((*g as f64 - w).abs() <= 1e-5 * scale, "case {c}x{levels}x{h}x{w}: element {i}: {g} vs {w}");
-            }
+            let (out, want) = fused_and_reference(&p, &data(&p), None);
+            assert_close(&out, &want, &format!("case {c}x{levels}x{h}x{w}"));
         }
     }
 
@@ -635,7 +636,8 @@ mod tests {
         let mut norms = vec![0f32; p.norms_len()];
         let mut work = vec![0f32; p.work_len() - 1];
         let hw = p.plane();
-        let r = afv(
+        let r = afv_par(
+            &crate::Sequential,
             &p,
             &v[..5 * hw],
             &v[..5 * hw],

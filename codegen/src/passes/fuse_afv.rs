@@ -26,8 +26,9 @@
 
 use std::collections::HashSet;
 
+use super::conv_bias;
 use crate::error::Result;
-use crate::ir::{AfvAttrs, BinaryOp, ConvAttrs, Graph, Node, Op, ReduceOp, TensorId, Value};
+use crate::ir::{AfvAttrs, BinaryOp, ConvAttrs, Graph, Node, Op, ReduceOp, TensorId};
 use crate::resolve;
 
 /// Run the pass; returns how many blocks were fused.
@@ -254,28 +255,17 @@ impl<'a> Matcher<'a> {
     }
 }
 
-/// A convolution's bias, or zeros (`c_out` of them) when it has none.
-fn bias(g: &mut Graph, conv: usize) -> Option<TensorId> {
-    let node = &g.nodes[conv];
-    if let Some(b) = node.input(2) {
-        return Some(b);
-    }
-    let c_out = g.shape(node.input(1)?)[0];
-    let name = format!("{}.zero_bias", node.name);
-    Some(g.add_const(name, Value::f32(vec![c_out], vec![0.0; c_out])))
-}
-
 /// Replace the matched block by one node at the place of its last node (the
 /// aggregation, or the consumer streamed with it).
 fn apply(g: &mut Graph, anchor: usize, mut m: Block) {
     let (Op::Conv(stem), Op::Conv(agg)) = (g.nodes[m.stem].op.clone(), g.nodes[anchor].op.clone()) else { return };
     let (Some(sw), Some(aw)) = (g.nodes[m.stem].input(1), g.nodes[anchor].input(1)) else { return };
-    let (Some(sb), Some(ab)) = (bias(g, m.stem), bias(g, anchor)) else { return };
+    let (Some(sb), Some(ab)) = (conv_bias(g, m.stem), conv_bias(g, anchor)) else { return };
     let mut inputs = vec![m.left, m.right, m.attention, sw, sb, aw, ab];
     let mut next = None;
     let mut at = anchor;
     if let Some(c) = m.next {
-        let (Op::Conv(a), Some(nw), Some(nb)) = (g.nodes[c].op.clone(), g.nodes[c].input(1), bias(g, c)) else {
+        let (Op::Conv(a), Some(nw), Some(nb)) = (g.nodes[c].op.clone(), g.nodes[c].input(1), conv_bias(g, c)) else {
             return;
         };
         inputs.extend([nw, nb]);

@@ -5,8 +5,9 @@
 //! Matched on structure (operators, groups, channel counts); the result is
 //! bit-identical to the two convolutions.
 
+use super::conv_bias;
 use crate::error::Result;
-use crate::ir::{ConvAttrs, Graph, Node, Op, Value};
+use crate::ir::{ConvAttrs, Graph, Node, Op};
 use crate::resolve;
 
 /// Run the pass; returns how many pairs were fused.
@@ -50,23 +51,12 @@ fn pair(g: &Graph, i: usize) -> Option<(usize, [ConvAttrs; 2])> {
     (b.input(0)? == y && gb == bin && bin == cout && bout == cout).then_some((j, [aa, ab]))
 }
 
-/// A convolution's bias, or zeros when it has none.
-fn bias(g: &mut Graph, n: usize) -> Option<usize> {
-    let node = &g.nodes[n];
-    if let Some(b) = node.input(2) {
-        return Some(b);
-    }
-    let c_out = g.shape(node.input(1)?)[0];
-    let name = format!("{}.zero_bias", node.name);
-    Some(g.add_const(name, Value::f32(vec![c_out], vec![0.0; c_out])))
-}
-
 /// Replace expansion `i` and its reader `j` by one node at `j`'s place.
 fn apply(g: &mut Graph, i: usize, j: usize, attrs: [ConvAttrs; 2]) {
     let (Some(x), Some(wa), Some(wb)) = (g.nodes[i].input(0), g.nodes[i].input(1), g.nodes[j].input(1)) else {
         return;
     };
-    let (Some(ba), Some(bb)) = (bias(g, i), bias(g, j)) else { return };
+    let (Some(ba), Some(bb)) = (conv_bias(g, i), conv_bias(g, j)) else { return };
     let node = &mut g.nodes[j];
     node.op = Op::ConvPair(Box::new(attrs));
     node.op_type = "ExpandDepthwise".into();

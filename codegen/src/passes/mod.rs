@@ -13,7 +13,19 @@ pub mod specialise;
 
 use crate::compile::GraphIo;
 use crate::error::Result;
-use crate::ir::Graph;
+use crate::ir::{Graph, TensorId, Value};
+
+/// Node `conv`'s bias (input 2), or a new constant of zeros (one per output
+/// channel) when it has none: fused kernels always take a bias.
+pub(crate) fn conv_bias(g: &mut Graph, conv: usize) -> Option<TensorId> {
+    let node = &g.nodes[conv];
+    if let Some(b) = node.input(2) {
+        return Some(b);
+    }
+    let c_out = *g.shape(node.input(1)?).first()?;
+    let name = format!("{}.zero_bias", node.name);
+    Some(g.add_const(name, Value::f32(vec![c_out], vec![0.0; c_out])))
+}
 
 /// Which optional passes run.
 #[derive(Debug, Clone, Copy)]
