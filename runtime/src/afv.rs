@@ -19,7 +19,7 @@ use core::num::NonZeroUsize;
 
 use crate::conv::{conv_par, Conv};
 use crate::error::ensure;
-use crate::parallel::Parallel;
+use crate::parallel::{Parallel, MAX_TASKS};
 use crate::{Element, Error};
 
 /// A 3D convolution that consumes the aggregated volume, streamed with it:
@@ -194,20 +194,19 @@ fn inverse_norms<E: Element>(x: &[E], hw: NonZeroUsize, eps: f32, inv: &mut [f32
 }
 
 /// Plane of level `level` of the normalised correlation into `slot`; zero
-/// outside `0..levels` and where `x < level`. `acc` is an f32 plane.
+/// outside `0..levels` and where `x < level`. `acc` is an f32 plane. The rows
+/// are split into bands over `par`'s tasks.
 #[allow(clippy::too_many_arguments)]
-fn correlation<E: Element>(
+fn correlation<Q: Parallel + ?Sized, E: Element>(
+    par: &Q,
     p: &Afv,
     left: &[E],
     right: &[E],
-    inv_l: &[f32],
-    inv_r: &[f32],
+    inv: (&[f32], &[f32]),
     acc: &mut [f32],
     level: isize,
     slot: &mut [E],
 ) {
-    // Non-zero chunk sizes, so no chunking can panic.
-    let (Some(hw), Some(wn)) = (NonZeroUsize::new(p.plane()), NonZeroUsize::new(p.width)) else { return };
     let d = match usize::try_from(level) {
         Ok(d) if d < p.levels && d < p.width => d,
         _ => {
@@ -215,23 +214,65 @@ fn correlation<E: Element>(
             return;
         }
     };
-    acc.fill(0.0);
+    let tasks = par.tasks().clamp(1, MAX_TASKS).min(p.height).max(1);
+    let band_rows = p.height.div_ceil(tasks);
+    let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
+    let (mut slot, mut acc) = (slot, acc);
+    for t in 0..tasks {
+        let len = (band_rows * p.width).min(slot.len());
+        let (Some((s, s_rest)), Some((a, a_rest))) = (slot.split_at_mut_checked(len), acc.split_at_mut_checked(len))
+        else {
+            return;
+        };
+        (slot, acc) = (s_rest, a_rest);
+        let job = move || correlation_rows(p, left, right, inv, a, d, s, t * band_rows);
+        if jobs.push(job).is_err() {
+            return;
+        }
+    }
+    let mut dyns: heapless::Vec<&mut (dyn FnMut() + Send), MAX_TASKS> =
+        jobs.iter_mut().map(|j| j as &mut (dyn FnMut() + Send)).collect();
+    par.run(&mut dyns);
+}
+
+/// Rows `first..` of level `d` of the correlation plane into `slot` (as
+/// many rows as it holds), `acc` the same rows in f32.
+#[allow(clippy::too_many_arguments)]
+fn correlation_rows<E: Element>(
+    p: &Afv,
+    left: &[E],
+    right: &[E],
+    (inv_l, inv_r): (&[f32], &[f32]),
+    acc: &mut [f32],
+    d: usize,
+    slot: &mut [E],
+    first: usize,
+) {
+    // Rows by index and `get`, dividing only by non-zero sizes: nothing here
+    // can panic.
+    let (Some(hw), Some(wn)) = (NonZeroUsize::new(p.plane()), NonZeroUsize::new(p.width)) else { return };
     let w = wn.get();
+    let rows = acc.len().min(slot.len()) / wn;
+    acc.fill(0.0);
     for (lc, rc) in left.chunks_exact(hw.get()).zip(right.chunks_exact(hw.get())) {
-        for ((a, l), r) in acc.chunks_exact_mut(w).zip(lc.chunks_exact(w)).zip(rc.chunks_exact(w)) {
-            let (a, l) = (a.get_mut(d..).unwrap_or_default(), l.get(d..).unwrap_or_default());
+        for j in 0..rows {
+            let at = (first + j) * w;
+            let (l, r) = (lc.get(at + d..at + w).unwrap_or_default(), rc.get(at..at + w).unwrap_or_default());
+            let a = acc.get_mut(j * w + d..(j + 1) * w).unwrap_or_default();
             for ((a, l), r) in a.iter_mut().zip(l).zip(r) {
                 *a += l.to_f32() * r.to_f32();
             }
         }
     }
     let scale = 1.0 / p.channels as f32;
-    let rows = slot.chunks_exact_mut(w).zip(acc.chunks_exact(w)).zip(inv_l.chunks_exact(w).zip(inv_r.chunks_exact(w)));
-    for ((s, a), (il, ir)) in rows {
+    for j in 0..rows {
+        let at = (first + j) * w;
+        let (il, ir) = (inv_l.get(at + d..at + w).unwrap_or_default(), inv_r.get(at..at + w).unwrap_or_default());
+        let a = acc.get(j * w + d..(j + 1) * w).unwrap_or_default();
+        let s = slot.get_mut(j * w..(j + 1) * w).unwrap_or_default();
         let Some((head, tail)) = s.split_at_mut_checked(d) else { continue };
         head.fill(E::default());
-        let it = tail.iter_mut().zip(a.get(d..).unwrap_or_default()).zip(il.get(d..).unwrap_or_default()).zip(ir);
-        for (((s, a), il), ir) in it {
+        for (((s, a), il), ir) in tail.iter_mut().zip(a).zip(il).zip(ir) {
             *s = E::from_f32(*a * il * ir * scale);
         }
     }
@@ -280,7 +321,16 @@ impl<Q: Parallel + ?Sized, E: Element, W: Element> Levels<'_, Q, E, W> {
             }
             self.centre += 1;
             let last = self.window.get_mut((kd - 1) * hw..).unwrap_or_default();
-            correlation(p, self.left, self.right, self.inv_l, self.inv_r, self.acc, self.centre + half, last);
+            correlation(
+                self.par,
+                p,
+                self.left,
+                self.right,
+                (self.inv_l, self.inv_r),
+                self.acc,
+                self.centre + half,
+                last,
+            );
         }
         conv_par(self.par, &p.stem, self.window, self.stem.0, Some(self.stem.1), self.stem_out)?;
         for (v, a) in self.stem_out.iter_mut().zip(self.attention) {
@@ -339,7 +389,7 @@ pub fn afv_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     let (stem_out, rest) = rest.split_at_mut_checked(p.stem.c_out * hw).ok_or(bad)?;
     let (agg_out, rest) = rest.split_at_mut_checked(p.agg.c_out * hw).ok_or(bad)?;
     for (k, slot) in window.chunks_exact_mut(hw_nz.get()).enumerate() {
-        correlation(p, left, right, inv_l, inv_r, acc, k as isize - half, slot);
+        correlation(par, p, left, right, (inv_l, inv_r), acc, k as isize - half, slot);
     }
     let mut levels =
         Levels { par, p, left, right, attention, stem, agg, inv_l, inv_r, acc, window, centre: 0, stem_out, agg_out };
@@ -396,7 +446,7 @@ mod tests {
 
     use super::*;
     use crate::conv::{Activation, WeightLayout};
-    use crate::testutil::values;
+    use crate::testutil::{values, Backwards};
 
     /// The unfused block in f64, straight from its definition.
     #[allow(clippy::too_many_arguments)]
@@ -575,6 +625,14 @@ mod tests {
         let mut work = vec![0f32; p.work_len()];
         let (stem, agg) = ((&d.sw[..], &d.sb[..]), (&d.aw[..], &d.ab[..]));
         afv_par(&crate::Sequential, p, &d.l, &d.r, &d.att, stem, agg, next, &mut out, &mut norms, &mut work).unwrap();
+        // Split over tasks (correlation rows, convolution channels or rows): the same bits.
+        for tasks in [2, 3, 7] {
+            let mut split = vec![0f32; p.out_len()];
+            afv_par(&Backwards(tasks), p, &d.l, &d.r, &d.att, stem, agg, next, &mut split, &mut norms, &mut work)
+                .unwrap();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&split), bits(&out), "split over {tasks} tasks");
+        }
         (out, reference(p, &d.l, &d.r, &d.att, &d.sw, &d.sb, &d.aw, &d.ab))
     }
 

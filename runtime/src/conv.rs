@@ -14,7 +14,7 @@ use core::num::NonZeroUsize;
 use core::ops::Range;
 
 use crate::error::ensure;
-use crate::parallel::{Parallel, Sequential, MAX_TASKS};
+use crate::parallel::{bands, Parallel, Planes, Rows, Sequential, MAX_TASKS};
 use crate::{Element, Error};
 
 /// Output channels accumulated together.
@@ -244,30 +244,31 @@ fn init_block(acc: &mut [[f32; TILE]; OC_BLOCK], bias: Option<&[f32]>, oc0: usiz
 }
 
 /// Apply the activation and store a channel block to `y`: lane `t` goes to
-/// column offset `pos + t * step` within each output channel plane.
+/// column `ox0 + t * step` of output row `row` (`oz * oh + oy`) of each channel.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn store_block<O: Element>(
+fn store_block<O: Element, R: Rows<O>>(
     acc: &[[f32; TILE]; OC_BLOCK],
-    y: &mut [O],
+    y: &mut R,
     act: Activation,
     oc0: usize,
     nb: usize,
-    plane: usize,
-    pos: usize,
+    row: usize,
+    ox0: usize,
     (n, step): (usize, NonZeroUsize),
 ) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "conv" };
     let mut out = [0f32; TILE];
     let mut narrow = [O::default(); TILE];
     for (o, a) in acc.iter().enumerate().take(nb) {
         act.apply_all(a, &mut out);
-        let start = (oc0 + o) * plane + pos;
+        let line = y.row_mut(oc0 + o, row).ok_or(bad)?;
         if step.get() == 1 {
-            let dst = y.get_mut(start..start + n).ok_or(Error::Shape { kernel: "conv" })?;
+            let dst = line.get_mut(ox0..ox0 + n).ok_or(bad)?;
             O::store(&out, dst);
         } else {
             O::store(&out, &mut narrow);
-            let dst = y.get_mut(start..start + (n - 1) * step.get() + 1).ok_or(Error::Shape { kernel: "conv" })?;
+            let dst = line.get_mut(ox0..ox0 + (n - 1) * step.get() + 1).ok_or(bad)?;
             for (d, v) in dst.iter_mut().step_by(step.get()).zip(narrow.iter()) {
                 *d = *v;
             }
@@ -365,7 +366,12 @@ fn run<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     Ok(())
 }
 
-/// One image, its channel blocks split into contiguous ranges, one per task.
+/// One image, split over `par`'s tasks either by output channel blocks (each
+/// task writes whole planes) or by output rows (each task writes a band of
+/// rows of every channel), whichever divides more evenly: a convolution with
+/// one or two channel blocks (a 3D convolution to one channel, the 9-channel
+/// superpixel layer) splits by rows, a per-row call of a streamed kernel by
+/// channels. Every output element is computed by the same loop either way.
 fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     par: &Q,
     p: &Conv,
@@ -379,33 +385,69 @@ fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     let cout_g = p.c_out / p.groups.max(1);
     let per_group = cout_g.div_ceil(OC_BLOCK);
     let blocks = p.groups * per_group;
-    let tasks = par.tasks().clamp(1, MAX_TASKS).min(blocks);
+    let rows = p.output[0] * p.output[1];
+    let width = p.output[2];
+    let tasks = par.tasks().clamp(1, MAX_TASKS);
+    // Balance of a split of `units` over the tasks: units / (tasks * largest share).
+    let largest = |units: usize| units.div_ceil(tasks);
+    let by_rows = rows * largest(blocks) > blocks * largest(rows);
+    let tasks = tasks.min(if by_rows { rows } else { blocks });
     if tasks <= 1 {
-        return run_image(p, x, w, b, y, transposed, 0..p.c_out);
+        let all = Part { channels: 0..p.c_out, rows: 0..rows };
+        return run_image(p, x, w, b, &mut Planes::new(y, 0, rows, width), transposed, all);
     }
-    // First output channel of block `k` (`c_out` past the last).
-    let block_start =
-        |k: usize| if k >= blocks { p.c_out } else { (k / per_group) * cout_g + (k % per_group) * OC_BLOCK };
-    let plane = prod3(p.output);
     let mut results = [Ok(()); MAX_TASKS];
-    let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
-    let mut rest = y;
-    for (t, result) in results.iter_mut().enumerate().take(tasks) {
-        let channels = block_start(t * blocks / tasks)..block_start((t + 1) * blocks / tasks);
-        let (mine, tail) = rest.split_at_mut_checked(channels.len() * plane).ok_or(bad)?;
-        rest = tail;
-        let job = move || *result = run_image(p, x, w, b, mine, transposed, channels.clone());
-        if jobs.push(job).is_err() {
-            return Err(bad);
+    if by_rows {
+        let mut parts = bands(y, p.c_out, rows, width, tasks).ok_or(bad)?;
+        let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
+        for (part, result) in parts.iter_mut().zip(results.iter_mut()) {
+            let range = part.range();
+            let job = move || {
+                let mine = Part { channels: 0..p.c_out, rows: range.clone() };
+                *result = run_image(p, x, w, b, part, transposed, mine);
+            };
+            if jobs.push(job).is_err() {
+                return Err(bad);
+            }
         }
+        run_jobs(par, &mut jobs);
+    } else {
+        // First output channel of block `k` (`c_out` past the last).
+        let block_start =
+            |k: usize| if k >= blocks { p.c_out } else { (k / per_group) * cout_g + (k % per_group) * OC_BLOCK };
+        let plane = rows * width;
+        let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
+        let mut rest = y;
+        for (t, result) in results.iter_mut().enumerate().take(tasks) {
+            let channels = block_start(t * blocks / tasks)..block_start((t + 1) * blocks / tasks);
+            let (mine, tail) = rest.split_at_mut_checked(channels.len() * plane).ok_or(bad)?;
+            rest = tail;
+            let job = move || {
+                let mut out = Planes::new(mine, channels.start, rows, width);
+                let mine = Part { channels: channels.clone(), rows: 0..rows };
+                *result = run_image(p, x, w, b, &mut out, transposed, mine);
+            };
+            if jobs.push(job).is_err() {
+                return Err(bad);
+            }
+        }
+        run_jobs(par, &mut jobs);
     }
-    {
-        let mut dyns: heapless::Vec<&mut (dyn FnMut() + Send), MAX_TASKS> =
-            jobs.iter_mut().map(|j| j as &mut (dyn FnMut() + Send)).collect();
-        par.run(&mut dyns);
-    }
-    drop(jobs);
     results.iter().try_for_each(|r| *r)
+}
+
+/// The output channels and rows (`oz * oh + oy`) one task computes.
+#[derive(Debug, Clone)]
+struct Part {
+    channels: Range<usize>,
+    rows: Range<usize>,
+}
+
+/// Hand the tasks to `par`.
+fn run_jobs<Q: Parallel + ?Sized, F: FnMut() + Send>(par: &Q, jobs: &mut [F]) {
+    let mut dyns: heapless::Vec<&mut (dyn FnMut() + Send), MAX_TASKS> =
+        jobs.iter_mut().map(|j| j as &mut (dyn FnMut() + Send)).collect();
+    par.run(&mut dyns);
 }
 
 /// One image of the batch, on the widest SIMD the CPU has.
@@ -415,27 +457,27 @@ fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
 /// compiled a second and third time for AVX2 and AVX-512. No path fuses the
 /// multiply and the add, so every path gives the same bits.
 #[allow(unsafe_code)]
-fn run_image<I: Element, W: Element, O: Element>(
+fn run_image<I: Element, W: Element, O: Element, R: Rows<O>>(
     p: &Conv,
     x: &[I],
     w: &[W],
     b: Option<&[f32]>,
-    y: &mut [O],
+    y: &mut R,
     transposed: bool,
-    channels: Range<usize>,
+    part: Part,
 ) -> Result<(), Error> {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     {
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU reports AVX-512F, the only feature the function enables.
-            return unsafe { run_image_avx512(p, x, w, b, y, transposed, channels) };
+            return unsafe { run_image_avx512(p, x, w, b, y, transposed, part) };
         }
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU reports AVX2, the only feature the function enables.
-            return unsafe { run_image_avx2(p, x, w, b, y, transposed, channels) };
+            return unsafe { run_image_avx2(p, x, w, b, y, transposed, part) };
         }
     }
-    run_image_body::<I, W, O, BASE_ISA>(p, x, w, b, y, transposed, channels)
+    run_image_body::<I, W, O, R, BASE_ISA>(p, x, w, b, y, transposed, part)
 }
 
 /// Inner kernel: the portable reference (also partial channel blocks); the
@@ -461,31 +503,31 @@ const BASE_ISA: u8 = PORTABLE;
 /// [`run_image_body`] compiled for AVX-512F.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[target_feature(enable = "avx512f")]
-fn run_image_avx512<I: Element, W: Element, O: Element>(
+fn run_image_avx512<I: Element, W: Element, O: Element, R: Rows<O>>(
     p: &Conv,
     x: &[I],
     w: &[W],
     b: Option<&[f32]>,
-    y: &mut [O],
+    y: &mut R,
     transposed: bool,
-    channels: Range<usize>,
+    part: Part,
 ) -> Result<(), Error> {
-    run_image_body::<I, W, O, AVX512>(p, x, w, b, y, transposed, channels)
+    run_image_body::<I, W, O, R, AVX512>(p, x, w, b, y, transposed, part)
 }
 
 /// [`run_image_body`] compiled for AVX2.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[target_feature(enable = "avx2")]
-fn run_image_avx2<I: Element, W: Element, O: Element>(
+fn run_image_avx2<I: Element, W: Element, O: Element, R: Rows<O>>(
     p: &Conv,
     x: &[I],
     w: &[W],
     b: Option<&[f32]>,
-    y: &mut [O],
+    y: &mut R,
     transposed: bool,
-    channels: Range<usize>,
+    part: Part,
 ) -> Result<(), Error> {
-    run_image_body::<I, W, O, AVX2>(p, x, w, b, y, transposed, channels)
+    run_image_body::<I, W, O, R, AVX2>(p, x, w, b, y, transposed, part)
 }
 
 /// The convolution loops (inlined into each SIMD variant); `ISA` picks the
@@ -495,14 +537,14 @@ fn run_image_avx2<I: Element, W: Element, O: Element>(
 /// columns) for up to [`SUPER`] channel blocks of one group at once, so each
 /// input row is converted to f32 once per tile for all of them.
 #[inline(always)]
-fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
+fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     p: &Conv,
     x: &[I],
     w: &[W],
     b: Option<&[f32]>,
-    y: &mut [O],
+    y: &mut R,
     transposed: bool,
-    channels: Range<usize>,
+    part: Part,
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "conv" };
     let groups = NonZeroUsize::new(p.groups).ok_or(bad)?;
@@ -510,11 +552,11 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
     let [Some(sz), Some(sy), Some(sx)] = stride else { return Err(bad) };
     let (cin_g, cout_g) = (p.c_in / groups, p.c_out / groups);
     let [id, ih, iw] = p.input;
-    let [od, oh, ow] = p.output;
+    let [_, oh, ow] = p.output;
+    let oh_nz = NonZeroUsize::new(oh).ok_or(bad)?;
     let [kd, kh, kw] = p.kernel;
     let ksize = kd * kh * kw;
     let in_plane = id * ih * iw;
-    let out_plane = od * oh * ow;
     let coord = if transposed { in_coord_transposed } else { in_coord };
     let mut acc = [[[0f32; TILE]; OC_BLOCK]; SUPER];
     let mut panel = Panel::new();
@@ -527,8 +569,8 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
     let (phases, step) = if transposed { (sx.get(), sx) } else { (1, NonZeroUsize::MIN) };
     for g in 0..p.groups {
         // This task's channel blocks of the group, SUPER at a time.
-        let lo = channels.start.max(g * cout_g);
-        let hi = channels.end.min((g + 1) * cout_g);
+        let lo = part.channels.start.max(g * cout_g);
+        let hi = part.channels.end.min((g + 1) * cout_g);
         if lo >= hi {
             continue;
         }
@@ -536,8 +578,9 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
             let sb_end = hi.min(sb + OC_BLOCK * SUPER);
             let blocks = (sb_end - sb).div_ceil(OC_BLOCK);
             let ob0 = sb - g * cout_g;
-            for oz in 0..od {
-                for oy in 0..oh {
+            for zy in part.rows.clone() {
+                let (oz, oy) = (zy / oh_nz, zy % oh_nz);
+                {
                     for r in 0..phases.min(ow) {
                         let cols = (ow - r).div_ceil(step.get());
                         for t0 in (0..cols).step_by(TILE) {
@@ -602,11 +645,10 @@ fn run_image_body<I: Element, W: Element, O: Element, const ISA: u8>(
                                 }
                             }
                             flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
-                            let pos = (oz * oh + oy) * ow + ox0;
                             for (j, a) in acc.iter().enumerate().take(blocks) {
                                 let oc0 = sb + j * OC_BLOCK;
                                 let nb = OC_BLOCK.min(sb_end - oc0);
-                                store_block(a, y, p.act, oc0 - channels.start, nb, out_plane, pos, (n, step))?;
+                                store_block(a, y, p.act, oc0, nb, zy, ox0, (n, step))?;
                             }
                         }
                     }

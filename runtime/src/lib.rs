@@ -13,10 +13,13 @@
 //!
 //! Arena views are cast with `bytemuck` and split with `split_at_mut` (see
 //! [`arena`]). The only `unsafe` is with the `std` feature: calling the AVX2 /
-//! AVX-512 variants of the convolution after the CPU has reported the feature.
+//! AVX-512 variants of the convolution after the CPU has reported the feature,
+//! and handing borrowed tasks to the long-lived workers of
+//! [`parallel::Threads`].
 //!
-//! Features: `std` (off by default) adds run-time SIMD detection on x86_64;
-//! the results are bit-identical with and without it.
+//! Features: `std` (off by default) adds run-time SIMD detection on x86_64
+//! and the [`parallel::Threads`] worker pool; the results are bit-identical
+//! with and without it.
 
 #![no_std]
 #![deny(unsafe_code)]

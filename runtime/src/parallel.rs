@@ -2,12 +2,18 @@
 //!
 //! A kernel that can split its output cuts it into disjoint parts and hands
 //! one task per part to a [`Parallel`]. Firmware implements the trait with its
-//! RTOS or a second core; std builds get [`Threads`] (scoped threads). Every
+//! RTOS or a second core; std builds get [`Threads`] (a worker pool). Every
 //! part is computed by the same code as in a sequential run, so the output is
 //! bit-identical for any number of tasks.
 
 /// The most tasks a kernel splits into.
 pub const MAX_TASKS: usize = 16;
+
+mod bands;
+#[cfg(feature = "std")]
+mod pool;
+
+pub use bands::{bands, Band, Planes, Rows};
 
 /// Runs independent tasks, possibly at the same time.
 pub trait Parallel: Sync {
@@ -35,19 +41,39 @@ impl Parallel for Sequential {
     }
 }
 
-/// Scoped std threads: the first task runs on the calling thread, the others
-/// on threads spawned for the call.
+/// A pool of `n - 1` worker threads started once, plus the calling thread:
+/// each [`Parallel::run`] wakes the workers instead of spawning threads, so a
+/// kernel that splits many small calls (a streamed kernel splits every row)
+/// pays a wake-up, not a thread start, per call. Workers stop when the pool
+/// is dropped.
 #[cfg(feature = "std")]
-#[derive(Debug, Clone, Copy)]
 pub struct Threads {
     n: usize,
+    shared: std::sync::Arc<pool::Shared>,
+    workers: std::vec::Vec<std::thread::JoinHandle<()>>,
 }
 
 #[cfg(feature = "std")]
 impl Threads {
-    /// Split kernels into `n` tasks (at least 1, at most [`MAX_TASKS`]).
+    /// Split kernels into `n` tasks (at least 1, at most [`MAX_TASKS`]) and
+    /// start `n - 1` worker threads for them.
     pub fn new(n: usize) -> Self {
-        Threads { n: n.clamp(1, MAX_TASKS) }
+        let n = n.clamp(1, MAX_TASKS);
+        let shared = std::sync::Arc::new(pool::Shared::default());
+        let workers = (1..n)
+            .map(|_| {
+                let shared = std::sync::Arc::clone(&shared);
+                std::thread::spawn(move || shared.work())
+            })
+            .collect();
+        Threads { n, shared, workers }
+    }
+}
+
+#[cfg(feature = "std")]
+impl core::fmt::Debug for Threads {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Threads").field("n", &self.n).finish()
     }
 }
 
@@ -57,12 +83,22 @@ impl Parallel for Threads {
         self.n
     }
     fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]) {
-        let Some((first, rest)) = tasks.split_first_mut() else { return };
-        std::thread::scope(|s| {
-            for t in rest.iter_mut() {
-                s.spawn(t);
-            }
-            first();
-        });
+        if self.workers.is_empty() || tasks.len() < 2 {
+            tasks.iter_mut().for_each(|t| t());
+        } else {
+            self.shared.run(tasks);
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl Drop for Threads {
+    fn drop(&mut self) {
+        self.shared.stop();
+        for w in self.workers.drain(..) {
+            // A worker only ends by returning from `work`; a join error would
+            // mean it panicked outside a task, which `work` does not do.
+            let _ = w.join();
+        }
     }
 }

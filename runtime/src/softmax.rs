@@ -1,6 +1,7 @@
 //! Softmax over one axis of `[outer, len, inner]`.
 
 use crate::error::ensure;
+use crate::parallel::{bands, Band, Parallel, Rows, Sequential, MAX_TASKS};
 use crate::{Element, Error};
 
 /// Softmax (or log-softmax) along the middle axis of `[outer, len, inner]`.
@@ -26,25 +27,86 @@ impl Softmax {
 
 /// Numerically stable softmax: `exp(x - max) / sum`, all in f32.
 pub fn softmax<I: Element, O: Element>(p: &Softmax, x: &[I], y: &mut [O]) -> Result<(), Error> {
+    softmax_par(&Sequential, p, x, y)
+}
+
+/// Positions of the inner axis computed together (their exponentials are kept).
+const CHUNK: usize = 64;
+/// The longest softmax axis whose exponentials are kept (longer ones are
+/// recomputed, position by position).
+const KEEP: usize = 16;
+
+/// [`softmax`] with the inner axis split into bands over `par`'s tasks; every
+/// value is computed by the same code for any split.
+pub fn softmax_par<Q: Parallel + ?Sized, I: Element, O: Element>(
+    par: &Q,
+    p: &Softmax,
+    x: &[I],
+    y: &mut [O],
+) -> Result<(), Error> {
     ensure(p.check(x.len(), y.len()), "softmax")?;
-    for o in 0..p.outer {
-        for i in 0..p.inner {
-            let base = o * p.len * p.inner + i;
-            let at = |k: usize| x.get(base + k * p.inner).map_or(0.0, |v| v.to_f32());
-            let mut max = f32::NEG_INFINITY;
+    let bad = Error::Shape { kernel: "softmax" };
+    // The inner axis as `rows x width` with `width` dividing it, at most CHUNK.
+    let width = (1..=CHUNK.min(p.inner)).rev().find(|w| p.inner.is_multiple_of(*w)).unwrap_or(1);
+    let rows = p.inner / width;
+    let tasks = par.tasks().clamp(1, MAX_TASKS).min(rows).max(1);
+    let mut parts = bands(y, p.outer * p.len, rows, width, tasks).ok_or(bad)?;
+    let mut results = [Ok(()); MAX_TASKS];
+    let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
+    for (part, result) in parts.iter_mut().zip(results.iter_mut()) {
+        let job = move || *result = band(p, x, part, width);
+        jobs.push(job).map_err(|_| bad)?;
+    }
+    let mut dyns: heapless::Vec<&mut (dyn FnMut() + Send), MAX_TASKS> =
+        jobs.iter_mut().map(|j| j as &mut (dyn FnMut() + Send)).collect();
+    par.run(&mut dyns);
+    drop(dyns);
+    drop(jobs);
+    results.iter().try_for_each(|r| *r)
+}
+
+/// The rows of one band: `width` consecutive inner positions at a time.
+fn band<I: Element, O: Element>(p: &Softmax, x: &[I], y: &mut Band<'_, O>, width: usize) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "softmax" };
+    let mut e = [[0f32; CHUNK]; KEEP];
+    for row in y.range() {
+        for o in 0..p.outer {
+            let pos = row * width;
+            let at = |k: usize, i: usize| x.get((o * p.len + k) * p.inner + pos + i).map_or(0.0, |v| v.to_f32());
+            let mut max = [f32::NEG_INFINITY; CHUNK];
             for k in 0..p.len {
-                max = max.max(at(k));
+                for (i, m) in max.iter_mut().enumerate().take(width) {
+                    *m = m.max(at(k, i));
+                }
             }
-            let mut sum = 0.0;
+            let mut sum = [0f32; CHUNK];
             for k in 0..p.len {
-                sum += libm::expf(at(k) - max);
+                let mut kept = e.get_mut(k);
+                for (i, (s, m)) in sum.iter_mut().zip(&max).enumerate().take(width) {
+                    let v = libm::expf(at(k, i) - m);
+                    if let Some(slot) = kept.as_mut().and_then(|r| r.get_mut(i)) {
+                        *slot = v;
+                    }
+                    *s += v;
+                }
             }
-            let log_sum = libm::logf(sum);
+            let mut log_sum = [0f32; CHUNK];
+            if p.log {
+                for (l, s) in log_sum.iter_mut().zip(&sum).take(width) {
+                    *l = libm::logf(*s);
+                }
+            }
             for k in 0..p.len {
-                let v = at(k) - max;
-                let out = if p.log { v - log_sum } else { libm::expf(v) / sum };
-                if let Some(d) = y.get_mut(base + k * p.inner) {
-                    *d = O::from_f32(out);
+                let kept = e.get(k);
+                let out = y.row_mut(o * p.len + k, row).ok_or(bad)?;
+                for (i, (d, (m, (s, l)))) in out.iter_mut().zip(max.iter().zip(sum.iter().zip(&log_sum))).enumerate() {
+                    let v = at(k, i) - m;
+                    let r = if p.log {
+                        v - l
+                    } else {
+                        kept.and_then(|r| r.get(i)).copied().unwrap_or_else(|| libm::expf(v)) / s
+                    };
+                    *d = O::from_f32(r);
                 }
             }
         }
@@ -58,13 +120,12 @@ mod tests {
     use std::vec;
 
     use super::*;
-    use crate::testutil::values;
+    use crate::testutil::{values, Backwards};
 
     #[test]
     fn softmax_against_f64() {
-        let (outer, len, inner) = (2, 9, 7);
-        let x: std::vec::Vec<f32> = values(5, outer * len * inner).iter().map(|v| v * 30.0).collect();
-        for log in [false, true] {
+        for (outer, len, inner, log) in [(2, 9, 7, false), (2, 9, 7, true), (1, 20, 130, false), (3, 4, 67, true)] {
+            let x: std::vec::Vec<f32> = values(5, outer * len * inner).iter().map(|v| v * 30.0).collect();
             let mut y = vec![0f32; x.len()];
             softmax(&Softmax { outer, len, inner, log }, &x, &mut y).unwrap();
             for o in 0..outer {
@@ -83,6 +144,21 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn any_split_gives_the_same_bits() {
+        for (len, inner) in [(9, 640), (20, 96), (3, 5)] {
+            let x = values(8, 2 * len * inner);
+            let p = Softmax { outer: 2, len, inner, log: false };
+            let mut one = vec![0f32; x.len()];
+            softmax(&p, &x, &mut one).unwrap();
+            for tasks in [2, 3, MAX_TASKS] {
+                let mut many = vec![0f32; x.len()];
+                softmax_par(&Backwards(tasks), &p, &x, &mut many).unwrap();
+                assert!(one.iter().zip(&many).all(|(a, b)| a.to_bits() == b.to_bits()), "{len}x{inner}, {tasks} tasks");
             }
         }
     }

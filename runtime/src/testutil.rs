@@ -1,4 +1,5 @@
-//! Helpers for the kernels' unit tests: deterministic data and error measures.
+//! Helpers for the kernels' unit tests: deterministic data, error measures
+//! and a task runner that reverses the order.
 
 extern crate std;
 use std::vec::Vec;
@@ -14,6 +15,19 @@ pub fn values(seed: u64, n: usize) -> Vec<f32> {
             ((s >> 40) as f32 / (1u64 << 23) as f32) - 1.0
         })
         .collect()
+}
+
+/// Runs a split kernel's tasks last to first, to catch any dependence on
+/// their order or count.
+pub struct Backwards(pub usize);
+
+impl crate::Parallel for Backwards {
+    fn tasks(&self) -> usize {
+        self.0
+    }
+    fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]) {
+        tasks.iter_mut().rev().for_each(|t| t());
+    }
 }
 
 /// Round to fp16 storage.

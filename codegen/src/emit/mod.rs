@@ -255,6 +255,9 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                         ),
                     )
                 }
+                Kernel::Softmax(_) => {
+                    (format!("P.check({}, {})", in_lens[0], out_lens[0]), format!("par, &P, {}, y0", in_exprs[0]))
+                }
                 Kernel::Resize(_) | Kernel::Gather(_) => (
                     format!("P.check({}, {}, {})", in_lens[0], in_lens[1], out_lens[0]),
                     format!("&P, {}, {}, y0", in_exprs[0], in_exprs[1]),

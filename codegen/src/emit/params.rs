@@ -186,7 +186,7 @@ pub fn function(k: &Kernel) -> &'static str {
         Kernel::Binary(_) => "rt::elementwise::binary",
         Kernel::Unary(_) => "rt::elementwise::unary",
         Kernel::Reduce(_) => "rt::reduce::reduce",
-        Kernel::Softmax(_) => "rt::softmax::softmax",
+        Kernel::Softmax(_) => "rt::softmax::softmax_par",
         Kernel::TopK(_) => "rt::topk::topk",
         Kernel::Resize(_) => "rt::resize::resize_nearest",
         Kernel::Place(_) => "rt::layout::place",

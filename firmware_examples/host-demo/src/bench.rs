@@ -86,7 +86,7 @@ pub fn run(arena: &mut model::Arena, fitted: &fit::Fitted, model_path: &std::pat
     };
     if o.stages > 0 {
         let mut timer = StageTimer { last: Instant::now(), stages: Vec::new() };
-        model::infer_probed(arena, rt::image::Images::Rgb8 { left: l, right: r }, out, &mut timer)
+        model::infer_probed_parallel(arena, rt::image::Images::Rgb8 { left: l, right: r }, out, &mut timer, &par)
             .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
         let total: f64 = timer.stages.iter().map(|s| s.2).sum();
         timer.stages.sort_by(|a, b| b.2.total_cmp(&a.2));

@@ -3,7 +3,7 @@ use std::vec;
 use std::vec::Vec;
 
 use super::*;
-use crate::testutil::{assert_close_f16, f16_to_f64, to_f16, values};
+use crate::testutil::{assert_close_f16, f16_to_f64, to_f16, values, Backwards};
 use half::f16;
 
 /// Naive f64 reference of both convolutions: the definition, loop by loop.
@@ -162,7 +162,10 @@ fn case(
     }
     // Whatever SIMD path ran, the portable path gives the same bits.
     let mut portable = vec![f16::ZERO; p.y_len()];
-    run_image_body::<f16, f16, f16, PORTABLE>(&p, &x, &w, bb, &mut portable, transposed, 0..c_out).unwrap();
+    let rows = p.output[0] * p.output[1];
+    let mut out = crate::parallel::Planes::new(&mut portable, 0, rows, p.output[2]);
+    let all = Part { channels: 0..c_out, rows: 0..rows };
+    run_image_body::<f16, f16, f16, _, PORTABLE>(&p, &x, &w, bb, &mut out, transposed, all).unwrap();
     let bits = |v: &[f16]| v.iter().map(|h| h.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&y), bits(&portable), "SIMD path differs from the portable path");
     // The generator's blocked weight layout: the same bits.
@@ -213,20 +216,6 @@ fn to_blocked(p: &Conv, w: &[f16], transposed: bool) -> Vec<f16> {
         }
     }
     out
-}
-
-/// Runs the tasks last to first, to catch any dependence on order.
-struct Backwards(usize);
-
-impl Parallel for Backwards {
-    fn tasks(&self) -> usize {
-        self.0
-    }
-    fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]) {
-        for t in tasks.iter_mut().rev() {
-            t();
-        }
-    }
 }
 
 #[cfg(feature = "std")]
