@@ -102,3 +102,65 @@ impl Drop for Threads {
         }
     }
 }
+
+#[cfg(all(test, feature = "std"))]
+mod tests {
+    extern crate std;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    use super::*;
+
+    #[test]
+    fn the_pool_runs_every_task_once_call_after_call() {
+        let pool = Threads::new(3);
+        let mut hits = [0usize; 7];
+        for _ in 0..1000 {
+            let mut jobs: std::vec::Vec<_> = hits.iter_mut().map(|h| move || *h += 1).collect();
+            let mut dyns: std::vec::Vec<&mut (dyn FnMut() + Send)> =
+                jobs.iter_mut().map(|j| j as &mut (dyn FnMut() + Send)).collect();
+            pool.run(&mut dyns);
+        }
+        assert_eq!(hits, [1000; 7]);
+    }
+
+    #[test]
+    fn a_task_that_splits_again_runs_its_parts_on_its_own_thread() {
+        let pool = Threads::new(2);
+        let count = AtomicUsize::new(0);
+        let inner = || {
+            let add = || {
+                count.fetch_add(1, Ordering::Relaxed);
+            };
+            let (mut x, mut y) = (add, add);
+            let mut dyns: [&mut (dyn FnMut() + Send); 2] = [&mut x, &mut y];
+            pool.run(&mut dyns);
+        };
+        let (mut a, mut b) = (inner, inner);
+        pool.run(&mut [&mut a, &mut b]);
+        assert_eq!(count.load(Ordering::Relaxed), 4);
+    }
+
+    #[test]
+    fn a_panicking_task_panics_the_caller_after_the_others_end() {
+        let pool = Threads::new(2);
+        let done = AtomicUsize::new(0);
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let mut bad = || panic!("task failed");
+            let mut good = || {
+                done.fetch_add(1, Ordering::Relaxed);
+            };
+            pool.run(&mut [&mut bad, &mut good]);
+        }));
+        assert!(r.is_err());
+        assert_eq!(done.load(Ordering::Relaxed), 1);
+        // The pool still works.
+        let mut again = || {
+            done.fetch_add(1, Ordering::Relaxed);
+        };
+        let mut twice = || {
+            done.fetch_add(1, Ordering::Relaxed);
+        };
+        pool.run(&mut [&mut again, &mut twice]);
+        assert_eq!(done.load(Ordering::Relaxed), 3);
+    }
+}
