@@ -182,9 +182,46 @@ impl Conv {
     }
 }
 
+/// Widen `src` into `dst` with `ISA`'s conversion instructions where the
+/// element is f16 (F16C / AVX-512 on x86_64), else element by element.
+#[inline(always)]
+#[allow(unsafe_code)]
+fn load<E: Element, const ISA: u8>(src: &[E], dst: &mut [f32]) {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if let Some(bits) = E::f16_bits(src) {
+        match ISA {
+            // SAFETY: ISA is AVX512 only inside `run_image_avx512`, entered
+            // after the CPU reported AVX-512F and F16C.
+            AVX512 => return unsafe { simd::convert::widen_avx512(bits, dst) },
+            // SAFETY: ISA is AVX2 only inside `run_image_avx2`, entered after
+            // the CPU reported AVX2 and F16C.
+            AVX2 => return unsafe { simd::convert::widen_f16c(bits, dst) },
+            _ => {}
+        }
+    }
+    E::load(src, dst)
+}
+
+/// Narrow `src` into `dst` like [`Element::store`], with `ISA`'s conversion
+/// instructions where the element is f16.
+#[inline(always)]
+#[allow(unsafe_code)]
+fn store<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E]) {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if let Some(bits) = E::f16_bits_mut(dst) {
+        match ISA {
+            // SAFETY: as in `load`.
+            AVX512 => return unsafe { simd::convert::narrow_avx512(src, bits) },
+            // SAFETY: as in `load`.
+            AVX2 => return unsafe { simd::convert::narrow_f16c(src, bits) },
+            _ => {}
+        }
+    }
+    E::store(src, dst)
+}
 /// Fill `buf[..n]` with `row[start + t * step]` for `t < n`, zero where out of range.
 #[inline(always)]
-fn gather<I: Element>(row: &[I], buf: &mut [f32], start: isize, step: usize, n: usize) {
+fn gather<I: Element, const ISA: u8>(row: &[I], buf: &mut [f32], start: isize, step: usize, n: usize) {
     let len = row.len() as isize;
     if step == 1 {
         // min/max rather than clamp: clamp asserts its bounds, and a slice
@@ -198,7 +235,7 @@ fn gather<I: Element>(row: &[I], buf: &mut [f32], start: isize, step: usize, n: 
         let Some((mid, tail)) = rest.split_at_mut_checked(hi - lo) else { return };
         let src_lo = (start + lo as isize) as usize;
         if let Some(src) = row.get(src_lo..src_lo + mid.len()) {
-            I::load(src, mid);
+            load::<I, ISA>(src, mid);
         }
         tail.fill(0.0);
     } else {
@@ -247,7 +284,7 @@ fn init_block(acc: &mut [[f32; TILE]; OC_BLOCK], bias: Option<&[f32]>, oc0: usiz
 /// column `ox0 + t * step` of output row `row` (`oz * oh + oy`) of each channel.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn store_block<O: Element, R: Rows<O>>(
+fn store_block<O: Element, R: Rows<O>, const ISA: u8>(
     acc: &[[f32; TILE]; OC_BLOCK],
     y: &mut R,
     act: Activation,
@@ -265,9 +302,9 @@ fn store_block<O: Element, R: Rows<O>>(
         let line = y.row_mut(oc0 + o, row).ok_or(bad)?;
         if step.get() == 1 {
             let dst = line.get_mut(ox0..ox0 + n).ok_or(bad)?;
-            O::store(&out, dst);
+            store::<O, ISA>(&out, dst);
         } else {
-            O::store(&out, &mut narrow);
+            store::<O, ISA>(&out, &mut narrow);
             let dst = line.get_mut(ox0..ox0 + (n - 1) * step.get() + 1).ok_or(bad)?;
             for (d, v) in dst.iter_mut().step_by(step.get()).zip(narrow.iter()) {
                 *d = *v;
@@ -454,8 +491,10 @@ fn run_jobs<Q: Parallel + ?Sized, F: FnMut() + Send>(par: &Q, jobs: &mut [F]) {
 ///
 /// no_std builds use the target features they are compiled for. With the
 /// `std` feature on x86_64 the CPU is asked at run time and the same loops are
-/// compiled a second and third time for AVX2 and AVX-512. No path fuses the
-/// multiply and the add, so every path gives the same bits.
+/// compiled a second and third time for AVX2 and AVX-512 (both with F16C,
+/// whose instructions convert fp16 rows and weights). No path fuses the
+/// multiply and the add, and the conversions give the bits of the bit code, so
+/// every path gives the same bits.
 #[allow(unsafe_code)]
 fn run_image<I: Element, W: Element, O: Element, R: Rows<O>>(
     p: &Conv,
@@ -468,12 +507,13 @@ fn run_image<I: Element, W: Element, O: Element, R: Rows<O>>(
 ) -> Result<(), Error> {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     {
-        if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU reports AVX-512F, the only feature the function enables.
+        let f16c = std::is_x86_feature_detected!("f16c");
+        if f16c && std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU reports AVX-512F and F16C, the features the function enables.
             return unsafe { run_image_avx512(p, x, w, b, y, transposed, part) };
         }
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU reports AVX2, the only feature the function enables.
+        if f16c && std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU reports AVX2 and F16C, the features the function enables.
             return unsafe { run_image_avx2(p, x, w, b, y, transposed, part) };
         }
     }
@@ -502,7 +542,7 @@ const BASE_ISA: u8 = PORTABLE;
 
 /// [`run_image_body`] compiled for AVX-512F.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
-#[target_feature(enable = "avx512f")]
+#[target_feature(enable = "avx512f,f16c")]
 fn run_image_avx512<I: Element, W: Element, O: Element, R: Rows<O>>(
     p: &Conv,
     x: &[I],
@@ -517,7 +557,7 @@ fn run_image_avx512<I: Element, W: Element, O: Element, R: Rows<O>>(
 
 /// [`run_image_body`] compiled for AVX2.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,f16c")]
 fn run_image_avx2<I: Element, W: Element, O: Element, R: Rows<O>>(
     p: &Conv,
     x: &[I],
@@ -609,7 +649,13 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                                 flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                             }
                                             let slot = panel.row()?;
-                                            gather(row, slot, ox0 as isize - p.pad[2] as isize, 1, n + (kw - 1) * dx);
+                                            gather::<I, ISA>(
+                                                row,
+                                                slot,
+                                                ox0 as isize - p.pad[2] as isize,
+                                                1,
+                                                n + (kw - 1) * dx,
+                                            );
                                             for kx in 0..kw {
                                                 panel.tap(kx * dx, (ci, tap0 + kx));
                                             }
@@ -638,7 +684,13 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                                 flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                             }
                                             let slot = panel.row()?;
-                                            gather(row, slot, start, if transposed { 1 } else { sx.get() }, n);
+                                            gather::<I, ISA>(
+                                                row,
+                                                slot,
+                                                start,
+                                                if transposed { 1 } else { sx.get() },
+                                                n,
+                                            );
                                             panel.tap(0, (ci, tap0 + kx));
                                         }
                                     }
@@ -648,7 +700,7 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                             for (j, a) in acc.iter().enumerate().take(blocks) {
                                 let oc0 = sb + j * OC_BLOCK;
                                 let nb = OC_BLOCK.min(sb_end - oc0);
-                                store_block(a, y, p.act, oc0, nb, zy, ox0, (n, step))?;
+                                store_block::<O, R, ISA>(a, y, p.act, oc0, nb, zy, ox0, (n, step))?;
                             }
                         }
                     }
@@ -709,17 +761,22 @@ impl Layout {
     /// channels; 0 past them) for input channel `ci` of the group and kernel
     /// position `tap`, widened.
     #[inline(always)]
-    fn widen<W: Element>(&self, w: &[W], g: usize, ob: usize, nb: usize, ci: usize, tap: usize) -> [f32; OC_BLOCK] {
+    fn widen<W: Element, const ISA: u8>(
+        &self,
+        w: &[W],
+        g: usize,
+        ob: usize,
+        nb: usize,
+        ci: usize,
+        tap: usize,
+    ) -> [f32; OC_BLOCK] {
         let mut out = [0f32; OC_BLOCK];
         match self.layout {
             WeightLayout::Blocked => {
                 let blk = g * self.cout_g.div_ceil(OC_BLOCK) + ob / OC_BLOCK;
                 let start = ((blk * self.cin_g + ci) * self.ksize + tap) * OC_BLOCK;
-                if let Some(src) = w.get(start..start + OC_BLOCK).and_then(|s| <&[W; OC_BLOCK]>::try_from(s).ok()) {
-                    // A fixed-size loop: widened as one vector.
-                    for (o, v) in out.iter_mut().zip(src) {
-                        *o = v.to_f32();
-                    }
+                if let Some(src) = w.get(start..start + OC_BLOCK) {
+                    load::<W, ISA>(src, &mut out);
                 }
             }
             WeightLayout::Onnx => {
@@ -821,7 +878,7 @@ fn flush_block<W: Element, const ISA: u8>(
     let offsets = &panel.offsets[..n_taps];
     let mut ws = [[0f32; OC_BLOCK]; PANEL_TAPS];
     for (wt, &(ci, tap)) in ws.iter_mut().zip(&panel.taps[..n_taps]) {
-        *wt = lay.widen(w, g, ob, nb, ci, tap);
+        *wt = lay.widen::<W, ISA>(w, g, ob, nb, ci, tap);
     }
     let ws = &ws[..n_taps];
     match ISA {

@@ -40,6 +40,19 @@ pub trait Element: bytemuck::Pod + Default + Send + Sync + 'static {
             *d = Self::from_f32(*s);
         }
     }
+
+    /// The elements as fp16 bit patterns when `Self` is f16 (for kernels
+    /// that convert with vector instructions), else `None`.
+    #[inline]
+    fn f16_bits(_: &[Self]) -> Option<&[u16]> {
+        None
+    }
+
+    /// [`Element::f16_bits`], writable.
+    #[inline]
+    fn f16_bits_mut(_: &mut [Self]) -> Option<&mut [u16]> {
+        None
+    }
 }
 
 impl Element for f16 {
@@ -72,6 +85,14 @@ impl Element for f16 {
     }
     fn probe_data(data: &[Self]) -> crate::TensorData<'_> {
         crate::TensorData::F16(data)
+    }
+    #[inline]
+    fn f16_bits(src: &[Self]) -> Option<&[u16]> {
+        bytemuck::try_cast_slice(src).ok()
+    }
+    #[inline]
+    fn f16_bits_mut(dst: &mut [Self]) -> Option<&mut [u16]> {
+        bytemuck::try_cast_slice_mut(dst).ok()
     }
 }
 
