@@ -18,6 +18,7 @@
 use core::num::NonZeroUsize;
 
 use crate::conv::{conv_par, Conv};
+use crate::element::widen_slice;
 use crate::error::ensure;
 use crate::parallel::{Parallel, MAX_TASKS};
 use crate::{Element, Error};
@@ -254,13 +255,20 @@ fn correlation_rows<E: Element>(
     let w = wn.get();
     let rows = acc.len().min(slot.len()) / wn;
     acc.fill(0.0);
+    // Rows are widened COLS columns at a time, so that the products vectorise.
+    const COLS: usize = 64;
+    let (mut lf, mut rf) = ([0f32; COLS], [0f32; COLS]);
     for (lc, rc) in left.chunks_exact(hw.get()).zip(right.chunks_exact(hw.get())) {
         for j in 0..rows {
             let at = (first + j) * w;
             let (l, r) = (lc.get(at + d..at + w).unwrap_or_default(), rc.get(at..at + w).unwrap_or_default());
             let a = acc.get_mut(j * w + d..(j + 1) * w).unwrap_or_default();
-            for ((a, l), r) in a.iter_mut().zip(l).zip(r) {
-                *a += l.to_f32() * r.to_f32();
+            for ((a, l), r) in a.chunks_mut(COLS).zip(l.chunks(COLS)).zip(r.chunks(COLS)) {
+                widen_slice(l, &mut lf);
+                widen_slice(r, &mut rf);
+                for ((a, l), r) in a.iter_mut().zip(&lf).zip(&rf) {
+                    *a += l * r;
+                }
             }
         }
     }

@@ -192,10 +192,10 @@ fn load<E: Element, const ISA: u8>(src: &[E], dst: &mut [f32]) {
         match ISA {
             // SAFETY: ISA is AVX512 only inside `run_image_avx512`, entered
             // after the CPU reported AVX-512F and F16C.
-            AVX512 => return unsafe { simd::convert::widen_avx512(bits, dst) },
+            AVX512 => return unsafe { crate::f16c::widen_avx512(bits, dst) },
             // SAFETY: ISA is AVX2 only inside `run_image_avx2`, entered after
             // the CPU reported AVX2 and F16C.
-            AVX2 => return unsafe { simd::convert::widen_f16c(bits, dst) },
+            AVX2 => return unsafe { crate::f16c::widen_f16c(bits, dst) },
             _ => {}
         }
     }
@@ -211,9 +211,9 @@ fn store<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E]) {
     if let Some(bits) = E::f16_bits_mut(dst) {
         match ISA {
             // SAFETY: as in `load`.
-            AVX512 => return unsafe { simd::convert::narrow_avx512(src, bits) },
+            AVX512 => return unsafe { crate::f16c::narrow_avx512(src, bits) },
             // SAFETY: as in `load`.
-            AVX2 => return unsafe { simd::convert::narrow_f16c(src, bits) },
+            AVX2 => return unsafe { crate::f16c::narrow_f16c(src, bits) },
             _ => {}
         }
     }
@@ -239,12 +239,33 @@ fn gather<I: Element, const ISA: u8>(row: &[I], buf: &mut [f32], start: isize, s
         }
         tail.fill(0.0);
     } else {
+        // Widen the span the taps read in one go (vector conversion), then
+        // pick every `step`-th value of it.
+        let mut span = [0f32; STRIDED_SPAN];
+        let lo = start.max(0);
+        let hi = (start + ((n.max(1) - 1) * step) as isize + 1).min(len);
+        let (lo_u, hi_u) = (lo as usize, hi.max(lo) as usize);
+        let wide = hi_u - lo_u <= STRIDED_SPAN;
+        if wide {
+            if let Some(src) = row.get(lo_u..hi_u) {
+                load::<I, ISA>(src, &mut span);
+            }
+        }
         for (t, b) in buf.iter_mut().enumerate().take(n) {
             let ix = start + (t * step) as isize;
-            *b = if ix >= 0 && ix < len { row.get(ix as usize).map_or(0.0, |v| v.to_f32()) } else { 0.0 };
+            *b = if ix < lo || ix >= hi {
+                0.0
+            } else if wide {
+                span.get((ix - lo) as usize).copied().unwrap_or(0.0)
+            } else {
+                row.get(ix as usize).map_or(0.0, |v| v.to_f32())
+            };
         }
     }
 }
+
+/// The longest input span a strided gather widens at once (a tile at stride 4).
+const STRIDED_SPAN: usize = 4 * TILE;
 
 /// Lanes processed together by [`fma_row`]: a whole number of SIMD vectors
 /// on every target (SSE/NEON 4, AVX 8, AVX-512 16).

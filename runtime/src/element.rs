@@ -96,6 +96,22 @@ impl Element for f16 {
     }
 }
 
+/// Widen `src` into `dst` (the shorter's length) like [`Element::load`]; in
+/// std builds on x86_64 with F16C, fp16 is converted by the instruction
+/// (the same values).
+#[inline]
+#[allow(unsafe_code)]
+pub fn widen_slice<E: Element>(src: &[E], dst: &mut [f32]) {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if let Some(bits) = E::f16_bits(src) {
+        if std::is_x86_feature_detected!("f16c") && std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU reports the features the function enables.
+            return unsafe { crate::f16c::widen_f16c(bits, dst) };
+        }
+    }
+    E::load(src, dst)
+}
+
 /// f32 -> f16 bits, rounding to nearest even, without branches so that a
 /// loop of it vectorises. Equal to `f16::from_f32` for every non-NaN input
 /// (overflow gives infinity); NaN gives a quiet NaN.

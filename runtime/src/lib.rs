@@ -34,6 +34,8 @@ pub mod conv;
 pub mod element;
 pub mod elementwise;
 pub mod error;
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+mod f16c;
 pub mod image;
 pub mod layout;
 pub mod pair;

@@ -1,0 +1,123 @@
+//! fp16 <-> f32 of slices with the x86_64 conversion instructions (F16C,
+//! AVX-512F), for std builds that found them at run time. Widening is exact;
+//! narrowing rounds to nearest even after the same saturation at ±65504 as
+//! [`crate::Element::from_f32`], so both give the bits of the bit code for
+//! every non-NaN value.
+#![allow(unsafe_code)]
+use core::arch::x86_64::*;
+
+use crate::element::{narrow_f16_bits, widen_f16_bits};
+
+/// Widen `src` into `dst` (the shorter's length), 16 at a time.
+#[target_feature(enable = "avx512f,f16c")]
+pub fn widen_avx512(src: &[u16], dst: &mut [f32]) {
+    let n = src.len().min(dst.len());
+    let (src, dst) = (&src[..n], &mut dst[..n]);
+    let (mut s, mut d) = (src.chunks_exact(16), dst.chunks_exact_mut(16));
+    for (s, d) in (&mut s).zip(&mut d) {
+        // SAFETY: both chunks hold 16 elements; unaligned access is allowed.
+        unsafe { _mm512_storeu_ps(d.as_mut_ptr(), _mm512_cvtph_ps(_mm256_loadu_si256(s.as_ptr().cast()))) };
+    }
+    widen_f16c(s.remainder(), d.into_remainder());
+}
+
+/// Widen `src` into `dst` (the shorter's length), 8 at a time.
+#[target_feature(enable = "avx2,f16c")]
+pub fn widen_f16c(src: &[u16], dst: &mut [f32]) {
+    let n = src.len().min(dst.len());
+    let (src, dst) = (&src[..n], &mut dst[..n]);
+    let (mut s, mut d) = (src.chunks_exact(8), dst.chunks_exact_mut(8));
+    for (s, d) in (&mut s).zip(&mut d) {
+        // SAFETY: both chunks hold 8 elements; unaligned access is allowed.
+        unsafe { _mm256_storeu_ps(d.as_mut_ptr(), _mm256_cvtph_ps(_mm_loadu_si128(s.as_ptr().cast()))) };
+    }
+    for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *d = widen_f16_bits(*s);
+    }
+}
+
+/// Narrow `src` into `dst` (the shorter's length), 16 at a time.
+#[target_feature(enable = "avx512f,f16c")]
+pub fn narrow_avx512(src: &[f32], dst: &mut [u16]) {
+    let n = src.len().min(dst.len());
+    let (src, dst) = (&src[..n], &mut dst[..n]);
+    let (lo, hi) = (_mm512_set1_ps(-65504.0), _mm512_set1_ps(65504.0));
+    let (mut s, mut d) = (src.chunks_exact(16), dst.chunks_exact_mut(16));
+    for (s, d) in (&mut s).zip(&mut d) {
+        // SAFETY: both chunks hold 16 elements; unaligned access is allowed.
+        unsafe {
+            // max / min return their second operand when one is NaN: NaN stays NaN.
+            let v = _mm512_min_ps(hi, _mm512_max_ps(lo, _mm512_loadu_ps(s.as_ptr())));
+            let h = _mm512_cvtps_ph::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(v);
+            _mm256_storeu_si256(d.as_mut_ptr().cast(), h);
+        }
+    }
+    narrow_f16c(s.remainder(), d.into_remainder());
+}
+
+/// Narrow `src` into `dst` (the shorter's length), 8 at a time.
+#[target_feature(enable = "avx2,f16c")]
+pub fn narrow_f16c(src: &[f32], dst: &mut [u16]) {
+    let n = src.len().min(dst.len());
+    let (src, dst) = (&src[..n], &mut dst[..n]);
+    let (lo, hi) = (_mm256_set1_ps(-65504.0), _mm256_set1_ps(65504.0));
+    let (mut s, mut d) = (src.chunks_exact(8), dst.chunks_exact_mut(8));
+    for (s, d) in (&mut s).zip(&mut d) {
+        // SAFETY: both chunks hold 8 elements; unaligned access is allowed.
+        unsafe {
+            let v = _mm256_min_ps(hi, _mm256_max_ps(lo, _mm256_loadu_ps(s.as_ptr())));
+            _mm_storeu_si128(d.as_mut_ptr().cast(), _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v));
+        }
+    }
+    for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *d = narrow_f16_bits(s.clamp(-65504.0, 65504.0));
+    }
+}
+
+#[cfg(all(test, feature = "std", target_arch = "x86_64"))]
+mod tests {
+    extern crate std;
+    use std::vec::Vec;
+
+    use half::f16;
+
+    use super::*;
+    use crate::Element;
+
+    #[test]
+    fn conversion_instructions_give_the_bits_of_the_bit_code() {
+        if !(std::is_x86_feature_detected!("f16c") && std::is_x86_feature_detected!("avx2")) {
+            return;
+        }
+        let avx512 = std::is_x86_feature_detected!("avx512f");
+        let halves: Vec<u16> = (0..=u16::MAX).collect();
+        let want: Vec<f32> = halves.iter().map(|&h| f16::from_bits(h).to_f32()).collect();
+        let mut got = std::vec![0f32; halves.len() + 5];
+        // SAFETY: the CPU reports AVX2 and F16C (and AVX-512F for the second call).
+        unsafe { widen_f16c(&halves, &mut got) };
+        let same = |a: f32, b: f32| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+        assert!(got.iter().zip(&want).all(|(a, b)| same(*a, *b)), "widen_f16c");
+        if avx512 {
+            // SAFETY: as above.
+            unsafe { widen_avx512(&halves[3..], &mut got) };
+            assert!(got.iter().zip(&want[3..]).all(|(a, b)| same(*a, *b)), "widen_avx512");
+        }
+        // Every 251st f32 pattern, each f16 rounding boundary and its neighbours, overflow.
+        let boundaries = want.iter().flat_map(|m| {
+            let m = m.to_bits();
+            [m, m.wrapping_add(1 << 12), m.wrapping_add((1 << 12) - 1), m.wrapping_add((1 << 12) + 1)]
+        });
+        let floats: Vec<f32> = (0..=u32::MAX).step_by(251).chain(boundaries).map(f32::from_bits).collect();
+        let want: Vec<u16> = floats.iter().map(|&v| <f16 as Element>::from_f32(v).to_bits()).collect();
+        let mut got = std::vec![0u16; floats.len()];
+        let same = |a: u16, b: u16| a == b || (f16::from_bits(a).is_nan() && f16::from_bits(b).is_nan());
+        // SAFETY: as above.
+        unsafe { narrow_f16c(&floats, &mut got) };
+        assert!(got.iter().zip(&want).all(|(a, b)| same(*a, *b)), "narrow_f16c");
+        if avx512 {
+            // SAFETY: as above.
+            unsafe { narrow_avx512(&floats[1..], &mut got) };
+            assert!(got.iter().zip(&want[1..]).all(|(a, b)| same(*a, *b)), "narrow_avx512");
+        }
+    }
+}
