@@ -219,9 +219,20 @@ fn store<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E]) {
     }
     E::store(src, dst)
 }
-/// Fill `buf[..n]` with `row[start + t * step]` for `t < n`, zero where out of range.
+/// Fill `buf[..n]` with `row[start + t * step]` for `t < n`, zero where out
+/// of range. Strided rows are widened through `span`, which keeps the last
+/// widened stretch of row `key` for the next horizontal tap.
 #[inline(always)]
-fn gather<I: Element, const ISA: u8>(row: &[I], buf: &mut [f32], start: isize, step: usize, n: usize) {
+#[allow(clippy::too_many_arguments)]
+fn gather<I: Element, const ISA: u8>(
+    row: &[I],
+    key: usize,
+    buf: &mut [f32],
+    start: isize,
+    step: usize,
+    n: usize,
+    span: &mut Span,
+) {
     let len = row.len() as isize;
     if step == 1 {
         // min/max rather than clamp: clamp asserts its bounds, and a slice
@@ -239,24 +250,24 @@ fn gather<I: Element, const ISA: u8>(row: &[I], buf: &mut [f32], start: isize, s
         }
         tail.fill(0.0);
     } else {
-        // Widen the span the taps read in one go (vector conversion), then
+        // Widen the stretch the taps read in one go (vector conversion), then
         // pick every `step`-th value of it.
-        let mut span = [0f32; STRIDED_SPAN];
         let lo = start.max(0);
-        let hi = (start + ((n.max(1) - 1) * step) as isize + 1).min(len);
-        let (lo_u, hi_u) = (lo as usize, hi.max(lo) as usize);
-        let wide = hi_u - lo_u <= STRIDED_SPAN;
-        if wide {
-            if let Some(src) = row.get(lo_u..hi_u) {
-                load::<I, ISA>(src, &mut span);
+        let hi = (start + ((n.max(1) - 1) * step) as isize + 1).min(len).max(lo);
+        if span.key != key || lo < span.lo || hi > span.hi {
+            let end = (lo + STRIDED_SPAN as isize).min(len).max(lo);
+            if let Some(src) = row.get(lo as usize..end as usize) {
+                load::<I, ISA>(src, &mut span.vals);
+                (span.key, span.lo, span.hi) = (key, lo, end);
             }
         }
+        let cached = span.key == key && lo >= span.lo && hi <= span.hi;
         for (t, b) in buf.iter_mut().enumerate().take(n) {
             let ix = start + (t * step) as isize;
             *b = if ix < lo || ix >= hi {
                 0.0
-            } else if wide {
-                span.get((ix - lo) as usize).copied().unwrap_or(0.0)
+            } else if cached {
+                span.vals.get((ix - span.lo) as usize).copied().unwrap_or(0.0)
             } else {
                 row.get(ix as usize).map_or(0.0, |v| v.to_f32())
             };
@@ -264,7 +275,24 @@ fn gather<I: Element, const ISA: u8>(row: &[I], buf: &mut [f32], start: isize, s
     }
 }
 
-/// The longest input span a strided gather widens at once (a tile at stride 4).
+/// The last stretch of an input row widened by a strided [`gather`].
+struct Span {
+    vals: [f32; STRIDED_SPAN],
+    /// Which row (its offset in the input); `usize::MAX` for none.
+    key: usize,
+    /// Columns `lo..hi` of that row are in `vals`.
+    lo: isize,
+    hi: isize,
+}
+
+impl Span {
+    fn new() -> Self {
+        Span { vals: [0.0; STRIDED_SPAN], key: usize::MAX, lo: 0, hi: 0 }
+    }
+}
+
+/// The longest stretch of a row a strided gather widens at once (a tile at
+/// stride 4).
 const STRIDED_SPAN: usize = 4 * TILE;
 
 /// Lanes processed together by [`fma_row`]: a whole number of SIMD vectors
@@ -621,6 +649,7 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     let coord = if transposed { in_coord_transposed } else { in_coord };
     let mut acc = [[[0f32; TILE]; OC_BLOCK]; SUPER];
     let mut panel = Panel::new();
+    let mut span = Span::new();
     let dx = p.dilation[2];
     let reuse = !transposed && sx.get() == 1 && (kw - 1) * dx <= HALO;
     let lay = Layout { layout: p.layout, transposed, cin_g, cout_g, ksize };
@@ -670,20 +699,15 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                                 flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                             }
                                             let slot = panel.row()?;
-                                            gather::<I, ISA>(
-                                                row,
-                                                slot,
-                                                ox0 as isize - p.pad[2] as isize,
-                                                1,
-                                                n + (kw - 1) * dx,
-                                            );
+                                            let from = ox0 as isize - p.pad[2] as isize;
+                                            gather::<I, ISA>(row, start, slot, from, 1, n + (kw - 1) * dx, &mut span);
                                             for kx in 0..kw {
                                                 panel.tap(kx * dx, (ci, tap0 + kx));
                                             }
                                             continue;
                                         }
                                         for kx in 0..kw {
-                                            let start = if transposed {
+                                            let from = if transposed {
                                                 // Input column (ox0 + pad - kx * dilation) / stride, when exact;
                                                 // unsigned division by the non-zero stride has no panic path.
                                                 let (pos, neg) = (ox0 + p.pad[2], kx * dx);
@@ -705,13 +729,8 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                                 flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                             }
                                             let slot = panel.row()?;
-                                            gather::<I, ISA>(
-                                                row,
-                                                slot,
-                                                start,
-                                                if transposed { 1 } else { sx.get() },
-                                                n,
-                                            );
+                                            let step = if transposed { 1 } else { sx.get() };
+                                            gather::<I, ISA>(row, start, slot, from, step, n, &mut span);
                                             panel.tap(0, (ci, tap0 + kx));
                                         }
                                     }

@@ -9,6 +9,7 @@ use core::arch::x86_64::*;
 use crate::element::{narrow_f16_bits, widen_f16_bits};
 
 /// Widen `src` into `dst` (the shorter's length), 16 at a time.
+#[inline]
 #[target_feature(enable = "avx512f,f16c")]
 pub fn widen_avx512(src: &[u16], dst: &mut [f32]) {
     let n = src.len().min(dst.len());
@@ -22,6 +23,7 @@ pub fn widen_avx512(src: &[u16], dst: &mut [f32]) {
 }
 
 /// Widen `src` into `dst` (the shorter's length), 8 at a time.
+#[inline]
 #[target_feature(enable = "avx2,f16c")]
 pub fn widen_f16c(src: &[u16], dst: &mut [f32]) {
     let n = src.len().min(dst.len());
@@ -37,6 +39,7 @@ pub fn widen_f16c(src: &[u16], dst: &mut [f32]) {
 }
 
 /// Narrow `src` into `dst` (the shorter's length), 16 at a time.
+#[inline]
 #[target_feature(enable = "avx512f,f16c")]
 pub fn narrow_avx512(src: &[f32], dst: &mut [u16]) {
     let n = src.len().min(dst.len());
@@ -56,6 +59,7 @@ pub fn narrow_avx512(src: &[f32], dst: &mut [u16]) {
 }
 
 /// Narrow `src` into `dst` (the shorter's length), 8 at a time.
+#[inline]
 #[target_feature(enable = "avx2,f16c")]
 pub fn narrow_f16c(src: &[f32], dst: &mut [u16]) {
     let n = src.len().min(dst.len());
