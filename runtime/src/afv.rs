@@ -20,7 +20,7 @@ use core::num::NonZeroUsize;
 use crate::conv::{conv_par, Conv};
 use crate::element::widen_slice;
 use crate::error::ensure;
-use crate::parallel::{Parallel, MAX_TASKS};
+use crate::parallel::{run_each, Parallel, MAX_TASKS};
 use crate::{Element, Error};
 
 /// A 3D convolution that consumes the aggregated volume, streamed with it:
@@ -231,9 +231,7 @@ fn correlation<Q: Parallel + ?Sized, E: Element>(
             return;
         }
     }
-    let mut dyns: heapless::Vec<&mut (dyn FnMut() + Send), MAX_TASKS> =
-        jobs.iter_mut().map(|j| j as &mut (dyn FnMut() + Send)).collect();
-    par.run(&mut dyns);
+    run_each(par, &mut jobs);
 }
 
 /// Rows `first..` of level `d` of the correlation plane into `slot` (as

@@ -14,7 +14,7 @@ use core::num::NonZeroUsize;
 use core::ops::Range;
 
 use crate::error::ensure;
-use crate::parallel::{bands, Parallel, Planes, Rows, Sequential, MAX_TASKS};
+use crate::parallel::{bands, run_each, Parallel, Planes, Rows, Sequential, MAX_TASKS};
 use crate::{Element, Error};
 
 /// Output channels accumulated together.
@@ -496,7 +496,7 @@ fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
                 return Err(bad);
             }
         }
-        run_jobs(par, &mut jobs);
+        run_each(par, &mut jobs);
     } else {
         // First output channel of block `k` (`c_out` past the last).
         let block_start =
@@ -517,7 +517,7 @@ fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
                 return Err(bad);
             }
         }
-        run_jobs(par, &mut jobs);
+        run_each(par, &mut jobs);
     }
     results.iter().try_for_each(|r| *r)
 }
@@ -527,13 +527,6 @@ fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
 struct Part {
     channels: Range<usize>,
     rows: Range<usize>,
-}
-
-/// Hand the tasks to `par`.
-fn run_jobs<Q: Parallel + ?Sized, F: FnMut() + Send>(par: &Q, jobs: &mut [F]) {
-    let mut dyns: heapless::Vec<&mut (dyn FnMut() + Send), MAX_TASKS> =
-        jobs.iter_mut().map(|j| j as &mut (dyn FnMut() + Send)).collect();
-    par.run(&mut dyns);
 }
 
 /// One image of the batch, on the widest SIMD the CPU has.

@@ -26,6 +26,14 @@ pub trait Parallel: Sync {
     fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]);
 }
 
+/// Hand closures (at most [`MAX_TASKS`]; any further ones are not run) to
+/// `par` as its tasks.
+pub fn run_each<Q: Parallel + ?Sized, F: FnMut() + Send>(par: &Q, jobs: &mut [F]) {
+    let mut dyns: heapless::Vec<&mut (dyn FnMut() + Send), MAX_TASKS> =
+        jobs.iter_mut().take(MAX_TASKS).map(|j| j as &mut (dyn FnMut() + Send)).collect();
+    par.run(&mut dyns);
+}
+
 /// Everything on the calling core, in order.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct Sequential;

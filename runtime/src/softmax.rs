@@ -1,7 +1,7 @@
 //! Softmax over one axis of `[outer, len, inner]`.
 
 use crate::error::ensure;
-use crate::parallel::{bands, Band, Parallel, Rows, Sequential, MAX_TASKS};
+use crate::parallel::{bands, run_each, Band, Parallel, Rows, Sequential, MAX_TASKS};
 use crate::{Element, Error};
 
 /// Softmax (or log-softmax) along the middle axis of `[outer, len, inner]`.
@@ -57,10 +57,7 @@ pub fn softmax_par<Q: Parallel + ?Sized, I: Element, O: Element>(
         let job = move || *result = band(p, x, part, width);
         jobs.push(job).map_err(|_| bad)?;
     }
-    let mut dyns: heapless::Vec<&mut (dyn FnMut() + Send), MAX_TASKS> =
-        jobs.iter_mut().map(|j| j as &mut (dyn FnMut() + Send)).collect();
-    par.run(&mut dyns);
-    drop(dyns);
+    run_each(par, &mut jobs);
     drop(jobs);
     results.iter().try_for_each(|r| *r)
 }
