@@ -663,78 +663,76 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
             let ob0 = sb - g * cout_g;
             for zy in part.rows.clone() {
                 let (oz, oy) = (zy / oh_nz, zy % oh_nz);
-                {
-                    for r in 0..phases.min(ow) {
-                        let cols = (ow - r).div_ceil(step.get());
-                        for t0 in (0..cols).step_by(TILE) {
-                            let n = TILE.min(cols - t0);
-                            let ox0 = r + t0 * step.get();
-                            for (j, a) in acc.iter_mut().enumerate().take(blocks) {
-                                let oc0 = sb + j * OC_BLOCK;
-                                init_block(a, b, oc0, OC_BLOCK.min(sb_end - oc0), n);
-                            }
-                            let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, n };
-                            for ci in 0..cin_g {
-                                for kz in 0..kd {
-                                    let Some(iz) = coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else {
+                for r in 0..phases.min(ow) {
+                    let cols = (ow - r).div_ceil(step.get());
+                    for t0 in (0..cols).step_by(TILE) {
+                        let n = TILE.min(cols - t0);
+                        let ox0 = r + t0 * step.get();
+                        for (j, a) in acc.iter_mut().enumerate().take(blocks) {
+                            let oc0 = sb + j * OC_BLOCK;
+                            init_block(a, b, oc0, OC_BLOCK.min(sb_end - oc0), n);
+                        }
+                        let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, n };
+                        for ci in 0..cin_g {
+                            for kz in 0..kd {
+                                let Some(iz) = coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else {
+                                    continue;
+                                };
+                                for ky in 0..kh {
+                                    let Some(iy) = coord(oy, ky, sy, p.dilation[1], p.pad[1], ih) else {
                                         continue;
                                     };
-                                    for ky in 0..kh {
-                                        let Some(iy) = coord(oy, ky, sy, p.dilation[1], p.pad[1], ih) else {
-                                            continue;
-                                        };
-                                        let start = (g * cin_g + ci) * in_plane + (iz * ih + iy) * iw;
-                                        let row = x.get(start..start + iw).ok_or(bad)?;
-                                        let tap0 = (kz * kh + ky) * kw;
-                                        if reuse {
-                                            // One converted row serves every horizontal tap.
-                                            if !panel.fits(kw) {
-                                                flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
-                                            }
-                                            let slot = panel.row()?;
-                                            let from = ox0 as isize - p.pad[2] as isize;
-                                            gather::<I, ISA>(row, start, slot, from, 1, n + (kw - 1) * dx, &mut span);
-                                            for kx in 0..kw {
-                                                panel.tap(kx * dx, (ci, tap0 + kx));
-                                            }
-                                            continue;
+                                    let start = (g * cin_g + ci) * in_plane + (iz * ih + iy) * iw;
+                                    let row = x.get(start..start + iw).ok_or(bad)?;
+                                    let tap0 = (kz * kh + ky) * kw;
+                                    if reuse {
+                                        // One converted row serves every horizontal tap.
+                                        if !panel.fits(kw) {
+                                            flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                         }
+                                        let slot = panel.row()?;
+                                        let from = ox0 as isize - p.pad[2] as isize;
+                                        gather::<I, ISA>(row, start, slot, from, 1, n + (kw - 1) * dx, &mut span);
                                         for kx in 0..kw {
-                                            let from = if transposed {
-                                                // Input column (ox0 + pad - kx * dilation) / stride, when exact;
-                                                // unsigned division by the non-zero stride has no panic path.
-                                                let (pos, neg) = (ox0 + p.pad[2], kx * dx);
-                                                let (mag, negative) =
-                                                    if pos >= neg { (pos - neg, false) } else { (neg - pos, true) };
-                                                if mag % sx != 0 {
-                                                    continue;
-                                                }
-                                                let q = (mag / sx) as isize;
-                                                if negative {
-                                                    -q
-                                                } else {
-                                                    q
-                                                }
-                                            } else {
-                                                (ox0 * sx.get() + kx * dx) as isize - p.pad[2] as isize
-                                            };
-                                            if !panel.fits(1) {
-                                                flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
-                                            }
-                                            let slot = panel.row()?;
-                                            let step = if transposed { 1 } else { sx.get() };
-                                            gather::<I, ISA>(row, start, slot, from, step, n, &mut span);
-                                            panel.tap(0, (ci, tap0 + kx));
+                                            panel.tap(kx * dx, (ci, tap0 + kx));
                                         }
+                                        continue;
+                                    }
+                                    for kx in 0..kw {
+                                        let from = if transposed {
+                                            // Input column (ox0 + pad - kx * dilation) / stride, when exact;
+                                            // unsigned division by the non-zero stride has no panic path.
+                                            let (pos, neg) = (ox0 + p.pad[2], kx * dx);
+                                            let (mag, negative) =
+                                                if pos >= neg { (pos - neg, false) } else { (neg - pos, true) };
+                                            if mag % sx != 0 {
+                                                continue;
+                                            }
+                                            let q = (mag / sx) as isize;
+                                            if negative {
+                                                -q
+                                            } else {
+                                                q
+                                            }
+                                        } else {
+                                            (ox0 * sx.get() + kx * dx) as isize - p.pad[2] as isize
+                                        };
+                                        if !panel.fits(1) {
+                                            flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                                        }
+                                        let slot = panel.row()?;
+                                        let step = if transposed { 1 } else { sx.get() };
+                                        gather::<I, ISA>(row, start, slot, from, step, n, &mut span);
+                                        panel.tap(0, (ci, tap0 + kx));
                                     }
                                 }
                             }
-                            flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
-                            for (j, a) in acc.iter().enumerate().take(blocks) {
-                                let oc0 = sb + j * OC_BLOCK;
-                                let nb = OC_BLOCK.min(sb_end - oc0);
-                                store_block::<O, R, ISA>(a, y, p.act, oc0, nb, zy, ox0, (n, step))?;
-                            }
+                        }
+                        flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                        for (j, a) in acc.iter().enumerate().take(blocks) {
+                            let oc0 = sb + j * OC_BLOCK;
+                            let nb = OC_BLOCK.min(sb_end - oc0);
+                            store_block::<O, R, ISA>(a, y, p.act, oc0, nb, zy, ox0, (n, step))?;
                         }
                     }
                 }
