@@ -31,6 +31,14 @@ pub struct Row {
     pub offset: String,
     /// Output bytes.
     pub bytes: usize,
+    /// Arena bytes live during the step (aligned; the largest is the lower bound).
+    pub live_bytes: usize,
+}
+
+/// Aligned arena bytes live at `step`.
+fn live_bytes(c: &Compiled, step: usize) -> usize {
+    let live = c.buffers.requests.iter().filter(|r| r.first <= step && step <= r.last);
+    live.map(|r| r.size.next_multiple_of(crate::plan::ALIGN)).sum()
 }
 
 /// Rows of the plan.
@@ -63,6 +71,7 @@ pub fn rows(c: &Compiled) -> Vec<Row> {
                 params,
                 offset: c.offsets[out].map_or("-".into(), |o| o.to_string()),
                 bytes: t.numel() * storage.map_or(0, |s| s.bytes()),
+                live_bytes: live_bytes(c, i),
             }
         })
         .collect()
@@ -74,16 +83,16 @@ pub fn table(c: &Compiled) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:>4}  {:<44} {:<18} {:<14} {:<22} {:<4} {:>12} {:>9} {:>10} {:>10}",
-        "step", "node", "op", "kernel", "shape", "type", "MACs", "params", "offset", "bytes"
+        "{:>4}  {:<44} {:<18} {:<14} {:<22} {:<4} {:>12} {:>9} {:>10} {:>10} {:>10}",
+        "step", "node", "op", "kernel", "shape", "type", "MACs", "params", "offset", "bytes", "live"
     );
     for r in rows {
         let node: String =
             if r.node.chars().count() > 44 { r.node.chars().take(43).chain(['…']).collect() } else { r.node.clone() };
         let _ = writeln!(
             s,
-            "{:>4}  {:<44} {:<18} {:<14} {:<22} {:<4} {:>12} {:>9} {:>10} {:>10}",
-            r.step, node, r.op, r.kernel, r.shape, r.dtype, r.macs, r.params, r.offset, r.bytes
+            "{:>4}  {:<44} {:<18} {:<14} {:<22} {:<4} {:>12} {:>9} {:>10} {:>10} {:>10}",
+            r.step, node, r.op, r.kernel, r.shape, r.dtype, r.macs, r.params, r.offset, r.bytes, r.live_bytes
         );
     }
     s
@@ -122,9 +131,7 @@ pub fn peak(c: &Compiled) -> String {
     let reqs = &c.buffers.requests;
     let steps = c.program.steps.len();
     let live = |s: usize| reqs.iter().enumerate().filter(move |(_, r)| r.first <= s && s <= r.last);
-    let Some((step, bytes)) = (0..steps)
-        .map(|s| (s, live(s).map(|(_, r)| r.size.next_multiple_of(crate::plan::ALIGN)).sum::<usize>()))
-        .max_by_key(|(s, b)| (*b, usize::MAX - s))
+    let Some((step, bytes)) = (0..steps).map(|s| (s, live_bytes(c, s))).max_by_key(|(s, b)| (*b, usize::MAX - s))
     else {
         return "peak: no arena tensors".into();
     };
