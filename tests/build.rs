@@ -46,6 +46,7 @@ fn main() {
             .fuse_activations(fold)
             .fuse_afv(blocks)
             .fuse_expand_depthwise(blocks)
+            .stream_conv_pairs(blocks)
             .f32_reference(f32_reference)
             .generate(&out)
             .unwrap_or_else(|e| fail(format!("{}: {e}", model.display())));

@@ -82,6 +82,21 @@ impl Builder {
         self
     }
 
+    /// Stream other pairs of 2D convolutions row by row where the tensor
+    /// between them is larger than the smaller of their input and output
+    /// (default on; off computes it whole).
+    pub fn stream_conv_pairs(mut self, on: bool) -> Self {
+        self.options.passes.stream_conv_pairs = on;
+        self
+    }
+
+    /// Reorder the steps to lower the peak of live activation bytes (default
+    /// on; off runs them in the graph's order).
+    pub fn schedule_for_memory(mut self, on: bool) -> Self {
+        self.options.schedule = on;
+        self
+    }
+
     /// Calibrate precision on `pairs` synthetic stereo pairs (default 0: off):
     /// every tensor that would overflow fp16 or fall mostly in its subnormal
     /// range in the all-f32 build is kept in f32 (see [`crate::calibrate`]).

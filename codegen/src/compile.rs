@@ -49,6 +49,9 @@ pub struct Options {
     /// Synthetic pairs to calibrate precision on (0: no calibration; see
     /// [`crate::calibrate`]): tensors unsafe in fp16 are then kept in f32.
     pub calibrate: usize,
+    /// Reorder the steps to lower the peak of live bytes ([`plan::schedule`]);
+    /// off keeps the graph's order.
+    pub schedule: bool,
 }
 
 impl Options {
@@ -65,6 +68,7 @@ impl Options {
             weights_section: None,
             maxdisp: None,
             calibrate: 0,
+            schedule: true,
         }
     }
 }
@@ -170,6 +174,9 @@ pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
         }
     }
     let mut program = program;
+    if options.schedule {
+        plan::schedule::lower_peak(&mut program);
+    }
     plan::choose_in_place(&mut program);
     let buffers = plan::lifetimes(&program);
     let placed = plan::searched_greedy(&buffers.requests);

@@ -1,7 +1,7 @@
 //! `cgi-stereo-codegen`: inspect a model's plan or generate its module.
 //!
 //! ```text
-//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--calibrate N]
+//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--calibrate N]
 //! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [same options]
 //! ```
 
@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use cgi_stereo_codegen::{report, Builder};
 
 const USAGE: &str = "usage:
-  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--calibrate N]
-  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--calibrate N]";
+  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--calibrate N]
+  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--calibrate N]";
 
 struct Args {
     command: String,
@@ -24,6 +24,8 @@ struct Args {
     fuse_act: bool,
     fuse_afv: bool,
     fuse_expand: bool,
+    stream_pairs: bool,
+    schedule: bool,
     calibrate: usize,
 }
 
@@ -56,6 +58,8 @@ fn parse(args: &[String]) -> Result<Args, String> {
         fuse_act: true,
         fuse_afv: true,
         fuse_expand: true,
+        stream_pairs: true,
+        schedule: true,
         calibrate: 0,
     };
     let mut resolution = None;
@@ -69,6 +73,8 @@ fn parse(args: &[String]) -> Result<Args, String> {
             "--no-fuse-act" => a.fuse_act = false,
             "--no-fuse-afv" => a.fuse_afv = false,
             "--no-fuse-expand" => a.fuse_expand = false,
+            "--no-stream-pairs" => a.stream_pairs = false,
+            "--no-schedule" => a.schedule = false,
             "--calibrate" => {
                 let v = value("--calibrate")?;
                 a.calibrate = v.parse().map_err(|_| format!("--calibrate '{v}' is not a number of pairs"))?;
@@ -104,6 +110,8 @@ fn main() -> ExitCode {
         .fuse_activations(args.fuse_act)
         .fuse_afv(args.fuse_afv)
         .fuse_expand_depthwise(args.fuse_expand)
+        .stream_conv_pairs(args.stream_pairs)
+        .schedule_for_memory(args.schedule)
         .calibrate(args.calibrate);
     let result = match args.command.as_str() {
         "inspect" => builder.compile().map(|c| {

@@ -177,6 +177,7 @@ fn an_expansion_and_its_depthwise_reader_stream_bit_identically() {
     let build = |on: bool| {
         let mut o = Options::new(H, W);
         o.passes.fuse_expand_depthwise = on;
+        o.passes.stream_conv_pairs = on;
         compile_source(&src, &o).expect("compiles")
     };
     let (fused, unfused) = (build(true), build(false));
@@ -193,4 +194,45 @@ fn an_expansion_and_its_depthwise_reader_stream_bit_identically() {
     );
     let (a, b) = (run(&fused), run(&unfused));
     assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "fused and unfused differ");
+}
+
+/// left -> 3x3 convolution 3 -> `mid` (LeakyReLU) -> 3x3 convolution `mid` -> 16
+/// -> 1x1 to one channel (shaped like CGI-Stereo's stems, at full resolution).
+fn stem(mid: usize) -> Model {
+    let mut m = Model::new();
+    images(&mut m)
+        .init_f32("w1", &[mid as i64, 3, 3, 3], (0..mid * 27).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.05).collect())
+        .init_f32("w2", &[16, mid as i64, 3, 3], (0..mid * 144).map(|i| ((i * 5 % 13) as f32 - 6.0) * 0.02).collect())
+        .init_f32("wp", &[1, 16, 1, 1], (0..16).map(|i| (i as f32 - 8.0) * 0.03).collect())
+        .init_i64("axes", &[1], vec![1])
+        .node("c1", "Conv", &["left", "w1"], &["a"], vec![("pads", A::Ints(vec![1; 4]))])
+        .node("l1", "LeakyRelu", &["a"], &["a_l"], vec![("alpha", A::Float(0.01))])
+        .node("c2", "Conv", &["a_l", "w2"], &["b"], vec![("pads", A::Ints(vec![1; 4]))])
+        .node("project", "Conv", &["b", "wp"], &["p"], vec![])
+        .node("sq", "Squeeze", &["p", "axes"], &["disparity"], vec![])
+        .output("disparity");
+    m
+}
+
+#[test]
+fn a_convolution_pair_with_the_larger_tensor_between_them_streams_bit_identically() {
+    let build = |mid: usize, on: bool| {
+        let src = parse::decode(&stem(mid).bytes(), std::path::Path::new("stem.onnx")).expect("decodes");
+        let mut o = Options::new(H, W);
+        o.passes.stream_conv_pairs = on;
+        compile_source(&src, &o).expect("compiles")
+    };
+    let (fused, unfused) = (build(16, true), build(16, false));
+    let kinds: Vec<&str> = fused.program.steps.iter().map(|s| s.kernel.name()).collect();
+    assert_eq!(kinds, ["input", "input", "conv_pair", "conv"]);
+    assert_eq!(fused.program.steps[2].op_type, "ConvPair");
+    assert_eq!(fused.macs(), unfused.macs());
+    // The 16-channel tensor between the two is gone.
+    let between = 16 * H * W * 2;
+    assert!(fused.plan.arena_bytes + between / 2 < unfused.plan.arena_bytes);
+    let (a, b) = (run(&fused), run(&unfused));
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "fused and unfused differ");
+    // With 2 channels between them the pair's peak would not drop: left alone.
+    let narrow: Vec<&str> = build(2, true).program.steps.iter().map(|s| s.kernel.name()).collect();
+    assert_eq!(narrow, ["input", "input", "conv", "conv", "conv"]);
 }

@@ -56,3 +56,63 @@ fn the_tensor_validator_rejects_overlapping_live_tensors() {
     out[id("f")] = Some(c.plan.arena_bytes);
     assert!(validate_tensors(p, &out, c.plan.arena_bytes).unwrap_err().contains("outside the arena"));
 }
+
+/// disparity = mean_c(Conv1x1(Conv3x3(left)) + Conv1x1(Conv3x3(right))), with the
+/// nodes in an order that keeps both 16-channel tensors live at once.
+fn two_branches() -> Model {
+    let mut m = Model::new();
+    images(&mut m)
+        .init_f32("wl", &[16, 3, 3, 3], (0..432).map(|i| (i % 7) as f32 * 0.1 - 0.3).collect())
+        .init_f32("wr", &[16, 3, 3, 3], (0..432).map(|i| (i % 5) as f32 * 0.1 - 0.2).collect())
+        .init_f32("sl", &[1, 16, 1, 1], (0..16).map(|i| i as f32 * 0.01).collect())
+        .init_f32("sr", &[1, 16, 1, 1], (0..16).map(|i| 0.2 - i as f32 * 0.01).collect())
+        .init_i64("axes", &[1], vec![1])
+        .node("big_l", "Conv", &["left", "wl"], &["bl"], vec![("pads", A::Ints(vec![1; 4]))])
+        .node("big_r", "Conv", &["right", "wr"], &["br"], vec![("pads", A::Ints(vec![1; 4]))])
+        .node("small_l", "Conv", &["bl", "sl"], &["l"], vec![])
+        .node("small_r", "Conv", &["br", "sr"], &["r"], vec![])
+        .node("sum", "Add", &["l", "r"], &["s"], vec![])
+        .node("mean", "ReduceMean", &["s", "axes"], &["disparity"], vec![("keepdims", A::Int(0))])
+        .output("disparity");
+    m
+}
+
+#[test]
+fn the_schedule_lowers_the_peak_and_computes_the_same_disparity() {
+    let src = cgi_stereo_codegen::parse::decode(&two_branches().bytes(), std::path::Path::new("two.onnx")).unwrap();
+    let build = |schedule: bool| {
+        let mut o = cgi_stereo_codegen::Options { schedule, ..cgi_stereo_codegen::Options::new(64, 128) };
+        o.passes.stream_conv_pairs = false; // keep the four convolutions apart
+
+        cgi_stereo_codegen::compile::compile_source(&src, &o).expect("compiles")
+    };
+    let (on, off) = (build(true), build(false));
+    let order = |c: &cgi_stereo_codegen::Compiled| -> Vec<String> {
+        c.program.steps.iter().filter(|s| s.kernel.name() == "conv").map(|s| s.node.clone()).collect()
+    };
+    assert_eq!(order(&off), ["big_l", "big_r", "small_l", "small_r"]);
+    // Each large tensor is reduced before the other one is made.
+    assert_eq!(order(&on), ["big_l", "small_l", "big_r", "small_r"]);
+    let plane = 64 * 128 * 2;
+    assert!(on.lower_bound + 12 * plane <= off.lower_bound, "{} vs {}", on.lower_bound, off.lower_bound);
+    // Every step reads only what an earlier step wrote.
+    let p = &on.program;
+    let mut written = vec![false; p.tensors.len()];
+    for s in &p.steps {
+        for i in &s.inputs {
+            if let cgi_stereo_codegen::lower::Operand::Tensor(t) = i {
+                assert!(written[*t], "step {} reads {} before it is written", s.node, p.tensors[*t].name);
+            }
+        }
+        s.outputs.iter().for_each(|o| written[*o] = true);
+    }
+    let n = 3 * 64 * 128;
+    let left: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+    let right: Vec<f32> = (0..n).map(|i| ((i * 53 % 97) as f32 / 48.0) - 1.0).collect();
+    let run = |c: &cgi_stereo_codegen::Compiled| {
+        let images = cgi_stereo_runtime::image::Images::F32 { left: &left, right: &right };
+        cgi_stereo_codegen::execute::run(c, images, &mut cgi_stereo_runtime::NoProbe).expect("runs")
+    };
+    let (a, b) = (run(&on), run(&off));
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "the order changed the result");
+}

@@ -1,6 +1,6 @@
 //! Graph passes, each in its own file, run in this order by [`run_all`]:
 //! specialise (bind the resolution, infer shapes, fold constants), prune,
-//! fold_batchnorm, fuse_activation, fuse_afv, fuse_expand_depthwise, prune again. Precision assignment runs
+//! fold_batchnorm, fuse_activation, fuse_afv, fuse_expand_depthwise, stream_conv_pairs, prune again. Precision assignment runs
 //! after them, on the final graph.
 
 pub mod fold_batchnorm;
@@ -10,6 +10,7 @@ pub mod fuse_expand_depthwise;
 pub mod precision;
 pub mod prune;
 pub mod specialise;
+pub mod stream_conv_pairs;
 
 use crate::compile::GraphIo;
 use crate::error::Result;
@@ -40,11 +41,20 @@ pub struct PassOptions {
     /// Stream each inverted-residual expansion with its depthwise reader, row
     /// by row, so the expanded tensor never exists whole.
     pub fuse_expand_depthwise: bool,
+    /// Stream other pairs of 2D convolutions whose intermediate outweighs the
+    /// smaller of their input and output (see [`stream_conv_pairs`]).
+    pub stream_conv_pairs: bool,
 }
 
 impl Default for PassOptions {
     fn default() -> Self {
-        PassOptions { fold_batchnorm: true, fuse_activations: true, fuse_afv: true, fuse_expand_depthwise: true }
+        PassOptions {
+            fold_batchnorm: true,
+            fuse_activations: true,
+            fuse_afv: true,
+            fuse_expand_depthwise: true,
+            stream_conv_pairs: true,
+        }
     }
 }
 
@@ -64,6 +74,9 @@ pub fn run_all(g: &mut Graph, io: &GraphIo, height: usize, width: usize, opts: P
     }
     if opts.fuse_expand_depthwise {
         fuse_expand_depthwise::run(g)?;
+    }
+    if opts.stream_conv_pairs {
+        stream_conv_pairs::run(g)?;
     }
     prune::run(g);
     Ok(())

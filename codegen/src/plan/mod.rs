@@ -1,8 +1,10 @@
-//! Static memory planning. The planner sees only buffer sizes and lifetimes
+//! Static memory planning. [`schedule`] first orders the steps to lower the
+//! peak of live bytes; the placement then sees only buffer sizes and lifetimes
 //! (step intervals), never the IR: [`lifetimes`] derives the requests from a
 //! lowered program, [`searched_greedy`] places them, and
 //! [`validate`](validate::validate) checks the result independently.
 
+pub mod schedule;
 pub mod validate;
 
 use crate::lower::{Operand, Program};

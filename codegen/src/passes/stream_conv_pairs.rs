@@ -1,0 +1,72 @@
+//! Stream any other pair of 2D convolutions whose intermediate tensor is the
+//! larger part of their memory: a convolution whose only reader is another
+//! convolution becomes one [`Op::ConvPair`] (`rt::pair`, row by row, bit-identical)
+//! when the intermediate is larger than the smaller of the pair's input and
+//! output (and the second's output is not the graph's, whose storage type
+//! differs). Unfused, the pair's peak is `max(x + mid, mid + y)`; streamed it is
+//! `x + y` plus a few rows, so the condition is exactly "streaming lowers the
+//! pair's peak". In CGI-Stereo this takes the two stems' first convolutions
+//! (3 -> 32 channels at half resolution, 2 MiB each at 256x512), whose
+//! outputs were whole next to both stems' results.
+//!
+//! Runs after `fuse_expand_depthwise`, so inverted-residual pairs keep their
+//! own label; in a chain `a -> b -> c` the first qualifying pair is taken.
+
+use super::fuse_expand_depthwise::{apply, conv2d};
+use crate::error::Result;
+use crate::ir::Graph;
+
+/// Run the pass; returns how many pairs were streamed.
+pub fn run(g: &mut Graph) -> Result<usize> {
+    let mut fused = 0;
+    let mut i = 0;
+    while i < g.nodes.len() {
+        match pair(g, i) {
+            Some(j) => {
+                let (Some((aa, ..)), Some((ab, ..))) = (conv2d(g, &g.nodes[i]), conv2d(g, &g.nodes[j])) else {
+                    i += 1;
+                    continue;
+                };
+                apply(g, i, j, [aa, ab], "ConvPair");
+                fused += 1;
+            }
+            None => i += 1,
+        }
+    }
+    Ok(fused)
+}
+
+/// The reader `j` of convolution `i` when streaming the two lowers their peak.
+fn pair(g: &Graph, i: usize) -> Option<usize> {
+    let a = &g.nodes[i];
+    conv2d(g, a)?;
+    let (x, mid) = (a.input(0)?, *a.outputs.first()?);
+    if g.is_output(mid) {
+        return None;
+    }
+    let consumers = g.consumers();
+    let [j] = consumers[mid][..] else { return None };
+    let b = &g.nodes[j];
+    conv2d(g, b)?;
+    let y = *b.outputs.first()?;
+    let numel = |t| g.shape(t).iter().product::<usize>();
+    let smaller = numel(mid) > numel(x).min(numel(y));
+    (b.input(0)? == mid && smaller && !reaches_output(g, &consumers, y)).then_some(j)
+}
+
+/// True when `t`, or a view of it, is a graph output: its storage type is the
+/// caller's (f32), which a fused pair cannot write from fp16 inputs.
+fn reaches_output(g: &Graph, consumers: &[Vec<usize>], t: crate::ir::TensorId) -> bool {
+    let mut at = vec![t];
+    while let Some(t) = at.pop() {
+        if g.is_output(t) {
+            return true;
+        }
+        for &n in &consumers[t] {
+            if g.nodes[n].op.is_view() {
+                at.extend(g.nodes[n].outputs.iter().copied());
+            }
+        }
+    }
+    false
+}
