@@ -299,7 +299,7 @@ pub fn eval(g: &Graph, node: &Node) -> Option<Vec<Value>> {
         | Op::TopK { .. }
         | Op::Resize { .. }
         | Op::Afv(_)
-        | Op::ConvPair(_) => return None,
+        | Op::ConvPair(..) => return None,
     };
     Some(vec![v])
 }

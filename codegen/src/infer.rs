@@ -227,9 +227,9 @@ pub fn outputs(g: &Graph, node: &Node) -> R<Vec<(ElemType, Vec<usize>)>> {
                 None => float(volume),
             }
         }
-        Op::ConvPair(c) => {
+        Op::ConvPair(c, transposed) => {
             let mid = resolve::conv(node, &c[0], shape_of(0)?, shape_of(1)?, false)?.out_shape;
-            float(resolve::conv(node, &c[1], &mid, shape_of(3)?, false)?.out_shape)
+            float(resolve::conv(node, &c[1], &mid, shape_of(3)?, *transposed)?.out_shape)
         }
         Op::Range => {
             let get = |i: usize, what: &str| -> R<f64> {

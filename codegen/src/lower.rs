@@ -547,18 +547,18 @@ impl Ctx<'_> {
                 s.outputs = vec![out, norms, work];
                 vec![s]
             }
-            Op::ConvPair(c) => {
+            Op::ConvPair(c, transposed) => {
                 let a = Self::conv_params(node, &c[0], &x_shape(0), &x_shape(1), false)?;
                 let mid = [1, a.c_out, a.output[1], a.output[2]];
-                let b = Self::conv_params(node, &c[1], &mid, &x_shape(3), false)?;
-                let p = rt::pair::ConvPair { a, b };
+                let b = Self::conv_params(node, &c[1], &mid, &x_shape(3), *transposed)?;
+                let p = rt::pair::ConvPair { a, b, transposed: *transposed };
                 let out = node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
                 let act_storage = self.fused_storage(node, &[0])?;
                 let inputs = vec![
                     self.runtime(node, 0)?,
                     self.conv_weight(node, 1, &a, false)?,
                     self.weight(node, 2, Format::F32)?,
-                    self.conv_weight(node, 3, &b, false)?,
+                    self.conv_weight(node, 3, &b, *transposed)?,
                     self.weight(node, 4, Format::F32)?,
                 ];
                 let work = self.scratch(node, "rows", p.work_len(), act_storage);

@@ -236,3 +236,52 @@ fn a_convolution_pair_with_the_larger_tensor_between_them_streams_bit_identicall
     let narrow: Vec<&str> = build(2, true).program.steps.iter().map(|s| s.kernel.name()).collect();
     assert_eq!(narrow, ["input", "input", "conv", "conv", "conv"]);
 }
+
+/// left -> 3x3 stride-2 convolution 3 -> 16 -> 4x4 stride-2 transposed
+/// convolution 16 -> 4 -> 1x1 to one channel (CGI-Stereo's superpixel head shape).
+fn upsampling_head() -> Model {
+    let mut m = Model::new();
+    images(&mut m)
+        .init_f32("w1", &[16, 3, 3, 3], (0..432).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.05).collect())
+        .init_f32("wt", &[16, 4, 4, 4], (0..1024).map(|i| ((i * 5 % 13) as f32 - 6.0) * 0.02).collect())
+        .init_f32("bt", &[4], vec![0.1, -0.2, 0.05, 0.0])
+        .init_f32("wp", &[1, 4, 1, 1], vec![0.3, -0.1, 0.2, 0.4])
+        .init_i64("axes", &[1], vec![1])
+        .node(
+            "c1",
+            "Conv",
+            &["left", "w1"],
+            &["a"],
+            vec![("pads", A::Ints(vec![1; 4])), ("strides", A::Ints(vec![2; 2]))],
+        )
+        .node(
+            "up",
+            "ConvTranspose",
+            &["a", "wt", "bt"],
+            &["b"],
+            vec![("pads", A::Ints(vec![1; 4])), ("strides", A::Ints(vec![2; 2]))],
+        )
+        .node("project", "Conv", &["b", "wp"], &["p"], vec![])
+        .node("sq", "Squeeze", &["p", "axes"], &["disparity"], vec![])
+        .output("disparity");
+    m
+}
+
+#[test]
+fn a_convolution_and_its_transposed_reader_stream_bit_identically() {
+    let src = parse::decode(&upsampling_head().bytes(), std::path::Path::new("up.onnx")).expect("decodes");
+    let build = |on: bool| {
+        let mut o = Options::new(H, W);
+        o.passes.stream_conv_pairs = on;
+        compile_source(&src, &o).expect("compiles")
+    };
+    let (fused, unfused) = (build(true), build(false));
+    let kinds: Vec<&str> = fused.program.steps.iter().map(|s| s.kernel.name()).collect();
+    assert_eq!(kinds, ["input", "input", "conv_pair", "conv"]);
+    assert_eq!(fused.macs(), unfused.macs(), "the transposed convolution's MACs are counted per input element");
+    // Streamed, the pair needs its input, its output and a few rows (the
+    // toy's rows are large next to its tensors); whole, the 16-channel tensor too.
+    assert!(fused.plan.arena_bytes < unfused.plan.arena_bytes);
+    let (a, b) = (run(&fused), run(&unfused));
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "fused and unfused differ");
+}

@@ -12,7 +12,7 @@
 
 use core::num::NonZeroUsize;
 
-use crate::conv::{conv_par, Conv};
+use crate::conv::{conv_par, conv_transpose_par, Conv};
 use crate::error::ensure;
 use crate::parallel::Parallel;
 use crate::{Element, Error};
@@ -24,6 +24,9 @@ pub struct ConvPair {
     pub a: Conv,
     /// The second convolution, on `a`'s output.
     pub b: Conv,
+    /// `b` is a transposed convolution (an upsampling reader, as CGI-Stereo's
+    /// superpixel head: 4x4, stride 2).
+    pub transposed: bool,
 }
 
 /// A 2D convolution of one image.
@@ -45,8 +48,14 @@ const fn one_row(c: &Conv) -> Conv {
 
 impl ConvPair {
     /// Work elements: `a`'s input window and output row, `b`'s input window and output row.
+    /// For a transposed `b`: `a`'s input window, a ring of `a`'s output rows,
+    /// `b`'s window of them and its output row.
     pub const fn work_len(&self) -> usize {
         let (a, b) = (&self.a, &self.b);
+        if self.transposed {
+            let ring = transposed_rows(b) * a.c_out * a.output[2];
+            return a.c_in * a.kernel[1] * a.input[2] + 2 * ring + b.c_out * b.output[2];
+        }
         a.c_in * a.kernel[1] * a.input[2]
             + a.c_out * a.output[2]
             + b.c_in * b.kernel[1] * b.input[2]
@@ -55,7 +64,7 @@ impl ConvPair {
 
     /// Multiply-accumulates of both convolutions.
     pub const fn macs(&self) -> usize {
-        self.a.macs(false) + self.b.macs(false)
+        self.a.macs(false) + self.b.macs(self.transposed)
     }
 
     /// True when the pair is consistent (both 2D, `b` reads `a`'s output, both
@@ -72,6 +81,8 @@ impl ConvPair {
             && ba == a.c_out
             && b.check(a.y_len(), wb, bb, y)
             && bb == b.c_out
+            && b.kernel[1] > 0
+            && b.stride[1] > 0
             && work == self.work_len()
     }
 }
@@ -112,6 +123,90 @@ fn put_row<E: Copy>(src: &[E], w: NonZeroUsize, k: usize, slot: usize, win: &mut
     }
 }
 
+/// Rows of `a`'s output a transposed `b` reads for one output row: at most
+/// `(kernel - 1) * dilation / stride + 1`.
+const fn transposed_rows(b: &Conv) -> usize {
+    (b.kernel[1] - 1) * b.dilation[1] / b.stride[1] + 1
+}
+
+/// The input rows `lo..=hi` of transposed `b` that output row `oy` reads (a
+/// non-empty range inside `0..b.input[1]`; rows outside it get no tap) and the
+/// begin padding that makes row `lo` the window's first.
+fn transposed_window(b: &Conv, oy: usize, s: NonZeroUsize) -> (usize, usize, usize) {
+    let reach = oy + b.pad[1];
+    let span = (b.kernel[1] - 1) * b.dilation[1];
+    let last = b.input[1].saturating_sub(1);
+    let top = (reach / s).min(last);
+    let lo = ((reach.saturating_sub(span) + s.get() - 1) / s).min(top);
+    (lo, top, reach - lo * s.get())
+}
+
+/// [`conv_pair_par`] for a transposed `b`: `a`'s output rows are computed in
+/// order into a ring of [`transposed_rows`] rows; each output row of `b` is a
+/// transposed convolution of the window of rows it reads, with the begin
+/// padding shifted so that exactly the taps of the whole convolution apply
+/// (the kernel skips rows outside its input, as it skips them at the borders).
+#[allow(clippy::too_many_arguments)]
+fn transposed_pair<Q: Parallel + ?Sized, E: Element, W: Element>(
+    par: &Q,
+    p: &ConvPair,
+    x: &[E],
+    a_wb: (&[W], &[f32]),
+    b_wb: (&[W], &[f32]),
+    y: &mut [E],
+    work: &mut [E],
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "conv_pair" };
+    let (a, b) = (&p.a, &p.b);
+    let ar = one_row(a);
+    let (xw, aw, bw) = (
+        NonZeroUsize::new(a.input[2]).ok_or(bad)?,
+        NonZeroUsize::new(a.output[2]).ok_or(bad)?,
+        NonZeroUsize::new(b.output[2]).ok_or(bad)?,
+    );
+    let sb = NonZeroUsize::new(b.stride[1]).ok_or(bad)?;
+    let ring_rows = NonZeroUsize::new(transposed_rows(b)).ok_or(bad)?;
+    let row_len = NonZeroUsize::new(a.c_out * aw.get()).ok_or(bad)?;
+    let (xwin, rest) = work.split_at_mut_checked(ar.x_len()).ok_or(bad)?;
+    let (ring, rest) = rest.split_at_mut_checked(ring_rows.get() * row_len.get()).ok_or(bad)?;
+    let (bwin, brow) = rest.split_at_mut_checked(ring_rows.get() * row_len.get()).ok_or(bad)?;
+    let out_plane = NonZeroUsize::new(b.output[1] * bw.get()).ok_or(bad)?;
+    let mut next = 0; // a's next row to compute
+    for oy in 0..b.output[1] {
+        let (lo, hi, pad) = transposed_window(b, oy, sb);
+        while next <= hi {
+            let slot = (next % ring_rows) * row_len.get();
+            let first = (next * a.stride[1]) as isize - a.pad[1] as isize;
+            gather_rows(x, a.input[1], xw, a.kernel[1], first, a.dilation[1], xwin);
+            let arow = ring.get_mut(slot..slot + row_len.get()).ok_or(bad)?;
+            conv_par(par, &ar, xwin, a_wb.0, Some(a_wb.1), arow)?;
+            next += 1;
+        }
+        // The window `[c, rows, w]` of rows lo..=hi, from the ring.
+        let rows = hi + 1 - lo;
+        let Some(chan) = NonZeroUsize::new(rows * aw.get()) else { return Err(bad) };
+        for (c, wc) in bwin.chunks_exact_mut(chan.get()).take(a.c_out).enumerate() {
+            for (t, dst) in wc.chunks_exact_mut(aw.get()).enumerate() {
+                let at = ((lo + t) % ring_rows) * row_len.get() + c * aw.get();
+                for (d, v) in dst.iter_mut().zip(ring.get(at..at + aw.get()).ok_or(bad)?) {
+                    *d = *v;
+                }
+            }
+        }
+        let row = Conv { input: [1, rows, b.input[2]], output: [1, 1, b.output[2]], pad: [0, pad, b.pad[2]], ..*b };
+        let win = bwin.get(..row.x_len()).ok_or(bad)?;
+        let out = brow.get_mut(..row.y_len()).ok_or(bad)?;
+        conv_transpose_par(par, &row, win, b_wb.0, Some(b_wb.1), out)?;
+        for (c, yc) in y.chunks_exact_mut(out_plane.get()).enumerate() {
+            let src = out.get(c * bw.get()..(c + 1) * bw.get()).unwrap_or_default();
+            for (d, s) in yc.get_mut(oy * bw.get()..).unwrap_or_default().iter_mut().zip(src) {
+                *d = *s;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// `y = b(a(x))` streamed over `b`'s output rows; the convolutions split their
 /// output channels over `par`'s tasks.
 pub fn conv_pair_par<Q: Parallel + ?Sized, E: Element, W: Element>(
@@ -125,6 +220,9 @@ pub fn conv_pair_par<Q: Parallel + ?Sized, E: Element, W: Element>(
 ) -> Result<(), Error> {
     let ok = p.check(x.len(), a_wb.0.len(), a_wb.1.len(), b_wb.0.len(), b_wb.1.len(), y.len(), work.len());
     ensure(ok, "conv_pair")?;
+    if p.transposed {
+        return transposed_pair(par, p, x, a_wb, b_wb, y, work);
+    }
     let bad = Error::Shape { kernel: "conv_pair" };
     let (a, b) = (&p.a, &p.b);
     let (ar, br) = (one_row(a), one_row(b));
@@ -233,7 +331,7 @@ mod tests {
         for (i, (a, groups, kb, sb, pb, db)) in cases.into_iter().enumerate() {
             let mut b = conv2d(a.c_out, a.c_out, groups, [a.output[1], a.output[2]], kb, sb, pb, db);
             b.act = Activation::None;
-            let p = ConvPair { a, b };
+            let p = ConvPair { a, b, transposed: false };
             let x = to_f16(&values(1 + i as u64, a.x_len()));
             let wa = to_f16(&values(2, a.w_len()));
             let wb = to_f16(&values(3, b.w_len()));
@@ -251,11 +349,54 @@ mod tests {
         }
     }
 
+    /// A transposed 2D convolution `c_in -> c_out` of kernel `k`, stride `s`,
+    /// begin and end padding `pad`, on `hw`.
+    fn transposed(c_in: usize, c_out: usize, hw: [usize; 2], k: usize, s: usize, pad: usize) -> Conv {
+        let out = |n: usize| (n - 1) * s + k - 2 * pad;
+        Conv {
+            input: [1, hw[0], hw[1]],
+            output: [1, out(hw[0]), out(hw[1])],
+            kernel: [1, k, k],
+            stride: [1, s, s],
+            pad: [0, pad, pad],
+            act: Activation::None,
+            ..conv2d(c_in, c_out, 1, hw, 1, 1, 0, 1)
+        }
+    }
+
+    #[test]
+    fn a_streamed_transposed_reader_is_bit_identical_to_the_two_convolutions() {
+        // (a, b's kernel, stride, padding): the superpixel head's 4x4 / 2 / 1,
+        // a 3x3 / 2 / 1, a 2x2 / 2 / 0 (no window overlap), a 5x5 / 3 / 2.
+        let a = conv2d(3, 16, 1, [9, 13], 3, 1, 1, 1);
+        let strided = conv2d(3, 8, 1, [12, 9], 3, 2, 1, 1);
+        for (i, (a, k, s, pad)) in
+            [(a, 4, 2, 1), (a, 3, 2, 1), (a, 2, 2, 0), (strided, 5, 3, 2)].into_iter().enumerate()
+        {
+            let b = transposed(a.c_out, 5, [a.output[1], a.output[2]], k, s, pad);
+            let p = ConvPair { a, b, transposed: true };
+            let x = to_f16(&values(7 + i as u64, a.x_len()));
+            let wa = to_f16(&values(8, a.w_len()));
+            let wb = to_f16(&values(9, b.w_len()));
+            let (ba, bb) = (values(10, a.c_out), values(11, b.c_out));
+            let mut mid = vec![f16::ZERO; a.y_len()];
+            let mut want = vec![f16::ZERO; b.y_len()];
+            conv(&a, &x, &wa, Some(&ba), &mut mid).unwrap();
+            crate::conv::conv_transpose(&b, &mid, &wb, Some(&bb), &mut want).unwrap();
+            let mut got = vec![f16::ZERO; b.y_len()];
+            let mut work = vec![f16::ZERO; p.work_len()];
+            conv_pair_par(&crate::Sequential, &p, &x, (&wa, &ba), (&wb, &bb), &mut got, &mut work).unwrap();
+            let (g, w): (Vec<u16>, Vec<u16>) =
+                (got.iter().map(|v| v.to_bits()).collect(), want.iter().map(|v| v.to_bits()).collect());
+            assert_eq!(g, w, "case {i}");
+        }
+    }
+
     #[test]
     fn wrong_lengths_are_refused() {
         let a = conv2d(4, 24, 1, [9, 13], 1, 1, 0, 1);
         let b = conv2d(24, 24, 24, [9, 13], 3, 2, 1, 1);
-        let p = ConvPair { a, b };
+        let p = ConvPair { a, b, transposed: false };
         let v = vec![0f32; 10_000];
         let mut y = vec![0f32; b.y_len()];
         let mut work = vec![0f32; p.work_len() + 1];

@@ -269,9 +269,10 @@ pub enum Op {
     /// aggregated volume (or the consumer's output).
     Afv(Box<AfvAttrs>),
     /// Two 2D convolutions streamed over output rows (made by
-    /// `passes::fuse_expand_depthwise`, never imported): inputs x, the first's
+    /// `passes::fuse_expand_depthwise` and `passes::stream_conv_pairs`, never imported): inputs x, the first's
     /// weight and bias, the second's weight and bias; output the second's.
-    ConvPair(Box<[ConvAttrs; 2]>),
+    /// The flag: the second is a transposed convolution.
+    ConvPair(Box<[ConvAttrs; 2]>, bool),
 }
 
 impl Op {

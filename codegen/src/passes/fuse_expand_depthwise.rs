@@ -17,7 +17,7 @@ pub fn run(g: &mut Graph) -> Result<usize> {
     while i < g.nodes.len() {
         match pair(g, i) {
             Some((b, attrs)) => {
-                apply(g, i, b, attrs, "ExpandDepthwise");
+                apply(g, i, b, attrs, false, "ExpandDepthwise");
                 fused += 1;
             }
             None => i += 1,
@@ -29,8 +29,18 @@ pub fn run(g: &mut Graph) -> Result<usize> {
 /// Groups and channels of a 2D convolution of one image with constant weights.
 pub(super) fn conv2d(g: &Graph, n: &Node) -> Option<(ConvAttrs, usize, usize, usize)> {
     let Op::Conv(a) = &n.op else { return None };
+    geometry(g, n, a, false)
+}
+
+/// [`conv2d`] for a convolution (`transposed` false) or a transposed one.
+pub(super) fn geometry(
+    g: &Graph,
+    n: &Node,
+    a: &ConvAttrs,
+    transposed: bool,
+) -> Option<(ConvAttrs, usize, usize, usize)> {
     let (x, w) = (g.shape(n.input(0)?), g.shape(n.input(1)?));
-    let geom = resolve::conv(n, a, x, w, false).ok()?;
+    let geom = resolve::conv(n, a, x, w, transposed).ok()?;
     let ok =
         geom.input.len() == 2 && geom.batch == 1 && g.value(n.input(1)?).is_some() && g.value(n.input(0)?).is_none();
     ok.then(|| (a.clone(), geom.groups, geom.c_in, geom.c_out))
@@ -51,15 +61,15 @@ fn pair(g: &Graph, i: usize) -> Option<(usize, [ConvAttrs; 2])> {
     (b.input(0)? == y && gb == bin && bin == cout && bout == cout).then_some((j, [aa, ab]))
 }
 
-/// Replace convolution `i` and its reader `j` by one [`Op::ConvPair`] node
-/// (operator label `op_type`) at `j`'s place.
-pub(super) fn apply(g: &mut Graph, i: usize, j: usize, attrs: [ConvAttrs; 2], op_type: &str) {
+/// Replace convolution `i` and its reader `j` (a transposed convolution when
+/// `transposed`) by one [`Op::ConvPair`] node (operator label `op_type`) at `j`'s place.
+pub(super) fn apply(g: &mut Graph, i: usize, j: usize, attrs: [ConvAttrs; 2], transposed: bool, op_type: &str) {
     let (Some(x), Some(wa), Some(wb)) = (g.nodes[i].input(0), g.nodes[i].input(1), g.nodes[j].input(1)) else {
         return;
     };
     let (Some(ba), Some(bb)) = (conv_bias(g, i), conv_bias(g, j)) else { return };
     let node = &mut g.nodes[j];
-    node.op = Op::ConvPair(Box::new(attrs));
+    node.op = Op::ConvPair(Box::new(attrs), transposed);
     node.op_type = op_type.into();
     node.inputs = [x, wa, ba, wb, bb].into_iter().map(Some).collect();
     g.nodes.remove(i);

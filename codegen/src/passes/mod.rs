@@ -23,7 +23,12 @@ pub(crate) fn conv_bias(g: &mut Graph, conv: usize) -> Option<TensorId> {
     if let Some(b) = node.input(2) {
         return Some(b);
     }
-    let c_out = *g.shape(node.input(1)?).first()?;
+    let w = g.shape(node.input(1)?);
+    let c_out = match &node.op {
+        // A transposed convolution's weight is [c_in, c_out / groups, ...].
+        crate::ir::Op::ConvTranspose(a) => *w.get(1)? * a.group.max(1),
+        _ => *w.first()?,
+    };
     let name = format!("{}.zero_bias", node.name);
     Some(g.add_const(name, Value::f32(vec![c_out], vec![0.0; c_out])))
 }

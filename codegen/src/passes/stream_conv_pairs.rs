@@ -1,33 +1,32 @@
 //! Stream any other pair of 2D convolutions whose intermediate tensor is the
 //! larger part of their memory: a convolution whose only reader is another
-//! convolution becomes one [`Op::ConvPair`] (`rt::pair`, row by row, bit-identical)
+//! convolution, or a transposed convolution, becomes one [`Op::ConvPair`] (`rt::pair`, row by row, bit-identical)
 //! when the intermediate is larger than the smaller of the pair's input and
 //! output (and the second's output is not the graph's, whose storage type
 //! differs). Unfused, the pair's peak is `max(x + mid, mid + y)`; streamed it is
 //! `x + y` plus a few rows, so the condition is exactly "streaming lowers the
 //! pair's peak". In CGI-Stereo this takes the two stems' first convolutions
 //! (3 -> 32 channels at half resolution, 2 MiB each at 256x512), whose
-//! outputs were whole next to both stems' results.
+//! outputs were whole next to both stems' results, and the superpixel
+//! branch's 3x3 64 -> 64 convolution with the 4x4 transposed one reading it
+//! (4 MiB between them, the network's largest tensor).
 //!
 //! Runs after `fuse_expand_depthwise`, so inverted-residual pairs keep their
 //! own label; in a chain `a -> b -> c` the first qualifying pair is taken.
 
-use super::fuse_expand_depthwise::{apply, conv2d};
+use super::fuse_expand_depthwise::{apply, conv2d, geometry};
 use crate::error::Result;
-use crate::ir::Graph;
+use crate::ir::{ConvAttrs, Graph, Node, Op};
 
 /// Run the pass; returns how many pairs were streamed.
 pub fn run(g: &mut Graph) -> Result<usize> {
     let mut fused = 0;
     let mut i = 0;
     while i < g.nodes.len() {
-        match pair(g, i) {
-            Some(j) => {
-                let (Some((aa, ..)), Some((ab, ..))) = (conv2d(g, &g.nodes[i]), conv2d(g, &g.nodes[j])) else {
-                    i += 1;
-                    continue;
-                };
-                apply(g, i, j, [aa, ab], "ConvPair");
+        let reader = pair(g, i).and_then(|j| Some((j, conv2d(g, &g.nodes[i])?.0, reader(g, &g.nodes[j])?)));
+        match reader {
+            Some((j, aa, (ab, transposed))) => {
+                apply(g, i, j, [aa, ab], transposed, "ConvPair");
                 fused += 1;
             }
             None => i += 1,
@@ -47,11 +46,22 @@ fn pair(g: &Graph, i: usize) -> Option<usize> {
     let consumers = g.consumers();
     let [j] = consumers[mid][..] else { return None };
     let b = &g.nodes[j];
-    conv2d(g, b)?;
+    reader(g, b)?;
     let y = *b.outputs.first()?;
     let numel = |t| g.shape(t).iter().product::<usize>();
     let smaller = numel(mid) > numel(x).min(numel(y));
     (b.input(0)? == mid && smaller && !reaches_output(g, &consumers, y)).then_some(j)
+}
+
+/// A reader the pair can stream: a 2D convolution, or a transposed one (an
+/// upsampling, computed from the few rows each output row reads); the flag
+/// tells which.
+fn reader(g: &Graph, n: &Node) -> Option<(ConvAttrs, bool)> {
+    match &n.op {
+        Op::Conv(a) => Some((geometry(g, n, a, false)?.0, false)),
+        Op::ConvTranspose(a) => Some((geometry(g, n, a, true)?.0, true)),
+        _ => None,
+    }
 }
 
 /// True when `t`, or a view of it, is a graph output: its storage type is the

@@ -3,8 +3,9 @@
 //! The lowering emits steps in the graph's order, which for CGI-Stereo keeps
 //! some tensors alive far longer than needed (the left view's 1/4-scale
 //! features wait through the whole cost volume for the superpixel branch that
-//! reads them last). [`lower_peak`] moves single steps, each to the position
-//! within its dependencies that lowers `(peak, area)` most — the largest sum
+//! reads them last). [`lower_peak`] moves single steps and short runs of
+//! consecutive steps, each to the position within its dependencies that
+//! lowers `(peak, area)` most — the largest sum
 //! of live bytes at any step, then the sum over all steps as a tie-break that
 //! lets a move pay off later — until no move helps. A step may move anywhere
 //! after the steps writing what it reads and before the steps reading what
@@ -12,9 +13,15 @@
 
 use crate::lower::{Operand, Program};
 
-/// At most this many sweeps over all steps (each sweep tries every step at
-/// every position its dependencies allow; the search usually settles in 3-5).
+/// At most this many sweeps (each tries every run of up to [`BLOCK`]
+/// consecutive steps at every position its dependencies allow; the search
+/// usually settles in 3-5).
 const SWEEPS: usize = 12;
+
+/// Longest run of consecutive steps moved as one: a chain whose single moves
+/// each only trade one tensor's lifetime for another's (a stem's three
+/// convolutions) pays off only when moved whole.
+const BLOCK: usize = 4;
 
 /// What the search needs of the program: per step the tensors it reads and
 /// writes, per tensor its aligned arena bytes.
@@ -53,7 +60,8 @@ impl Uses {
     }
 
     /// `(peak, area)` of live bytes when the steps run in `order`.
-    fn cost(&self, order: &[usize], first: &mut [usize], last: &mut [usize], delta: &mut [i64]) -> (usize, u64) {
+    fn cost(&self, order: &[usize], scratch: &mut Scratch) -> (usize, u64) {
+        let Scratch { first, last, delta, .. } = scratch;
         first.fill(usize::MAX);
         last.fill(0);
         for (pos, &s) in order.iter().enumerate() {
@@ -83,6 +91,63 @@ impl Uses {
         }
         (peak, area)
     }
+}
+
+/// Buffers [`Uses::cost`] and [`best_move`] reuse between calls.
+struct Scratch {
+    first: Vec<usize>,
+    last: Vec<usize>,
+    delta: Vec<i64>,
+    trial: Vec<usize>,
+}
+
+impl Scratch {
+    fn new(tensors: usize, steps: usize) -> Scratch {
+        Scratch { first: vec![0; tensors], last: vec![0; tensors], delta: vec![0; steps + 1], trial: Vec::new() }
+    }
+}
+
+/// The best position to move the `len` steps at `order[at..]` to (an index
+/// into the order without them), if one lowers `best`; updates `best`. The
+/// block may go anywhere after the steps its members depend on and before the
+/// steps that depend on them.
+#[allow(clippy::too_many_arguments)]
+fn best_move(
+    uses: &Uses,
+    order: &[usize],
+    pos: &[usize],
+    preds: &[Vec<usize>],
+    succs: &[Vec<usize>],
+    at: usize,
+    len: usize,
+    best: &mut (usize, u64),
+    scratch: &mut Scratch,
+) -> Option<usize> {
+    let inside = |q: usize| (at..at + len).contains(&pos[q]);
+    // Positions in the order without the block.
+    let without = |q: usize| if pos[q] < at { pos[q] } else { pos[q] - len };
+    let block = &order[at..at + len];
+    let ext_preds = block.iter().flat_map(|&s| preds[s].iter().copied()).filter(|&q| !inside(q));
+    let ext_succs = block.iter().flat_map(|&s| succs[s].iter().copied()).filter(|&q| !inside(q));
+    let lo = ext_preds.map(|q| without(q) + 1).max().unwrap_or(0);
+    let hi = ext_succs.map(without).min().unwrap_or(order.len() - len);
+    let mut pick = None;
+    for to in lo..=hi {
+        if to == at {
+            continue;
+        }
+        let mut trial = std::mem::take(&mut scratch.trial);
+        trial.clear();
+        trial.extend(order[..at].iter().chain(&order[at + len..]));
+        trial.splice(to..to, block.iter().copied());
+        let c = uses.cost(&trial, scratch);
+        scratch.trial = trial;
+        if c < *best {
+            *best = c;
+            pick = Some(to);
+        }
+    }
+    pick
 }
 
 /// Reorder `p.steps` to lower the schedule's peak of live bytes (never raising
@@ -119,33 +184,18 @@ pub fn lower_peak(p: &mut Program) -> usize {
     }
     let mut order: Vec<usize> = (0..n).collect();
     let mut pos: Vec<usize> = (0..n).collect();
-    let (mut first, mut last) = (vec![0; p.tensors.len()], vec![0; p.tensors.len()]);
-    let mut delta = vec![0i64; n + 1];
-    let mut best = uses.cost(&order, &mut first, &mut last, &mut delta);
+    let mut scratch = Scratch::new(p.tensors.len(), n);
+    let mut best = uses.cost(&order, &mut scratch);
     let mut moves = 0;
     for _ in 0..SWEEPS {
         let before = moves;
-        for s in 0..n {
-            let at = pos[s];
-            let lo = preds[s].iter().map(|q| pos[*q] + 1).max().unwrap_or(0);
-            let hi = succs[s].iter().map(|q| pos[*q]).min().unwrap_or(n) - 1;
-            let mut pick = None;
-            for to in lo..=hi {
-                if to == at {
+        for len in 1..=BLOCK {
+            for at in 0..n.saturating_sub(len - 1) {
+                let Some(to) = best_move(&uses, &order, &pos, &preds, &succs, at, len, &mut best, &mut scratch) else {
                     continue;
-                }
-                let mut trial = order.clone();
-                let moved = trial.remove(at);
-                trial.insert(to, moved);
-                let c = uses.cost(&trial, &mut first, &mut last, &mut delta);
-                if c < best {
-                    best = c;
-                    pick = Some(to);
-                }
-            }
-            if let Some(to) = pick {
-                let moved = order.remove(at);
-                order.insert(to, moved);
+                };
+                let block: Vec<usize> = order.drain(at..at + len).collect();
+                order.splice(to..to, block);
                 for (i, &q) in order.iter().enumerate() {
                     pos[q] = i;
                 }
