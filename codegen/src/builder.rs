@@ -97,6 +97,14 @@ impl Builder {
         self
     }
 
+    /// Compute a tensor made from the input images alone a second time, just
+    /// before its last reader, where keeping it would raise the peak of live
+    /// bytes (default on; with the schedule only). Costs its MACs again.
+    pub fn recompute_for_memory(mut self, on: bool) -> Self {
+        self.options.recompute = on;
+        self
+    }
+
     /// Calibrate precision on `pairs` synthetic stereo pairs (default 0: off):
     /// every tensor that would overflow fp16 or fall mostly in its subnormal
     /// range in the all-f32 build is kept in f32 (see [`crate::calibrate`]).

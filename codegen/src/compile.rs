@@ -52,6 +52,9 @@ pub struct Options {
     /// Reorder the steps to lower the peak of live bytes ([`plan::schedule`]);
     /// off keeps the graph's order.
     pub schedule: bool,
+    /// Compute a tensor made from the input images alone a second time for
+    /// its last reader where that lowers the peak ([`plan::recompute`]).
+    pub recompute: bool,
 }
 
 impl Options {
@@ -69,6 +72,7 @@ impl Options {
             maxdisp: None,
             calibrate: 0,
             schedule: true,
+            recompute: true,
         }
     }
 }
@@ -176,6 +180,9 @@ pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
     let mut program = program;
     if options.schedule {
         plan::schedule::lower_peak(&mut program);
+        if options.recompute {
+            plan::recompute::lower_peak(&mut program);
+        }
     }
     plan::choose_in_place(&mut program);
     let buffers = plan::lifetimes(&program);

@@ -1,7 +1,7 @@
 //! `cgi-stereo-codegen`: inspect a model's plan or generate its module.
 //!
 //! ```text
-//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--calibrate N]
+//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--no-recompute] [--calibrate N]
 //! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [same options]
 //! ```
 
@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use cgi_stereo_codegen::{report, Builder};
 
 const USAGE: &str = "usage:
-  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--calibrate N]
-  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--calibrate N]";
+  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--no-recompute] [--calibrate N]
+  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--no-recompute] [--calibrate N]";
 
 struct Args {
     command: String,
@@ -26,6 +26,7 @@ struct Args {
     fuse_expand: bool,
     stream_pairs: bool,
     schedule: bool,
+    recompute: bool,
     calibrate: usize,
 }
 
@@ -60,6 +61,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
         fuse_expand: true,
         stream_pairs: true,
         schedule: true,
+        recompute: true,
         calibrate: 0,
     };
     let mut resolution = None;
@@ -75,6 +77,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
             "--no-fuse-expand" => a.fuse_expand = false,
             "--no-stream-pairs" => a.stream_pairs = false,
             "--no-schedule" => a.schedule = false,
+            "--no-recompute" => a.recompute = false,
             "--calibrate" => {
                 let v = value("--calibrate")?;
                 a.calibrate = v.parse().map_err(|_| format!("--calibrate '{v}' is not a number of pairs"))?;
@@ -112,6 +115,7 @@ fn main() -> ExitCode {
         .fuse_expand_depthwise(args.fuse_expand)
         .stream_conv_pairs(args.stream_pairs)
         .schedule_for_memory(args.schedule)
+        .recompute_for_memory(args.recompute)
         .calibrate(args.calibrate);
     let result = match args.command.as_str() {
         "inspect" => builder.compile().map(|c| {

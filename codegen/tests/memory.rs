@@ -116,3 +116,58 @@ fn the_schedule_lowers_the_peak_and_computes_the_same_disparity() {
     let (a, b) = (run(&on), run(&off));
     assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "the order changed the result");
 }
+
+/// A 16-channel tensor of the left image read first and again after the right
+/// image's own 16-channel work, which needs the first read's result:
+/// `e = s1(big(left))`, `r = s2(big_r(right * e))`, `mean_c(e + r + s3(big(left) * r))`.
+fn read_early_and_late() -> Model {
+    let mut m = Model::new();
+    images(&mut m)
+        .init_f32("wl", &[16, 3, 3, 3], (0..432).map(|i| (i % 7) as f32 * 0.1 - 0.3).collect())
+        .init_f32("wr", &[16, 3, 3, 3], (0..432).map(|i| (i % 5) as f32 * 0.1 - 0.2).collect())
+        .init_f32("s1", &[1, 16, 1, 1], (0..16).map(|i| i as f32 * 0.01).collect())
+        .init_f32("s2", &[1, 16, 1, 1], (0..16).map(|i| 0.2 - i as f32 * 0.01).collect())
+        .init_f32("s3", &[1, 16, 1, 1], (0..16).map(|i| 0.1 - i as f32 * 0.02).collect())
+        .init_i64("axes", &[1], vec![1])
+        .node("big_l", "Conv", &["left", "wl"], &["bl"], vec![("pads", A::Ints(vec![1; 4]))])
+        .node("early", "Conv", &["bl", "s1"], &["e"], vec![])
+        .node("gate", "Mul", &["right", "e"], &["g"], vec![])
+        .node("big_r", "Conv", &["g", "wr"], &["br"], vec![("pads", A::Ints(vec![1; 4]))])
+        .node("right_1", "Conv", &["br", "s2"], &["r"], vec![])
+        .node("sum_1", "Add", &["e", "r"], &["er"], vec![])
+        .node("mix", "Mul", &["bl", "r"], &["m"], vec![])
+        .node("late", "Conv", &["m", "s3"], &["l"], vec![])
+        .node("sum_2", "Add", &["er", "l"], &["s"], vec![])
+        .node("mean", "ReduceMean", &["s", "axes"], &["disparity"], vec![("keepdims", A::Int(0))])
+        .output("disparity");
+    m
+}
+
+#[test]
+fn a_tensor_of_the_images_is_recomputed_when_keeping_it_raises_the_peak() {
+    let src =
+        cgi_stereo_codegen::parse::decode(&read_early_and_late().bytes(), std::path::Path::new("r.onnx")).unwrap();
+    let build = |recompute: bool| {
+        let mut o = cgi_stereo_codegen::Options { recompute, ..cgi_stereo_codegen::Options::new(64, 128) };
+        o.passes.stream_conv_pairs = false;
+        cgi_stereo_codegen::compile::compile_source(&src, &o).expect("compiles")
+    };
+    let (on, off) = (build(true), build(false));
+    let nodes: Vec<&str> = on.program.steps.iter().map(|s| s.node.as_str()).collect();
+    assert_eq!(nodes.iter().filter(|n| n.starts_with("big_l")).count(), 2, "{nodes:?}");
+    assert!(nodes.contains(&"big_l (recomputed)"), "{nodes:?}");
+    let big = off.program.steps.iter().find(|s| s.node == "big_l").expect("big_l").kernel.macs();
+    assert_eq!(on.macs(), off.macs() + big, "the copy's MACs count");
+    // Between the two, the 3-channel image is kept instead of 16 channels (the
+    // peak moves to the late product, whose input and output are 16 channels).
+    assert!(on.lower_bound < off.lower_bound, "{} vs {}", on.lower_bound, off.lower_bound);
+    let n = 3 * 64 * 128;
+    let left: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+    let right: Vec<f32> = (0..n).map(|i| ((i * 53 % 97) as f32 / 48.0) - 1.0).collect();
+    let run = |c: &cgi_stereo_codegen::Compiled| {
+        let images = cgi_stereo_runtime::image::Images::F32 { left: &left, right: &right };
+        cgi_stereo_codegen::execute::run(c, images, &mut cgi_stereo_runtime::NoProbe).expect("runs")
+    };
+    let (a, b) = (run(&on), run(&off));
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "recomputing changed the result");
+}
