@@ -47,6 +47,7 @@ fn main() {
             .fuse_afv(blocks)
             .fuse_expand_depthwise(blocks)
             .stream_conv_pairs(blocks)
+            .fuse_context_upsample(blocks)
             .f32_reference(f32_reference)
             .generate(&out)
             .unwrap_or_else(|e| fail(format!("{}: {e}", model.display())));

@@ -90,6 +90,14 @@ impl Builder {
         self
     }
 
+    /// Compute the context upsampling as one kernel that reads the 1/4-scale
+    /// disparity and the superpixel weights (default on; off runs the shifted
+    /// copies, the upsampling, the product and the sum as separate steps).
+    pub fn fuse_context_upsample(mut self, on: bool) -> Self {
+        self.options.passes.fuse_context_upsample = on;
+        self
+    }
+
     /// Reorder the steps to lower the peak of live activation bytes (default
     /// on; off runs them in the graph's order).
     pub fn schedule_for_memory(mut self, on: bool) -> Self {

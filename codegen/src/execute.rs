@@ -276,6 +276,24 @@ fn dispatch(
                 _ => Err(bad),
             }
         }
+        Kernel::ContextUpsample(p) => {
+            macro_rules! go {
+                ($w:expr, $y:expr) => {
+                    match ins.get(1).copied().ok_or(bad)? {
+                        View::F16(s) => rt::context::context_upsample(p, $w, s, $y),
+                        View::F32(s) => rt::context::context_upsample(p, $w, s, $y),
+                        _ => Err(bad),
+                    }
+                };
+            }
+            match (x.ok_or(bad)?, y) {
+                (View::F16(w), ViewMut::F16(y)) => go!(w, y),
+                (View::F16(w), ViewMut::F32(y)) => go!(w, y),
+                (View::F32(w), ViewMut::F16(y)) => go!(w, y),
+                (View::F32(w), ViewMut::F32(y)) => go!(w, y),
+                _ => Err(bad),
+            }
+        }
         Kernel::Unary(p) => float_xy!(rt::elementwise::unary, p, x.ok_or(bad)?, y),
         Kernel::Reduce(p) => float_xy!(rt::reduce::reduce, p, x.ok_or(bad)?, y),
         Kernel::Softmax(p) => float_xy!(rt::softmax::softmax, p, x.ok_or(bad)?, y),

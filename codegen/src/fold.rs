@@ -299,7 +299,8 @@ pub fn eval(g: &Graph, node: &Node) -> Option<Vec<Value>> {
         | Op::TopK { .. }
         | Op::Resize { .. }
         | Op::Afv(_)
-        | Op::ConvPair(..) => return None,
+        | Op::ConvPair(..)
+        | Op::ContextUpsample(_) => return None,
     };
     Some(vec![v])
 }

@@ -227,6 +227,11 @@ pub fn outputs(g: &Graph, node: &Node) -> R<Vec<(ElemType, Vec<usize>)>> {
                 None => float(volume),
             }
         }
+        Op::ContextUpsample(c) => {
+            let w = shape_of(0)?;
+            let [1, _, h, wd] = w[..] else { return Err(err(format!("weights {w:?} are not [1, K, H, W]"))) };
+            float(if c.keepdims { vec![1, 1, h, wd] } else { vec![1, h, wd] })
+        }
         Op::ConvPair(c, transposed) => {
             let mid = resolve::conv(node, &c[0], shape_of(0)?, shape_of(1)?, false)?.out_shape;
             float(resolve::conv(node, &c[1], &mid, shape_of(3)?, *transposed)?.out_shape)

@@ -49,6 +49,8 @@ pub enum Kernel {
     ConvTranspose(rt::conv::Conv),
     /// Broadcasting binary op.
     Binary(rt::elementwise::Binary),
+    /// Context upsampling (weights, source -> weighted sum).
+    ContextUpsample(rt::context::ContextUpsample),
     /// Unary op or cast.
     Unary(rt::elementwise::Unary),
     /// Reduction.
@@ -85,6 +87,7 @@ impl Kernel {
             Kernel::Conv(_) => "conv",
             Kernel::ConvTranspose(_) => "conv_transpose",
             Kernel::Binary(_) => "binary",
+            Kernel::ContextUpsample(_) => "context_upsample",
             Kernel::Unary(_) => "unary",
             Kernel::Reduce(_) => "reduce",
             Kernel::Softmax(_) => "softmax",
@@ -593,6 +596,38 @@ impl Ctx<'_> {
                 let p = rt::elementwise::Binary { op: *op, out: a.0, a: a.1, b };
                 let inputs = vec![self.operand(node, 0)?, self.operand(node, 1)?];
                 vec![self.step(node, Kernel::Binary(p), inputs)]
+            }
+            Op::ContextUpsample(c) => {
+                let (w, src) = (x_shape(0), x_shape(1));
+                let (&[1, taps, height, width], &[1, 1, src_height, src_width]) = (&w[..], &src[..]) else {
+                    return Err(Self::err(
+                        node,
+                        format!("weights {w:?} and source {src:?} are not [1, K, H, W] and [1, 1, h, w]"),
+                    ));
+                };
+                let mut offsets = [[0i32; 2]; rt::context::MAX_TAPS];
+                for (o, [dy, dx]) in offsets.iter_mut().zip(&c.offsets) {
+                    let small =
+                        |v: i64| i32::try_from(v).map_err(|_| Self::err(node, format!("tap offset {v} is too large")));
+                    *o = [small(*dy)?, small(*dx)?];
+                }
+                let p = rt::context::ContextUpsample {
+                    taps,
+                    offsets,
+                    fill: c.fill,
+                    height,
+                    width,
+                    src_height,
+                    src_width,
+                    factor: c.factor,
+                };
+                if !p.check(taps * height * width, src_height * src_width, height * width) || c.offsets.len() != taps {
+                    return Err(Self::err(
+                        node,
+                        format!("{taps} taps with {} offsets do not fit the kernel", c.offsets.len()),
+                    ));
+                }
+                vec![self.step(node, Kernel::ContextUpsample(p), vec![self.runtime(node, 0)?, self.runtime(node, 1)?])]
             }
             Op::Softmax { log, .. } => {
                 let (outer, len, inner) = resolve::softmax_split(node, &x_shape(0))?;

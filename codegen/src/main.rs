@@ -1,7 +1,7 @@
 //! `cgi-stereo-codegen`: inspect a model's plan or generate its module.
 //!
 //! ```text
-//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--no-recompute] [--calibrate N]
+//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]
 //! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [same options]
 //! ```
 
@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use cgi_stereo_codegen::{report, Builder};
 
 const USAGE: &str = "usage:
-  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--no-recompute] [--calibrate N]
-  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-schedule] [--no-recompute] [--calibrate N]";
+  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]
+  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]";
 
 struct Args {
     command: String,
@@ -25,6 +25,7 @@ struct Args {
     fuse_afv: bool,
     fuse_expand: bool,
     stream_pairs: bool,
+    fuse_context: bool,
     schedule: bool,
     recompute: bool,
     calibrate: usize,
@@ -60,6 +61,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
         fuse_afv: true,
         fuse_expand: true,
         stream_pairs: true,
+        fuse_context: true,
         schedule: true,
         recompute: true,
         calibrate: 0,
@@ -76,6 +78,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
             "--no-fuse-afv" => a.fuse_afv = false,
             "--no-fuse-expand" => a.fuse_expand = false,
             "--no-stream-pairs" => a.stream_pairs = false,
+            "--no-fuse-context" => a.fuse_context = false,
             "--no-schedule" => a.schedule = false,
             "--no-recompute" => a.recompute = false,
             "--calibrate" => {
@@ -114,6 +117,7 @@ fn main() -> ExitCode {
         .fuse_afv(args.fuse_afv)
         .fuse_expand_depthwise(args.fuse_expand)
         .stream_conv_pairs(args.stream_pairs)
+        .fuse_context_upsample(args.fuse_context)
         .schedule_for_memory(args.schedule)
         .recompute_for_memory(args.recompute)
         .calibrate(args.calibrate);

@@ -285,3 +285,78 @@ fn a_convolution_and_its_transposed_reader_stream_bit_identically() {
     let (a, b) = (run(&fused), run(&unfused));
     assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "fused and unfused differ");
 }
+
+/// CGI-Stereo's context upsampling at toy size: a 1/4-scale source (a 4x4
+/// stride-4 convolution of the left image to one channel), its zero-padded 3x3
+/// neighbourhood as nine slices, concatenated, upsampled x4 (nearest), times
+/// nine softmax weights from the left image, summed over the nine, times 4.
+fn context_upsampling() -> Model {
+    let mut m = Model::new();
+    images(&mut m)
+        .init_f32("ws", &[1, 3, 4, 4], (0..48).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.05).collect())
+        .init_f32("ww", &[9, 3, 3, 3], (0..243).map(|i| ((i * 5 % 13) as f32 - 6.0) * 0.1).collect())
+        .init_i64("pads", &[8], vec![0, 0, 1, 1, 0, 0, 1, 1])
+        .init_i64("axes23", &[2], vec![2, 3])
+        .init_i64("ax1", &[1], vec![1])
+        .init_f32("scales", &[4], vec![1.0, 1.0, 4.0, 4.0])
+        .init_f32("four", &[], vec![4.0])
+        .node("src", "Conv", &["left", "ws"], &["s"], vec![("strides", A::Ints(vec![4, 4]))])
+        .node("pad", "Pad", &["s", "pads"], &["p"], vec![]);
+    let (h, w) = ((H / 4) as i64, (W / 4) as i64);
+    let mut taps = Vec::new();
+    for k in 0..9i64 {
+        let (dy, dx) = (k / 3, k % 3);
+        let (st, en) = (format!("st{k}"), format!("en{k}"));
+        m.init_i64(&st, &[2], vec![dy, dx]).init_i64(&en, &[2], vec![dy + h, dx + w]).node(
+            &format!("slice{k}"),
+            "Slice",
+            &["p", &st, &en, "axes23"],
+            &[&format!("t{k}")],
+            vec![],
+        );
+        taps.push(format!("t{k}"));
+    }
+    let taps: Vec<&str> = taps.iter().map(String::as_str).collect();
+    let nearest = vec![
+        ("mode", A::Str("nearest".into())),
+        ("coordinate_transformation_mode", A::Str("asymmetric".into())),
+        ("nearest_mode", A::Str("floor".into())),
+    ];
+    m.node("cat", "Concat", &taps, &["c"], vec![("axis", A::Int(1))])
+        .node("up", "Resize", &["c", "", "scales"], &["u"], nearest)
+        .node("wconv", "Conv", &["left", "ww"], &["wl"], vec![("pads", A::Ints(vec![1; 4]))])
+        .node("softmax", "Softmax", &["wl"], &["wt"], vec![("axis", A::Int(1))])
+        .node("mul", "Mul", &["u", "wt"], &["m"], vec![])
+        .node("sum", "ReduceSum", &["m", "ax1"], &["r"], vec![("keepdims", A::Int(0))])
+        .node("scale", "Mul", &["r", "four"], &["disparity"], vec![])
+        .output("disparity");
+    m
+}
+
+#[test]
+fn the_context_upsampling_becomes_one_step_that_computes_the_same_sum() {
+    let src = parse::decode(&context_upsampling().bytes(), std::path::Path::new("cu.onnx")).expect("decodes");
+    let build = |on: bool, f32_reference: bool| {
+        let mut o = Options { f32_reference, ..Options::new(H, W) };
+        o.passes.fuse_context_upsample = on;
+        compile_source(&src, &o).expect("compiles")
+    };
+    let (fused, unfused) = (build(true, false), build(false, false));
+    let kinds: Vec<&str> = fused.program.steps.iter().map(|s| s.kernel.name()).collect();
+    assert!(kinds.contains(&"context_upsample"), "{kinds:?}");
+    assert!(!kinds.iter().any(|k| ["pad", "strided", "resize", "place"].contains(k)), "{kinds:?}");
+    // The unfused peak is three 9-channel full-resolution tensors (upsampled,
+    // weights, product); fused, it is the softmax's input and output, with the
+    // 1/4-scale source live.
+    let (full, source) = (9 * H * W * 2, (H / 4) * (W / 4) * 2);
+    assert_eq!(unfused.plan.arena_bytes, 3 * full);
+    assert_eq!(fused.plan.arena_bytes, 2 * full + source);
+    // In f32 both compute the same products and sum them in the same order.
+    let (a, b) = (run(&build(true, true)), run(&build(false, true)));
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "f32: fused and unfused differ");
+    // In fp16 the unfused products are rounded before the sum: within a few fp16 steps.
+    let (a, b) = (run(&fused), run(&unfused));
+    let scale = b.iter().fold(0f32, |m, v| m.max(v.abs()));
+    let worst = a.iter().zip(&b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+    assert!(scale > 0.1 && worst <= 8.0 * scale / 2048.0, "max difference {worst} at scale {scale}");
+}

@@ -214,7 +214,7 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                         format!("par, &P, {}, {}, {b_expr}, y0", in_exprs[0], in_exprs[1]),
                     )
                 }
-                Kernel::Binary(_) => (
+                Kernel::Binary(_) | Kernel::ContextUpsample(_) => (
                     format!("P.check({}, {}, {})", in_lens[0], in_lens[1], out_lens[0]),
                     format!("&P, {}, {}, y0", in_exprs[0], in_exprs[1]),
                 ),

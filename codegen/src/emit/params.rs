@@ -145,6 +145,24 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
                 format!("rt::reduce::Reduce {{ op: rt::reduce::ReduceOp::{op}, outer: {}, len: {}, inner: {} }}", p.outer, p.len, p.inner),
             )
         }
+        Kernel::ContextUpsample(p) => {
+            let offsets: Vec<String> = p.offsets.iter().map(|[y, x]| format!("[{y}, {x}]")).collect();
+            (
+                "rt::context::ContextUpsample",
+                format!(
+                    "rt::context::ContextUpsample {{ taps: {}, offsets: [{}], fill: {:?}, height: {}, width: {}, src_height: {}, src_width: {}, factor: [{}, {}] }}",
+                    p.taps,
+                    offsets.join(", "),
+                    p.fill,
+                    p.height,
+                    p.width,
+                    p.src_height,
+                    p.src_width,
+                    p.factor[0],
+                    p.factor[1]
+                ),
+            )
+        }
         Kernel::Softmax(p) => (
             "rt::softmax::Softmax",
             format!("rt::softmax::Softmax {{ outer: {}, len: {}, inner: {}, log: {} }}", p.outer, p.len, p.inner, p.log),
@@ -185,6 +203,7 @@ pub fn function(k: &Kernel) -> &'static str {
         Kernel::Conv(_) => "rt::conv::conv_par",
         Kernel::ConvTranspose(_) => "rt::conv::conv_transpose_par",
         Kernel::Binary(_) => "rt::elementwise::binary",
+        Kernel::ContextUpsample(_) => "rt::context::context_upsample",
         Kernel::Unary(_) => "rt::elementwise::unary",
         Kernel::Reduce(_) => "rt::reduce::reduce",
         Kernel::Softmax(_) => "rt::softmax::softmax_par",

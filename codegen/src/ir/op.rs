@@ -117,6 +117,19 @@ pub struct AfvAttrs {
     pub next: Option<ConvAttrs>,
 }
 
+/// Attributes of the fused context upsampling (see `passes::fuse_context_upsample`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ContextAttrs {
+    /// Source offset `[dy, dx]` of each weight channel.
+    pub offsets: Vec<[i64; 2]>,
+    /// Value outside the source (the padding value).
+    pub fill: f32,
+    /// Integer upsampling factor `[rows, columns]`.
+    pub factor: [usize; 2],
+    /// The replaced reduction kept its reduced axis (`[1, 1, H, W]`, else `[1, H, W]`).
+    pub keepdims: bool,
+}
+
 /// A decoded operator.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Op {
@@ -273,6 +286,10 @@ pub enum Op {
     /// weight and bias, the second's weight and bias; output the second's.
     /// The flag: the second is a transposed convolution.
     ConvPair(Box<[ConvAttrs; 2]>, bool),
+    /// Context upsampling as one kernel (made by `passes::fuse_context_upsample`,
+    /// never imported): inputs the weights `[1, K, H, W]` and the source
+    /// `[1, 1, h, w]`; output the weighted sum `[1, H, W]` (or `[1, 1, H, W]`).
+    ContextUpsample(Box<ContextAttrs>),
 }
 
 impl Op {

@@ -1,11 +1,13 @@
 //! Graph passes, each in its own file, run in this order by [`run_all`]:
 //! specialise (bind the resolution, infer shapes, fold constants), prune,
-//! fold_batchnorm, fuse_activation, fuse_afv, fuse_expand_depthwise, stream_conv_pairs, prune again. Precision assignment runs
+//! fold_batchnorm, fuse_activation, fuse_afv, fuse_expand_depthwise, stream_conv_pairs,
+//! fuse_context_upsample, prune again. Precision assignment runs
 //! after them, on the final graph.
 
 pub mod fold_batchnorm;
 pub mod fuse_activation;
 pub mod fuse_afv;
+pub mod fuse_context_upsample;
 pub mod fuse_expand_depthwise;
 pub mod precision;
 pub mod prune;
@@ -49,6 +51,9 @@ pub struct PassOptions {
     /// Stream other pairs of 2D convolutions whose intermediate outweighs the
     /// smaller of their input and output (see [`stream_conv_pairs`]).
     pub stream_conv_pairs: bool,
+    /// Compute the context upsampling (shifted copies of the 1/4-scale
+    /// disparity, upsampled, weighted, summed) as one kernel.
+    pub fuse_context_upsample: bool,
 }
 
 impl Default for PassOptions {
@@ -59,6 +64,7 @@ impl Default for PassOptions {
             fuse_afv: true,
             fuse_expand_depthwise: true,
             stream_conv_pairs: true,
+            fuse_context_upsample: true,
         }
     }
 }
@@ -82,6 +88,9 @@ pub fn run_all(g: &mut Graph, io: &GraphIo, height: usize, width: usize, opts: P
     }
     if opts.stream_conv_pairs {
         stream_conv_pairs::run(g)?;
+    }
+    if opts.fuse_context_upsample {
+        fuse_context_upsample::run(g)?;
     }
     prune::run(g);
     Ok(())

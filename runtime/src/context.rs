@@ -1,0 +1,167 @@
+//! Context upsampling (CGI-Stereo's last step) as one kernel: every output
+//! pixel is the weighted sum, over `taps` superpixel weights, of the source
+//! pixels around the one it is upsampled from (nearest, integer factor):
+//! `y[Y, X] = sum_k w[k, Y, X] * src[Y / sy + dy_k, X / sx + dx_k]`, with
+//! `fill` outside the source. The unfused graph builds the shifted copies of
+//! the source (pad, nine slices, concat), upsamples all of them to full
+//! resolution, multiplies and sums over the taps; here nothing but the
+//! output is written, and the sum is accumulated in f32 with one rounding.
+
+use core::num::NonZeroUsize;
+
+use crate::error::ensure;
+use crate::{Element, Error};
+
+/// Most taps one kernel takes (CGI-Stereo: a 3x3 neighbourhood, 9).
+pub const MAX_TAPS: usize = 25;
+
+/// Shapes and offsets of a context upsampling.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContextUpsample {
+    /// Weights per output pixel (`w` is `[taps, height, width]`).
+    pub taps: usize,
+    /// Source offset `[dy, dx]` of each tap (the first `taps` are used).
+    pub offsets: [[i32; 2]; MAX_TAPS],
+    /// Value outside the source (the unfused graph's padding value).
+    pub fill: f32,
+    /// Output rows.
+    pub height: usize,
+    /// Output columns.
+    pub width: usize,
+    /// Source rows.
+    pub src_height: usize,
+    /// Source columns.
+    pub src_width: usize,
+    /// Upsampling factor `[rows, columns]`: output `Y` comes from source `Y / factor`.
+    pub factor: [usize; 2],
+}
+
+impl ContextUpsample {
+    /// True when the parameters are consistent and the slice lengths match.
+    pub const fn check(&self, w_len: usize, src_len: usize, y_len: usize) -> bool {
+        let (h, w) = (self.height, self.width);
+        self.taps <= MAX_TAPS
+            && self.factor[0] > 0
+            && self.factor[1] > 0
+            && h.div_ceil(self.factor[0]) <= self.src_height
+            && w.div_ceil(self.factor[1]) <= self.src_width
+            && w_len == self.taps * h * w
+            && src_len == self.src_height * self.src_width
+            && y_len == h * w
+    }
+}
+
+/// `y = sum_k w_k * shifted_k(upsampled(src))`; see the module.
+pub fn context_upsample<W: Element, S: Element, O: Element>(
+    p: &ContextUpsample,
+    w: &[W],
+    src: &[S],
+    y: &mut [O],
+) -> Result<(), Error> {
+    ensure(p.check(w.len(), src.len(), y.len()), "context_upsample")?;
+    let bad = Error::Shape { kernel: "context_upsample" };
+    let (fy, fx) = (NonZeroUsize::new(p.factor[0]).ok_or(bad)?, NonZeroUsize::new(p.factor[1]).ok_or(bad)?);
+    let plane = p.height * p.width;
+    let at = |r: isize, c: isize| -> f32 {
+        let inside = r >= 0 && c >= 0 && (r as usize) < p.src_height && (c as usize) < p.src_width;
+        match inside {
+            true => src.get(r as usize * p.src_width + c as usize).map_or(p.fill, |v| v.to_f32()),
+            false => p.fill,
+        }
+    };
+    for (yy, row) in y.chunks_exact_mut(p.width.max(1)).enumerate().take(p.height) {
+        let sr = (yy / fy) as isize;
+        for (xx, out) in row.iter_mut().enumerate() {
+            let sc = (xx / fx) as isize;
+            let mut acc = 0f32;
+            for (k, [dy, dx]) in p.offsets.iter().take(p.taps).enumerate() {
+                let wk = w.get(k * plane + yy * p.width + xx).map_or(0.0, |v| v.to_f32());
+                acc += wk * at(sr + *dy as isize, sc + *dx as isize);
+            }
+            *out = O::from_f32(acc);
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use std::vec;
+    use std::vec::Vec;
+
+    use half::f16;
+
+    use super::*;
+    use crate::testutil::{to_f16, values};
+
+    /// The 3x3 neighbourhood in row-major order, as CGI-Stereo's unfold.
+    fn neighbourhood() -> [[i32; 2]; MAX_TAPS] {
+        let mut o = [[0; 2]; MAX_TAPS];
+        for (k, t) in o.iter_mut().take(9).enumerate() {
+            *t = [k as i32 / 3 - 1, k as i32 % 3 - 1];
+        }
+        o
+    }
+
+    #[test]
+    fn each_pixel_is_the_weighted_sum_of_its_source_neighbourhood() {
+        let p = ContextUpsample {
+            taps: 9,
+            offsets: neighbourhood(),
+            fill: 0.0,
+            height: 12,
+            width: 20,
+            src_height: 3,
+            src_width: 5,
+            factor: [4, 4],
+        };
+        let w = to_f16(&values(1, 9 * 12 * 20));
+        let src = to_f16(&values(2, 15));
+        let mut y = vec![0f32; 12 * 20];
+        context_upsample(&p, &w, &src, &mut y).unwrap();
+        // Written out: pad the source, take the nine shifted planes, upsample, multiply, sum.
+        let s = |r: i64, c: i64| {
+            if (0..3).contains(&r) && (0..5).contains(&c) {
+                src[(r * 5 + c) as usize].to_f32()
+            } else {
+                0.0
+            }
+        };
+        for yy in 0..12 {
+            for xx in 0..20 {
+                let mut want = 0f32;
+                for k in 0..9 {
+                    let (dy, dx) = (k as i64 / 3 - 1, k as i64 % 3 - 1);
+                    want += w[k * 240 + yy * 20 + xx].to_f32() * s(yy as i64 / 4 + dy, xx as i64 / 4 + dx);
+                }
+                assert_eq!(y[yy * 20 + xx], want, "pixel ({yy}, {xx})");
+            }
+        }
+        // A non-zero fill is used outside the source.
+        let q = ContextUpsample { fill: 2.0, taps: 1, offsets: [[-1, 0]; MAX_TAPS], ..p };
+        let ones = vec![f16::ONE; 12 * 20];
+        let mut z = vec![0f32; 12 * 20];
+        context_upsample(&q, &ones, &src, &mut z).unwrap();
+        let top: Vec<f32> = z[..4 * 20].to_vec();
+        assert!(top.iter().all(|v| *v == 2.0), "{top:?}");
+        assert_eq!(z[4 * 20], src[0].to_f32());
+    }
+
+    #[test]
+    fn wrong_lengths_are_refused() {
+        let p = ContextUpsample {
+            taps: 9,
+            offsets: neighbourhood(),
+            fill: 0.0,
+            height: 8,
+            width: 8,
+            src_height: 2,
+            src_width: 2,
+            factor: [4, 4],
+        };
+        let mut y = vec![0f32; 64];
+        let r = context_upsample(&p, &vec![0f32; 9 * 64 - 1], &[0f32; 4], &mut y);
+        assert_eq!(r, Err(Error::Shape { kernel: "context_upsample" }));
+    }
+}
