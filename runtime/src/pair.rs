@@ -54,7 +54,8 @@ impl ConvPair {
         let (a, b) = (&self.a, &self.b);
         if self.transposed {
             let ring = transposed_rows(b) * a.c_out * a.output[2];
-            return a.c_in * a.kernel[1] * a.input[2] + 2 * ring + b.c_out * b.output[2];
+            let chunk = a.c_in * a.kernel[1] * chunk_cols(a) + a.c_out * min(COLS, a.output[2]);
+            return chunk + 2 * ring + b.c_out * b.output[2];
         }
         a.c_in * a.kernel[1] * a.input[2]
             + a.c_out * a.output[2]
@@ -91,8 +92,24 @@ impl ConvPair {
 /// (`t < k`) of `x` (`[c, h, w]`), zero rows outside `0..h`.
 #[allow(clippy::too_many_arguments)]
 fn gather_rows<E: Element>(x: &[E], h: usize, w: NonZeroUsize, k: usize, first: isize, step: usize, win: &mut [E]) {
-    let wn = w.get();
-    let Some(plane) = NonZeroUsize::new(h * wn) else { return };
+    gather_window(x, h, w, (0, w), k, first, step, win);
+}
+
+/// [`gather_rows`] of the columns `cols.0..cols.0 + cols.1` only: `win` is
+/// `[c, k, cols.1]`.
+#[allow(clippy::too_many_arguments)]
+fn gather_window<E: Element>(
+    x: &[E],
+    h: usize,
+    w: NonZeroUsize,
+    cols: (usize, NonZeroUsize),
+    k: usize,
+    first: isize,
+    step: usize,
+    win: &mut [E],
+) {
+    let (wx, wn) = (w.get(), cols.1.get());
+    let Some(plane) = NonZeroUsize::new(h * wx) else { return };
     let Some(chan) = NonZeroUsize::new(k * wn) else { return };
     // Channel by channel through `get`: zipping two chunk iterators divides by
     // their chunk sizes, which the no_std images must not be able to panic on.
@@ -102,7 +119,7 @@ fn gather_rows<E: Element>(x: &[E], h: usize, w: NonZeroUsize, k: usize, first: 
             let r = first + (t * step) as isize;
             match usize::try_from(r) {
                 Ok(r) if r < h => {
-                    for (d, s) in row.iter_mut().zip(xc.get(r * wn..).unwrap_or_default()) {
+                    for (d, s) in row.iter_mut().zip(xc.get(r * wx + cols.0..).unwrap_or_default()) {
                         *d = *s;
                     }
                 }
@@ -121,6 +138,25 @@ fn put_row<E: Copy>(src: &[E], w: NonZeroUsize, k: usize, slot: usize, win: &mut
             *d = *v;
         }
     }
+}
+
+/// Output columns of `a` computed per call when `b` is transposed: its input
+/// window is then `c_in x k x chunk_cols(a)` instead of whole rows (for the
+/// superpixel head at 256x512, 13 KB instead of 98 KB of work memory, which
+/// sits at the arena's peak).
+const COLS: usize = 32;
+
+const fn min(a: usize, b: usize) -> usize {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+/// Input columns `a` reads for [`COLS`] output columns (at most its width).
+const fn chunk_cols(a: &Conv) -> usize {
+    min((COLS - 1) * a.stride[2] + (a.kernel[2] - 1) * a.dilation[2] + 1, a.input[2])
 }
 
 /// Rows of `a`'s output a transposed `b` reads for one output row: at most
@@ -167,7 +203,8 @@ fn transposed_pair<Q: Parallel + ?Sized, E: Element, W: Element>(
     let sb = NonZeroUsize::new(b.stride[1]).ok_or(bad)?;
     let ring_rows = NonZeroUsize::new(transposed_rows(b)).ok_or(bad)?;
     let row_len = NonZeroUsize::new(a.c_out * aw.get()).ok_or(bad)?;
-    let (xwin, rest) = work.split_at_mut_checked(ar.x_len()).ok_or(bad)?;
+    let (xwin, rest) = work.split_at_mut_checked(a.c_in * a.kernel[1] * chunk_cols(a)).ok_or(bad)?;
+    let (chunk, rest) = rest.split_at_mut_checked(a.c_out * COLS.min(a.output[2])).ok_or(bad)?;
     let (ring, rest) = rest.split_at_mut_checked(ring_rows.get() * row_len.get()).ok_or(bad)?;
     let (bwin, brow) = rest.split_at_mut_checked(ring_rows.get() * row_len.get()).ok_or(bad)?;
     let out_plane = NonZeroUsize::new(b.output[1] * bw.get()).ok_or(bad)?;
@@ -177,9 +214,30 @@ fn transposed_pair<Q: Parallel + ?Sized, E: Element, W: Element>(
         while next <= hi {
             let slot = (next % ring_rows) * row_len.get();
             let first = (next * a.stride[1]) as isize - a.pad[1] as isize;
-            gather_rows(x, a.input[1], xw, a.kernel[1], first, a.dilation[1], xwin);
-            let arow = ring.get_mut(slot..slot + row_len.get()).ok_or(bad)?;
-            conv_par(par, &ar, xwin, a_wb.0, Some(a_wb.1), arow)?;
+            // `COLS` output columns at a time, each from the input columns it reads.
+            for c0 in (0..aw.get()).step_by(COLS) {
+                let n = COLS.min(aw.get() - c0);
+                let (sx, pad) = (a.stride[2], a.pad[2]);
+                let g0 = (c0 * sx).saturating_sub(pad);
+                let end = ((c0 + n - 1) * sx + (a.kernel[2] - 1) * a.dilation[2] + 1).saturating_sub(pad);
+                let cols = NonZeroUsize::new(end.min(xw.get()).saturating_sub(g0)).ok_or(bad)?;
+                let part = Conv {
+                    input: [1, ar.input[1], cols.get()],
+                    output: [1, 1, n],
+                    pad: [0, 0, (pad + g0).checked_sub(c0 * sx).ok_or(bad)?],
+                    ..ar
+                };
+                let win = xwin.get_mut(..part.x_len()).ok_or(bad)?;
+                gather_window(x, a.input[1], xw, (g0, cols), a.kernel[1], first, a.dilation[1], win);
+                let out = chunk.get_mut(..part.y_len()).ok_or(bad)?;
+                conv_par(par, &part, win, a_wb.0, Some(a_wb.1), out)?;
+                for (c, src) in out.chunks_exact(n.max(1)).enumerate() {
+                    let at = slot + c * aw.get() + c0;
+                    for (d, v) in ring.get_mut(at..at + n).ok_or(bad)?.iter_mut().zip(src) {
+                        *d = *v;
+                    }
+                }
+            }
             next += 1;
         }
         // The window `[c, rows, w]` of rows lo..=hi, from the ring.
@@ -367,12 +425,15 @@ mod tests {
     #[test]
     fn a_streamed_transposed_reader_is_bit_identical_to_the_two_convolutions() {
         // (a, b's kernel, stride, padding): the superpixel head's 4x4 / 2 / 1,
-        // a 3x3 / 2 / 1, a 2x2 / 2 / 0 (no window overlap), a 5x5 / 3 / 2.
+        // a 3x3 / 2 / 1, a 2x2 / 2 / 0 (no window overlap), a 5x5 / 3 / 2; the
+        // wide ones take several column chunks of `a` (the last one partial).
         let a = conv2d(3, 16, 1, [9, 13], 3, 1, 1, 1);
         let strided = conv2d(3, 8, 1, [12, 9], 3, 2, 1, 1);
-        for (i, (a, k, s, pad)) in
-            [(a, 4, 2, 1), (a, 3, 2, 1), (a, 2, 2, 0), (strided, 5, 3, 2)].into_iter().enumerate()
-        {
+        let wide = conv2d(3, 16, 1, [5, 70], 3, 1, 1, 1);
+        let wide_strided = conv2d(3, 8, 1, [6, 75], 3, 2, 1, 1);
+        let cases =
+            [(a, 4, 2, 1), (a, 3, 2, 1), (a, 2, 2, 0), (strided, 5, 3, 2), (wide, 4, 2, 1), (wide_strided, 3, 2, 1)];
+        for (i, (a, k, s, pad)) in cases.into_iter().enumerate() {
             let b = transposed(a.c_out, 5, [a.output[1], a.output[2]], k, s, pad);
             let p = ConvPair { a, b, transposed: true };
             let x = to_f16(&values(7 + i as u64, a.x_len()));
