@@ -13,7 +13,7 @@
 //! dead and are pruned.
 
 use crate::error::Result;
-use crate::ir::{BinaryOp, ContextAttrs, Graph, Node, Op, ReduceOp, TensorId};
+use crate::ir::{BinaryOp, ContextAttrs, Graph, Op, ReduceOp, TensorId};
 use crate::resolve;
 
 /// Run the pass; returns how many upsamplings were fused.
@@ -31,13 +31,13 @@ pub fn run(g: &mut Graph) -> Result<usize> {
     Ok(fused)
 }
 
-/// The node writing `t` and read only by `reader`, if any.
-fn sole_producer<'g>(g: &'g Graph, t: TensorId, reader: usize) -> Option<&'g Node> {
+/// The node writing `t` (its index) when `reader` is the only node reading it.
+fn sole_producer(g: &Graph, t: TensorId, reader: usize) -> Option<usize> {
     let consumers = g.consumers();
     if consumers[t][..] != [reader] || g.is_output(t) {
         return None;
     }
-    g.nodes.iter().find(|n| n.outputs.contains(&t))
+    g.nodes.iter().position(|n| n.outputs.contains(&t))
 }
 
 /// `(weights, source, attributes)` when reduction node `i` ends a context upsampling.
@@ -48,18 +48,18 @@ fn matched(g: &Graph, i: usize) -> Option<(TensorId, TensorId, ContextAttrs)> {
     if resolve::reduce_axes(g, sum, g.shape(prod).len()).ok()? != [1] {
         return None;
     }
-    let mul = sole_producer(g, prod, i)?;
-    let mul_i = g.nodes.iter().position(|n| std::ptr::eq(n, mul))?;
+    let mul_i = sole_producer(g, prod, i)?;
+    let mul = &g.nodes[mul_i];
     let Op::Binary(BinaryOp::Mul) = mul.op else { return None };
     let (a, b) = (mul.input(0)?, mul.input(1)?);
-    let is_resize = |t| sole_producer(g, t, mul_i).is_some_and(|n| matches!(n.op, Op::Resize { .. }));
+    let is_resize = |t| sole_producer(g, t, mul_i).is_some_and(|n| matches!(g.nodes[n].op, Op::Resize { .. }));
     let (up, w) = if is_resize(a) { (a, b) } else { (b, a) };
-    let resize = sole_producer(g, up, mul_i)?;
+    let resize_i = sole_producer(g, up, mul_i)?;
+    let resize = &g.nodes[resize_i];
     let [1, taps, h, wd] = g.shape(up)[..] else { return None };
     if g.shape(w) != [1, taps, h, wd] || g.value(w).is_some() {
         return None;
     }
-    let resize_i = g.nodes.iter().position(|n| std::ptr::eq(n, resize))?;
     let cat_t = resize.input(0)?;
     let [1, ct, sh, sw] = g.shape(cat_t)[..] else { return None };
     let factor = [h.checked_div(sh)?, wd.checked_div(sw)?];
@@ -69,8 +69,8 @@ fn matched(g: &Graph, i: usize) -> Option<(TensorId, TensorId, ContextAttrs)> {
     if !(exact && nearest(0, 1) && nearest(1, 1) && nearest(2, factor[0]) && nearest(3, factor[1])) {
         return None;
     }
-    let cat = sole_producer(g, cat_t, resize_i)?;
-    let cat_i = g.nodes.iter().position(|n| std::ptr::eq(n, cat))?;
+    let cat_i = sole_producer(g, cat_t, resize_i)?;
+    let cat = &g.nodes[cat_i];
     let Op::Concat { axis } = cat.op else { return None };
     if resolve::axis(cat, axis, 4).ok()? != 1
         || cat.inputs.len() != taps
