@@ -45,6 +45,7 @@ fn main() {
             .fold_batchnorm(fold)
             .fuse_activations(fold)
             .fuse_afv(blocks)
+            .fuse_cgf(blocks)
             .fuse_expand_depthwise(blocks)
             .stream_conv_pairs(blocks)
             .fuse_context_upsample(blocks)

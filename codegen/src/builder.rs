@@ -90,6 +90,14 @@ impl Builder {
         self
     }
 
+    /// Fuse each Context-Geometry Fusion block into one kernel, one disparity
+    /// level at a time (default on; off runs its sum, convolutions, gate and
+    /// product as separate steps on whole volumes).
+    pub fn fuse_cgf(mut self, on: bool) -> Self {
+        self.options.passes.fuse_cgf = on;
+        self
+    }
+
     /// Compute the context upsampling as one kernel that reads the 1/4-scale
     /// disparity and the superpixel weights (default on; off runs the shifted
     /// copies, the upsampling, the product and the sum as separate steps).

@@ -355,6 +355,32 @@ fn dispatch(
                 _ => Err(bad),
             }
         }
+        Kernel::Cgf(p) => {
+            let [x, c, wa, View::F32(ba), wg, View::F32(bg), wy, View::F32(by)] = ins[..] else { return Err(bad) };
+            let [work] = rest else { return Err(bad) };
+            let seq = &rt::Sequential;
+            match (x, c, wa, wg, wy, y, work) {
+                (
+                    View::F16(x),
+                    View::F16(c),
+                    View::F16(wa),
+                    View::F16(wg),
+                    View::F16(wy),
+                    ViewMut::F16(y),
+                    ViewMut::F16(work),
+                ) => rt::cgf::cgf_par(seq, p, x, c, (wa, ba), (wg, bg), (wy, by), y, work),
+                (
+                    View::F32(x),
+                    View::F32(c),
+                    View::F32(wa),
+                    View::F32(wg),
+                    View::F32(wy),
+                    ViewMut::F32(y),
+                    ViewMut::F32(work),
+                ) => rt::cgf::cgf_par(seq, p, x, c, (wa, ba), (wg, bg), (wy, by), y, work),
+                _ => Err(bad),
+            }
+        }
         Kernel::Afv(p) => {
             let [l, r, a, sw, View::F32(sb), aw, View::F32(ab), ref next @ ..] = ins[..] else { return Err(bad) };
             let next_b = match next {

@@ -300,7 +300,8 @@ pub fn eval(g: &Graph, node: &Node) -> Option<Vec<Value>> {
         | Op::Resize { .. }
         | Op::Afv(_)
         | Op::ConvPair(..)
-        | Op::ContextUpsample(_) => return None,
+        | Op::ContextUpsample(_)
+        | Op::Cgf(_) => return None,
     };
     Some(vec![v])
 }

@@ -227,6 +227,7 @@ pub fn outputs(g: &Graph, node: &Node) -> R<Vec<(ElemType, Vec<usize>)>> {
                 None => float(volume),
             }
         }
+        Op::Cgf(_) => float(shape_of(0)?.to_vec()),
         Op::ContextUpsample(c) => {
             let w = shape_of(0)?;
             let [1, _, h, wd] = w[..] else { return Err(err(format!("weights {w:?} are not [1, K, H, W]"))) };

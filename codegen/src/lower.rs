@@ -49,6 +49,8 @@ pub enum Kernel {
     ConvTranspose(rt::conv::Conv),
     /// Broadcasting binary op.
     Binary(rt::elementwise::Binary),
+    /// Context-Geometry Fusion, one disparity level at a time.
+    Cgf(Box<rt::cgf::Cgf>),
     /// Context upsampling (weights, source -> weighted sum).
     ContextUpsample(rt::context::ContextUpsample),
     /// Unary op or cast.
@@ -88,6 +90,7 @@ impl Kernel {
             Kernel::ConvTranspose(_) => "conv_transpose",
             Kernel::Binary(_) => "binary",
             Kernel::ContextUpsample(_) => "context_upsample",
+            Kernel::Cgf(_) => "cgf",
             Kernel::Unary(_) => "unary",
             Kernel::Reduce(_) => "reduce",
             Kernel::Softmax(_) => "softmax",
@@ -110,6 +113,7 @@ impl Kernel {
             Kernel::ConvTranspose(p) => p.macs(true) as u64,
             Kernel::Afv(p) => p.macs() as u64,
             Kernel::ConvPair(p) => p.macs() as u64,
+            Kernel::Cgf(p) => p.macs() as u64,
             _ => 0,
         }
     }
@@ -596,6 +600,35 @@ impl Ctx<'_> {
                 let p = rt::elementwise::Binary { op: *op, out: a.0, a: a.1, b };
                 let inputs = vec![self.operand(node, 0)?, self.operand(node, 1)?];
                 vec![self.step(node, Kernel::Binary(p), inputs)]
+            }
+            Op::Cgf(c) => {
+                let x = x_shape(0);
+                let [1, channels, levels, height, width] = x[..] else {
+                    return Err(Self::err(node, format!("volume {x:?} is not [1, C, D, H, W]")));
+                };
+                // Each convolution for one level: a 2D convolution of the same taps.
+                let level = |a: &crate::ir::ConvAttrs, w: usize| -> std::result::Result<rt::conv::Conv, Diagnostic> {
+                    let k = Self::conv_params(node, a, &x, &x_shape(w), false)?;
+                    Ok(rt::conv::Conv { input: [1, height, width], output: [1, height, width], ..k })
+                };
+                let (att, gate, agg) = (level(&c.att, 2)?, level(&c.gate, 4)?, level(&c.agg, 6)?);
+                let p = rt::cgf::Cgf { channels, levels, height, width, att, gate, agg };
+                let out = node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
+                let act_storage = self.fused_storage(node, &[0, 1])?;
+                let inputs = vec![
+                    self.runtime(node, 0)?,
+                    self.runtime(node, 1)?,
+                    self.conv_weight(node, 2, &att, false)?,
+                    self.weight(node, 3, Format::F32)?,
+                    self.conv_weight(node, 4, &gate, false)?,
+                    self.weight(node, 5, Format::F32)?,
+                    self.conv_weight(node, 6, &agg, false)?,
+                    self.weight(node, 7, Format::F32)?,
+                ];
+                let work = self.scratch(node, "cgf_work", p.work_len(), act_storage);
+                let mut s = self.step(node, Kernel::Cgf(Box::new(p)), inputs);
+                s.outputs = vec![out, work];
+                vec![s]
             }
             Op::ContextUpsample(c) => {
                 let (w, src) = (x_shape(0), x_shape(1));

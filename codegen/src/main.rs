@@ -1,7 +1,7 @@
 //! `cgi-stereo-codegen`: inspect a model's plan or generate its module.
 //!
 //! ```text
-//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]
+//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]
 //! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [same options]
 //! ```
 
@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use cgi_stereo_codegen::{report, Builder};
 
 const USAGE: &str = "usage:
-  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]
-  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]";
+  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]
+  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]";
 
 struct Args {
     command: String,
@@ -23,6 +23,7 @@ struct Args {
     fold_bn: bool,
     fuse_act: bool,
     fuse_afv: bool,
+    fuse_cgf: bool,
     fuse_expand: bool,
     stream_pairs: bool,
     fuse_context: bool,
@@ -59,6 +60,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
         fold_bn: true,
         fuse_act: true,
         fuse_afv: true,
+        fuse_cgf: true,
         fuse_expand: true,
         stream_pairs: true,
         fuse_context: true,
@@ -76,6 +78,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
             "--no-fold-bn" => a.fold_bn = false,
             "--no-fuse-act" => a.fuse_act = false,
             "--no-fuse-afv" => a.fuse_afv = false,
+            "--no-fuse-cgf" => a.fuse_cgf = false,
             "--no-fuse-expand" => a.fuse_expand = false,
             "--no-stream-pairs" => a.stream_pairs = false,
             "--no-fuse-context" => a.fuse_context = false,
@@ -115,6 +118,7 @@ fn main() -> ExitCode {
         .fold_batchnorm(args.fold_bn)
         .fuse_activations(args.fuse_act)
         .fuse_afv(args.fuse_afv)
+        .fuse_cgf(args.fuse_cgf)
         .fuse_expand_depthwise(args.fuse_expand)
         .stream_conv_pairs(args.stream_pairs)
         .fuse_context_upsample(args.fuse_context)

@@ -360,3 +360,68 @@ fn the_context_upsampling_becomes_one_step_that_computes_the_same_sum() {
     let worst = a.iter().zip(&b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
     assert!(scale > 0.1 && worst <= 8.0 * scale / 2048.0, "max difference {worst} at scale {scale}");
 }
+
+/// A CGF block at toy size: the volume is three 4-channel levels made from the
+/// left image, the context 4 channels from the right one, unsqueezed to one
+/// level; `agg(sigmoid(gate(att(x + c))) * c + x)`, then the mean over
+/// channels and levels.
+fn cgf_block() -> Model {
+    let mut m = Model::new();
+    let w = |n: usize, seed: usize| (0..n).map(|i| (((i * 7 + seed) % 13) as f32 - 6.0) * 0.04).collect::<Vec<f32>>();
+    images(&mut m)
+        .init_f32("wv0", &[4, 3, 3, 3], w(108, 1))
+        .init_f32("wv1", &[4, 3, 3, 3], w(108, 2))
+        .init_f32("wv2", &[4, 3, 3, 3], w(108, 3))
+        .init_f32("wc", &[4, 3, 1, 1], w(12, 4))
+        .init_f32("watt", &[4, 4, 1, 3, 3], w(144, 5))
+        .init_f32("batt", &[4], vec![0.1, -0.1, 0.05, 0.0])
+        .init_f32("wgate", &[4, 4, 1, 1, 1], w(16, 6))
+        .init_f32("wagg", &[4, 4, 1, 3, 3], w(144, 7))
+        .init_f32("bagg", &[4], vec![0.0, 0.2, -0.05, 0.1])
+        .init_i64("ax2", &[1], vec![2])
+        .init_i64("ax12", &[2], vec![1, 2]);
+    let pad2 = || vec![("pads", A::Ints(vec![1; 4]))];
+    let pad3 = || vec![("pads", A::Ints(vec![0, 1, 1, 0, 1, 1]))];
+    for k in 0..3 {
+        m.node(&format!("v{k}"), "Conv", &["left", &format!("wv{k}")], &[&format!("f{k}")], pad2()).node(
+            &format!("u{k}"),
+            "Unsqueeze",
+            &[&format!("f{k}"), "ax2"],
+            &[&format!("l{k}")],
+            vec![],
+        );
+    }
+    m.node("vol", "Concat", &["l0", "l1", "l2"], &["x"], vec![("axis", A::Int(2))])
+        .node("ctx", "Conv", &["right", "wc"], &["c2"], vec![])
+        .node("uc", "Unsqueeze", &["c2", "ax2"], &["c"], vec![])
+        .node("add1", "Add", &["c", "x"], &["a"], vec![])
+        .node("att", "Conv", &["a", "watt", "batt"], &["t"], pad3())
+        .node("att_act", "LeakyRelu", &["t"], &["ta"], vec![("alpha", A::Float(0.01))])
+        .node("gate", "Conv", &["ta", "wgate"], &["g"], vec![])
+        .node("sig", "Sigmoid", &["g"], &["s"], vec![])
+        .node("mul", "Mul", &["s", "c"], &["sc"], vec![])
+        .node("add2", "Add", &["sc", "x"], &["y"], vec![])
+        .node("agg", "Conv", &["y", "wagg", "bagg"], &["o"], pad3())
+        .node("agg_act", "LeakyRelu", &["o"], &["oa"], vec![("alpha", A::Float(0.01))])
+        .node("mean", "ReduceMean", &["oa", "ax12"], &["disparity"], vec![("keepdims", A::Int(0))])
+        .output("disparity");
+    m
+}
+
+#[test]
+fn a_cgf_block_becomes_one_step_that_is_bit_identical() {
+    let src = parse::decode(&cgf_block().bytes(), std::path::Path::new("cgf.onnx")).expect("decodes");
+    let build = |on: bool| {
+        let mut o = Options::new(H, W);
+        o.passes.fuse_cgf = on;
+        compile_source(&src, &o).expect("compiles")
+    };
+    let (fused, unfused) = (build(true), build(false));
+    let kinds: Vec<&str> = fused.program.steps.iter().map(|s| s.kernel.name()).collect();
+    assert_eq!(kinds.iter().filter(|k| **k == "cgf").count(), 1, "{kinds:?}");
+    assert!(!kinds.contains(&"binary"), "the sum and the product are inside the step: {kinds:?}");
+    assert_eq!(fused.macs(), unfused.macs());
+    assert!(fused.plan.arena_bytes < unfused.plan.arena_bytes);
+    let (a, b) = (run(&fused), run(&unfused));
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "fused and unfused differ");
+}

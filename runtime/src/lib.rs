@@ -30,6 +30,7 @@ extern crate std;
 
 pub mod afv;
 pub mod arena;
+pub mod cgf;
 pub mod context;
 pub mod conv;
 pub mod element;

@@ -255,6 +255,16 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                         ),
                     )
                 }
+                Kernel::Cgf(_) => (
+                    format!(
+                        "P.check({}, {}, [{}, {}, {}], {}, {}) && {} == P.channels && {} == P.channels && {} == P.channels",
+                        in_lens[0], in_lens[1], in_lens[2], in_lens[4], in_lens[6], out_lens[0], out_lens[1], in_lens[3], in_lens[5], in_lens[7]
+                    ),
+                    format!(
+                        "par, &P, {}, {}, ({}, {}), ({}, {}), ({}, {}), y0, y1",
+                        in_exprs[0], in_exprs[1], in_exprs[2], in_exprs[3], in_exprs[4], in_exprs[5], in_exprs[6], in_exprs[7]
+                    ),
+                ),
                 Kernel::Softmax(_) => {
                     (format!("P.check({}, {})", in_lens[0], out_lens[0]), format!("par, &P, {}, y0", in_exprs[0]))
                 }

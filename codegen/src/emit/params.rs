@@ -145,6 +145,19 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
                 format!("rt::reduce::Reduce {{ op: rt::reduce::ReduceOp::{op}, outer: {}, len: {}, inner: {} }}", p.outer, p.len, p.inner),
             )
         }
+        Kernel::Cgf(p) => (
+            "rt::cgf::Cgf",
+            format!(
+                "rt::cgf::Cgf {{ channels: {}, levels: {}, height: {}, width: {}, att: {}, gate: {}, agg: {} }}",
+                p.channels,
+                p.levels,
+                p.height,
+                p.width,
+                conv(&p.att),
+                conv(&p.gate),
+                conv(&p.agg)
+            ),
+        ),
         Kernel::ContextUpsample(p) => {
             let offsets: Vec<String> = p.offsets.iter().map(|[y, x]| format!("[{y}, {x}]")).collect();
             (
@@ -204,6 +217,7 @@ pub fn function(k: &Kernel) -> &'static str {
         Kernel::ConvTranspose(_) => "rt::conv::conv_transpose_par",
         Kernel::Binary(_) => "rt::elementwise::binary",
         Kernel::ContextUpsample(_) => "rt::context::context_upsample",
+        Kernel::Cgf(_) => "rt::cgf::cgf_par",
         Kernel::Unary(_) => "rt::elementwise::unary",
         Kernel::Reduce(_) => "rt::reduce::reduce",
         Kernel::Softmax(_) => "rt::softmax::softmax_par",

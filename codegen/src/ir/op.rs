@@ -117,6 +117,18 @@ pub struct AfvAttrs {
     pub next: Option<ConvAttrs>,
 }
 
+/// Attributes of the fused Context-Geometry Fusion (see `passes::fuse_cgf`):
+/// its three convolutions, activations fused.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CgfAttrs {
+    /// The attention convolution (kernel depth 1).
+    pub att: ConvAttrs,
+    /// The 1x1x1 gate (sigmoid).
+    pub gate: ConvAttrs,
+    /// The aggregation (kernel depth 1).
+    pub agg: ConvAttrs,
+}
+
 /// Attributes of the fused context upsampling (see `passes::fuse_context_upsample`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ContextAttrs {
@@ -290,6 +302,11 @@ pub enum Op {
     /// never imported): inputs the weights `[1, K, H, W]` and the source
     /// `[1, 1, h, w]`; output the weighted sum `[1, H, W]` (or `[1, 1, H, W]`).
     ContextUpsample(Box<ContextAttrs>),
+    /// Context-Geometry Fusion as one kernel (made by `passes::fuse_cgf`, never
+    /// imported): inputs the volume `[1, C, D, H, W]`, the context `[1, C, 1, H,
+    /// W]`, then weight and bias of the attention, gate and aggregation; output
+    /// the aggregated volume.
+    Cgf(Box<CgfAttrs>),
 }
 
 impl Op {

@@ -1,12 +1,13 @@
 //! Graph passes, each in its own file, run in this order by [`run_all`]:
 //! specialise (bind the resolution, infer shapes, fold constants), prune,
-//! fold_batchnorm, fuse_activation, fuse_afv, fuse_expand_depthwise, stream_conv_pairs,
+//! fold_batchnorm, fuse_activation, fuse_afv, fuse_cgf, fuse_expand_depthwise, stream_conv_pairs,
 //! fuse_context_upsample, prune again. Precision assignment runs
 //! after them, on the final graph.
 
 pub mod fold_batchnorm;
 pub mod fuse_activation;
 pub mod fuse_afv;
+pub mod fuse_cgf;
 pub mod fuse_context_upsample;
 pub mod fuse_expand_depthwise;
 pub mod precision;
@@ -45,6 +46,9 @@ pub struct PassOptions {
     /// Fuse the Attention Feature Volume into one streamed kernel (else its
     /// correlation, stem, attention and aggregation run as separate steps).
     pub fuse_afv: bool,
+    /// Fuse each Context-Geometry Fusion block into one kernel that works a
+    /// disparity level at a time.
+    pub fuse_cgf: bool,
     /// Stream each inverted-residual expansion with its depthwise reader, row
     /// by row, so the expanded tensor never exists whole.
     pub fuse_expand_depthwise: bool,
@@ -62,6 +66,7 @@ impl Default for PassOptions {
             fold_batchnorm: true,
             fuse_activations: true,
             fuse_afv: true,
+            fuse_cgf: true,
             fuse_expand_depthwise: true,
             stream_conv_pairs: true,
             fuse_context_upsample: true,
@@ -82,6 +87,9 @@ pub fn run_all(g: &mut Graph, io: &GraphIo, height: usize, width: usize, opts: P
     }
     if opts.fuse_afv {
         fuse_afv::run(g)?;
+    }
+    if opts.fuse_cgf {
+        fuse_cgf::run(g)?;
     }
     if opts.fuse_expand_depthwise {
         fuse_expand_depthwise::run(g)?;

@@ -1,0 +1,210 @@
+//! Context-Geometry Fusion (CGI-Stereo's hourglass block) as one kernel,
+//! one disparity level at a time. With `x` the cost volume `[C, D, H, W]`
+//! and `c` the context `[C, H, W]` (broadcast over the levels):
+//!
+//! ```text
+//! a = x + c;  s = gate(att(a));  y = agg(s * c + x)
+//! ```
+//!
+//! where `att` and `agg` are 3D convolutions of kernel depth 1 (so each
+//! level only reads its own level) and `gate` a 1x1x1 convolution with a
+//! sigmoid. Unfused, `a`, `att(a)`, `s`, `s * c` and `s * c + x` are five
+//! whole volumes (the broadcast context a sixth, read five times); here each
+//! level's `a` and its results live in two planes of work memory. Every
+//! element is computed as by the unfused steps, roundings included (each
+//! sum and product is stored in the activation type before the next step
+//! reads it), so the result is bit-identical.
+
+use core::num::NonZeroUsize;
+
+use crate::conv::{conv_par, Conv};
+use crate::error::ensure;
+use crate::parallel::Parallel;
+use crate::{Element, Error};
+
+/// Shapes of the block; the three convolutions are given for one level
+/// (`input == output == [1, height, width]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cgf {
+    /// Channels of the volume and of the context.
+    pub channels: usize,
+    /// Disparity levels.
+    pub levels: usize,
+    /// Rows.
+    pub height: usize,
+    /// Columns.
+    pub width: usize,
+    /// The attention convolution (activation fused).
+    pub att: Conv,
+    /// The 1x1 gate convolution (sigmoid fused).
+    pub gate: Conv,
+    /// The aggregation convolution (activation fused).
+    pub agg: Conv,
+}
+
+impl Cgf {
+    /// Elements of one level of every channel.
+    pub const fn plane(&self) -> usize {
+        self.channels * self.height * self.width
+    }
+
+    /// Multiply-accumulates of the three convolutions over all levels.
+    pub const fn macs(&self) -> usize {
+        (self.att.macs(false) + self.gate.macs(false) + self.agg.macs(false)) * self.levels
+    }
+
+    /// Work elements: two planes.
+    pub const fn work_len(&self) -> usize {
+        2 * self.plane()
+    }
+
+    /// True when the convolutions map one level of `channels` channels onto
+    /// itself and the slice lengths match (`x` and `y` volumes, `c` one level).
+    pub const fn check(&self, x: usize, c: usize, w: [usize; 3], y: usize, work: usize) -> bool {
+        let level = [1, self.height, self.width];
+        let mut ok = true;
+        let convs = [self.att, self.gate, self.agg];
+        let mut i = 0;
+        while i < 3 {
+            let k = &convs[i];
+            ok = ok
+                && k.batch == 1
+                && k.c_in == self.channels
+                && k.c_out == self.channels
+                && k.input[0] == level[0]
+                && k.input[1] == level[1]
+                && k.input[2] == level[2]
+                && k.output[0] == level[0]
+                && k.output[1] == level[1]
+                && k.output[2] == level[2]
+                && k.check(self.plane(), w[i], self.channels, self.plane());
+            i += 1;
+        }
+        ok && x == self.plane() * self.levels && y == x && c == self.plane() && work == self.work_len()
+    }
+}
+
+/// `y = agg(gate(att(x + c)) * c + x)`, level by level; see the module. The
+/// convolutions split their work over `par`'s tasks. `att`, `gate`, `agg`
+/// are each a weight and a bias.
+#[allow(clippy::too_many_arguments)]
+pub fn cgf_par<Q: Parallel + ?Sized, E: Element, W: Element>(
+    par: &Q,
+    p: &Cgf,
+    x: &[E],
+    c: &[E],
+    att: (&[W], &[f32]),
+    gate: (&[W], &[f32]),
+    agg: (&[W], &[f32]),
+    y: &mut [E],
+    work: &mut [E],
+) -> Result<(), Error> {
+    let ok = p.check(x.len(), c.len(), [att.0.len(), gate.0.len(), agg.0.len()], y.len(), work.len())
+        && att.1.len() == p.channels
+        && gate.1.len() == p.channels
+        && agg.1.len() == p.channels;
+    ensure(ok, "cgf")?;
+    let bad = Error::Shape { kernel: "cgf" };
+    let hw = NonZeroUsize::new(p.height * p.width).ok_or(bad)?;
+    let (a, b) = work.split_at_mut_checked(p.plane()).ok_or(bad)?;
+    for d in 0..p.levels {
+        // Channel `ch` of level `d` is at `(ch * levels + d) * hw` in the volume.
+        let level = |ch: usize| (ch * p.levels + d) * hw.get();
+        for (ch, (ac, cc)) in a.chunks_exact_mut(hw.get()).zip(c.chunks_exact(hw.get())).enumerate() {
+            let xc = x.get(level(ch)..level(ch) + hw.get()).ok_or(bad)?;
+            for ((o, cv), xv) in ac.iter_mut().zip(cc).zip(xc) {
+                *o = E::from_f32(cv.to_f32() + xv.to_f32());
+            }
+        }
+        conv_par(par, &p.att, a, att.0, Some(att.1), b)?;
+        conv_par(par, &p.gate, b, gate.0, Some(gate.1), a)?;
+        for (ch, (ac, cc)) in a.chunks_exact_mut(hw.get()).zip(c.chunks_exact(hw.get())).enumerate() {
+            let xc = x.get(level(ch)..level(ch) + hw.get()).ok_or(bad)?;
+            for ((o, cv), xv) in ac.iter_mut().zip(cc).zip(xc) {
+                let m = E::from_f32(o.to_f32() * cv.to_f32());
+                *o = E::from_f32(m.to_f32() + xv.to_f32());
+            }
+        }
+        conv_par(par, &p.agg, a, agg.0, Some(agg.1), b)?;
+        for (ch, bc) in b.chunks_exact(hw.get()).enumerate() {
+            let yc = y.get_mut(level(ch)..level(ch) + hw.get()).ok_or(bad)?;
+            for (o, v) in yc.iter_mut().zip(bc) {
+                *o = *v;
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use std::vec;
+    use std::vec::Vec;
+
+    use half::f16;
+
+    use super::*;
+    use crate::conv::{conv, Activation, WeightLayout};
+    use crate::elementwise::{binary, Binary, BinaryOp};
+    use crate::testutil::{to_f16, values};
+
+    fn conv3d(ch: usize, [d, h, w]: [usize; 3], k: usize, act: Activation) -> Conv {
+        Conv {
+            batch: 1,
+            c_in: ch,
+            c_out: ch,
+            groups: 1,
+            input: [d, h, w],
+            output: [d, h, w],
+            kernel: [1, k, k],
+            stride: [1, 1, 1],
+            dilation: [1, 1, 1],
+            pad: [0, k / 2, k / 2],
+            act,
+            layout: WeightLayout::Onnx,
+        }
+    }
+
+    #[test]
+    fn the_fused_block_is_bit_identical_to_its_steps() {
+        let (ch, d, h, w) = (8, 5, 6, 11);
+        let (att, gate, agg) = (
+            conv3d(ch, [d, h, w], 5, Activation::LeakyRelu(0.01)),
+            conv3d(ch, [d, h, w], 1, Activation::Sigmoid),
+            conv3d(ch, [d, h, w], 5, Activation::LeakyRelu(0.01)),
+        );
+        let x = to_f16(&values(1, ch * d * h * w));
+        let c = to_f16(&values(2, ch * h * w));
+        let ws: Vec<Vec<f16>> =
+            [&att, &gate, &agg].iter().enumerate().map(|(i, k)| to_f16(&values(3 + i as u64, k.w_len()))).collect();
+        let bs: Vec<Vec<f32>> = (0..3).map(|i| values(7 + i, ch)).collect();
+        // The unfused steps: broadcast add, convolution, gate, product, add, convolution.
+        let vol = ch * d * h * w;
+        let bcast =
+            |op| Binary { op, out: [1, 1, 1, ch, d, h * w], a: [1, 1, 1, ch, d, h * w], b: [1, 1, 1, ch, 1, h * w] };
+        let run = |k: &Conv, i: usize, src: &[f16]| {
+            let mut out = vec![f16::ZERO; vol];
+            conv(k, src, &ws[i], Some(&bs[i]), &mut out).unwrap();
+            out
+        };
+        let mut a = vec![f16::ZERO; vol];
+        binary(&bcast(BinaryOp::Add), &x, &c, &mut a).unwrap();
+        let s = run(&gate, 1, &run(&att, 0, &a));
+        let mut m = vec![f16::ZERO; vol];
+        binary(&bcast(BinaryOp::Mul), &s, &c, &mut m).unwrap();
+        let same =
+            Binary { op: BinaryOp::Add, out: [1, 1, 1, 1, 1, vol], a: [1, 1, 1, 1, 1, vol], b: [1, 1, 1, 1, 1, vol] };
+        let mut sum = vec![f16::ZERO; vol];
+        binary(&same, &m, &x, &mut sum).unwrap();
+        let want = run(&agg, 2, &sum);
+        let one = |k: Conv| Conv { input: [1, h, w], output: [1, h, w], ..k };
+        let p = Cgf { channels: ch, levels: d, height: h, width: w, att: one(att), gate: one(gate), agg: one(agg) };
+        let mut got = vec![f16::ZERO; vol];
+        let mut work = vec![f16::ZERO; p.work_len()];
+        let (wa, wg, wy) = ((&ws[0][..], &bs[0][..]), (&ws[1][..], &bs[1][..]), (&ws[2][..], &bs[2][..]));
+        cgf_par(&crate::Sequential, &p, &x, &c, wa, wg, wy, &mut got, &mut work).unwrap();
+        let bits = |v: &[f16]| v.iter().map(|e| e.to_bits()).collect::<Vec<u16>>();
+        assert_eq!(bits(&got), bits(&want));
+    }
+}
