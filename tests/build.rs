@@ -49,6 +49,7 @@ fn main() {
             .fuse_expand_depthwise(blocks)
             .stream_conv_pairs(blocks)
             .fuse_context_upsample(blocks)
+            .fuse_topk_regression(blocks)
             .f32_reference(f32_reference)
             .generate(&out)
             .unwrap_or_else(|e| fail(format!("{}: {e}", model.display())));

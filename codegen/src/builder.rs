@@ -106,6 +106,13 @@ impl Builder {
         self
     }
 
+    /// Compute the top-k disparity regression as one kernel (default on; off
+    /// runs TopK, Softmax, Cast, Mul and ReduceSum as separate steps).
+    pub fn fuse_topk_regression(mut self, on: bool) -> Self {
+        self.options.passes.fuse_topk_regression = on;
+        self
+    }
+
     /// Reorder the steps to lower the peak of live activation bytes (default
     /// on; off runs them in the graph's order).
     pub fn schedule_for_memory(mut self, on: bool) -> Self {

@@ -232,10 +232,18 @@ pub struct RankedTensor {
 
 /// Length of the ranked axis of the first TopK node.
 fn topk_levels(g: &ir::Graph) -> Option<usize> {
-    let node = g.nodes.iter().find(|n| matches!(n.op, ir::Op::TopK { .. }))?;
-    let ir::Op::TopK { axis, .. } = node.op else { return None };
+    let node = ranking_node(g)?;
     let shape = g.shape(node.input(0)?);
-    Some(shape[crate::resolve::axis(node, axis, shape.len()).ok()?])
+    match node.op {
+        ir::Op::TopK { axis, .. } => shape.get(crate::resolve::axis(node, axis, shape.len()).ok()?).copied(),
+        ir::Op::TopKRegression { axis, .. } => shape.get(axis).copied(),
+        _ => None,
+    }
+}
+
+/// The first TopK node, or the fused regression that contains one.
+fn ranking_node(g: &ir::Graph) -> Option<&ir::Node> {
+    g.nodes.iter().find(|n| matches!(n.op, ir::Op::TopK { .. } | ir::Op::TopKRegression { .. }))
 }
 
 impl Compiled {
@@ -244,9 +252,9 @@ impl Compiled {
         self.program.steps.iter().map(|s| s.kernel.macs()).sum()
     }
 
-    /// Input of the first TopK node, if the graph has one.
+    /// Input of the first TopK node (or fused top-k regression), if the graph has one.
     pub fn topk_input(&self) -> Option<RankedTensor> {
-        let node = self.graph.nodes.iter().find(|n| matches!(n.op, ir::Op::TopK { .. }))?;
+        let node = ranking_node(&self.graph)?;
         let t = node.input(0)?;
         Some(RankedTensor {
             name: self.graph.tensor(t).name.clone(),

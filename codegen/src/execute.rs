@@ -295,6 +295,7 @@ fn dispatch(
             }
         }
         Kernel::Unary(p) => float_xy!(rt::elementwise::unary, p, x.ok_or(bad)?, y),
+        Kernel::TopKRegression(p) => float_xy!(rt::topk::regression, p, x.ok_or(bad)?, y),
         Kernel::Reduce(p) => float_xy!(rt::reduce::reduce, p, x.ok_or(bad)?, y),
         Kernel::Softmax(p) => float_xy!(rt::softmax::softmax, p, x.ok_or(bad)?, y),
         Kernel::Place(p) => float_xy!(rt::layout::place, p, x.ok_or(bad)?, y),

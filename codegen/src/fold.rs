@@ -301,7 +301,8 @@ pub fn eval(g: &Graph, node: &Node) -> Option<Vec<Value>> {
         | Op::Afv(_)
         | Op::ConvPair(..)
         | Op::ContextUpsample(_)
-        | Op::Cgf(_) => return None,
+        | Op::Cgf(_)
+        | Op::TopKRegression { .. } => return None,
     };
     Some(vec![v])
 }

@@ -228,6 +228,18 @@ pub fn outputs(g: &Graph, node: &Node) -> R<Vec<(ElemType, Vec<usize>)>> {
             }
         }
         Op::Cgf(_) => float(shape_of(0)?.to_vec()),
+        Op::TopKRegression { axis, keepdims, .. } => {
+            let mut s = shape_of(0)?.to_vec();
+            if *axis >= s.len() {
+                return Err(err(format!("axis {axis} is outside {s:?}")));
+            }
+            if *keepdims {
+                s[*axis] = 1;
+            } else {
+                s.remove(*axis);
+            }
+            float(s)
+        }
         Op::ContextUpsample(c) => {
             let w = shape_of(0)?;
             let [1, _, h, wd] = w[..] else { return Err(err(format!("weights {w:?} are not [1, K, H, W]"))) };

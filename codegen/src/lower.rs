@@ -49,6 +49,8 @@ pub enum Kernel {
     ConvTranspose(rt::conv::Conv),
     /// Broadcasting binary op.
     Binary(rt::elementwise::Binary),
+    /// Top-k disparity regression.
+    TopKRegression(rt::topk::TopKRegression),
     /// Context-Geometry Fusion, one disparity level at a time.
     Cgf(Box<rt::cgf::Cgf>),
     /// Context upsampling (weights, source -> weighted sum).
@@ -91,6 +93,7 @@ impl Kernel {
             Kernel::Binary(_) => "binary",
             Kernel::ContextUpsample(_) => "context_upsample",
             Kernel::Cgf(_) => "cgf",
+            Kernel::TopKRegression(_) => "topk_regression",
             Kernel::Unary(_) => "unary",
             Kernel::Reduce(_) => "reduce",
             Kernel::Softmax(_) => "softmax",
@@ -600,6 +603,18 @@ impl Ctx<'_> {
                 let p = rt::elementwise::Binary { op: *op, out: a.0, a: a.1, b };
                 let inputs = vec![self.operand(node, 0)?, self.operand(node, 1)?];
                 vec![self.step(node, Kernel::Binary(p), inputs)]
+            }
+            Op::TopKRegression { axis, k, .. } => {
+                let x = x_shape(0);
+                let (Some(&len), Some(after)) = (x.get(*axis), x.get(axis + 1..)) else {
+                    return Err(Self::err(node, format!("axis {axis} is outside {x:?}")));
+                };
+                let (outer, inner) = (x[..*axis].iter().product(), after.iter().product());
+                let p = rt::topk::TopKRegression { outer, len, inner, k: *k };
+                if !p.check(outer * len * inner, outer * inner) {
+                    return Err(Self::err(node, format!("k = {k} of {len} levels is not supported")));
+                }
+                vec![self.step(node, Kernel::TopKRegression(p), vec![self.runtime(node, 0)?])]
             }
             Op::Cgf(c) => {
                 let x = x_shape(0);

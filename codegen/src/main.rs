@@ -1,7 +1,7 @@
 //! `cgi-stereo-codegen`: inspect a model's plan or generate its module.
 //!
 //! ```text
-//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]
+//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--calibrate N]
 //! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [same options]
 //! ```
 
@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use cgi_stereo_codegen::{report, Builder};
 
 const USAGE: &str = "usage:
-  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]
-  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-schedule] [--no-recompute] [--calibrate N]";
+  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--calibrate N]
+  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--calibrate N]";
 
 struct Args {
     command: String,
@@ -27,6 +27,7 @@ struct Args {
     fuse_expand: bool,
     stream_pairs: bool,
     fuse_context: bool,
+    fuse_topk: bool,
     schedule: bool,
     recompute: bool,
     calibrate: usize,
@@ -64,6 +65,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
         fuse_expand: true,
         stream_pairs: true,
         fuse_context: true,
+        fuse_topk: true,
         schedule: true,
         recompute: true,
         calibrate: 0,
@@ -82,6 +84,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
             "--no-fuse-expand" => a.fuse_expand = false,
             "--no-stream-pairs" => a.stream_pairs = false,
             "--no-fuse-context" => a.fuse_context = false,
+            "--no-fuse-topk" => a.fuse_topk = false,
             "--no-schedule" => a.schedule = false,
             "--no-recompute" => a.recompute = false,
             "--calibrate" => {
@@ -122,6 +125,7 @@ fn main() -> ExitCode {
         .fuse_expand_depthwise(args.fuse_expand)
         .stream_conv_pairs(args.stream_pairs)
         .fuse_context_upsample(args.fuse_context)
+        .fuse_topk_regression(args.fuse_topk)
         .schedule_for_memory(args.schedule)
         .recompute_for_memory(args.recompute)
         .calibrate(args.calibrate);

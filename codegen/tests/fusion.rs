@@ -425,3 +425,40 @@ fn a_cgf_block_becomes_one_step_that_is_bit_identical() {
     let (a, b) = (run(&fused), run(&unfused));
     assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "fused and unfused differ");
 }
+
+/// The top-2 regression at toy size: six "levels" from a convolution of the
+/// left image, the two best per pixel, their softmax, each index times its
+/// weight, summed: `ReduceSum(Mul(Cast(TopK.indices), Softmax(TopK.values)))`.
+fn topk_regression() -> Model {
+    let mut m = Model::new();
+    images(&mut m)
+        .init_f32("wv", &[6, 3, 3, 3], (0..162).map(|i| (((i * 7) % 13) as f32 - 6.0) * 0.1).collect())
+        .init_i64("k", &[1], vec![2])
+        .init_i64("ax1", &[1], vec![1])
+        .init_f32("two", &[], vec![2.0])
+        .node("levels", "Conv", &["left", "wv"], &["v"], vec![("pads", A::Ints(vec![1; 4]))])
+        .node("top", "TopK", &["v", "k"], &["tv", "ti"], vec![("axis", A::Int(1))])
+        .node("soft", "Softmax", &["tv"], &["w"], vec![("axis", A::Int(1))])
+        .node("cast", "Cast", &["ti"], &["ci"], vec![("to", A::Int(1))])
+        .node("mul", "Mul", &["ci", "w"], &["m"], vec![])
+        .node("sum", "ReduceSum", &["m", "ax1"], &["d"], vec![("keepdims", A::Int(0))])
+        .node("scale", "Mul", &["d", "two"], &["disparity"], vec![])
+        .output("disparity");
+    m
+}
+
+#[test]
+fn the_topk_regression_becomes_one_step_that_is_bit_identical() {
+    let src = parse::decode(&topk_regression().bytes(), std::path::Path::new("tk.onnx")).expect("decodes");
+    let build = |on: bool| {
+        let mut o = Options::new(H, W);
+        o.passes.fuse_topk_regression = on;
+        compile_source(&src, &o).expect("compiles")
+    };
+    let (fused, unfused) = (build(true), build(false));
+    let kinds: Vec<&str> = fused.program.steps.iter().map(|s| s.kernel.name()).collect();
+    assert_eq!(kinds, ["input", "input", "conv", "topk_regression", "binary"]);
+    assert_eq!(fused.topk_input().map(|t| (t.name, t.levels)), Some(("v".to_string(), 6)));
+    let (a, b) = (run(&fused), run(&unfused));
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "fused and unfused differ");
+}

@@ -40,32 +40,10 @@ pub fn topk<I: Element, V: Element>(p: &TopK, x: &[I], values: &mut [V], indices
     ensure(p.check(x.len(), values.len(), indices.len()), "topk")?;
     let mut store = [(0f32, 0usize); MAX_K];
     let best = store.get_mut(..p.k).ok_or(Error::Shape { kernel: "topk" })?;
-    // `a` ranks strictly before `b`; NaN ranks after every number.
-    let better = |a: f32, b: f32| !a.is_nan() && (b.is_nan() || if p.largest { a > b } else { a < b });
     for o in 0..p.outer {
         for i in 0..p.inner {
             let base = o * p.len * p.inner + i;
-            let mut n = 0usize;
-            for j in 0..p.len {
-                let v = x.get(base + j * p.inner).map_or(0.0, |v| v.to_f32());
-                let pos = if n < best.len() {
-                    n += 1;
-                    n - 1
-                } else if best.last().is_some_and(|last| better(v, last.0)) {
-                    n - 1
-                } else {
-                    continue;
-                };
-                if let Some(slot) = best.get_mut(pos) {
-                    *slot = (v, j);
-                }
-                // Bubble up past strictly worse entries only, so ties keep index order.
-                let mut q = pos;
-                while q > 0 && q < best.len() && better(best[q].0, best[q - 1].0) {
-                    best.swap(q, q - 1);
-                    q -= 1;
-                }
-            }
+            select(p.len, p.largest, |j| x.get(base + j * p.inner).map_or(0.0, |v| v.to_f32()), best);
             for (r, (v, j)) in best.iter().enumerate() {
                 let at = (o * p.k + r) * p.inner + i;
                 if let (Some(dv), Some(di)) = (values.get_mut(at), indices.get_mut(at)) {
@@ -73,6 +51,91 @@ pub fn topk<I: Element, V: Element>(p: &TopK, x: &[I], values: &mut [V], indices
                     *di = *j as i64;
                 }
             }
+        }
+    }
+    Ok(())
+}
+
+/// The `best.len()` best of the `len` values `value(j)` into `best`, sorted
+/// best first as `(value, index)`; equal values keep the lower index first,
+/// NaN ranks after every number.
+fn select(len: usize, largest: bool, value: impl Fn(usize) -> f32, best: &mut [(f32, usize)]) {
+    // `a` ranks strictly before `b`.
+    let better = |a: f32, b: f32| !a.is_nan() && (b.is_nan() || if largest { a > b } else { a < b });
+    let mut n = 0usize;
+    for j in 0..len {
+        let v = value(j);
+        let pos = if n < best.len() {
+            n += 1;
+            n - 1
+        } else if best.last().is_some_and(|last| better(v, last.0)) {
+            n - 1
+        } else {
+            continue;
+        };
+        if let Some(slot) = best.get_mut(pos) {
+            *slot = (v, j);
+        }
+        // Bubble up past strictly worse entries only, so ties keep index order.
+        let mut q = pos;
+        while q > 0 && q < best.len() && better(best[q].0, best[q - 1].0) {
+            best.swap(q, q - 1);
+            q -= 1;
+        }
+    }
+}
+
+/// The top-k disparity regression (CGI-Stereo's last step at 1/4 scale) as
+/// one kernel: for every position of `[outer, len, inner]`, the `k` largest
+/// values along the middle axis, their softmax, and the sum of each index
+/// times its weight: `y[o, i] = sum_r softmax(top_k)[r] * index_r`. Every
+/// intermediate is rounded to the input's type where the unfused steps
+/// (TopK, Softmax, Cast, Mul, ReduceSum) store theirs, and computed by the
+/// same formulas, so the result is bit-identical to them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopKRegression {
+    /// Product of the axes before the ranked axis.
+    pub outer: usize,
+    /// Length of the ranked axis (the disparity levels).
+    pub len: usize,
+    /// Product of the axes after it.
+    pub inner: usize,
+    /// How many values to weigh (at most [`MAX_K`]).
+    pub k: usize,
+}
+
+impl TopKRegression {
+    /// True when `k` is supported and the slice lengths match.
+    pub const fn check(&self, x_len: usize, y_len: usize) -> bool {
+        self.k > 0
+            && self.k <= MAX_K
+            && self.k <= self.len
+            && x_len == self.outer * self.len * self.inner
+            && y_len == self.outer * self.inner
+    }
+}
+
+/// See [`TopKRegression`].
+pub fn regression<I: Element, O: Element>(p: &TopKRegression, x: &[I], y: &mut [O]) -> Result<(), Error> {
+    ensure(p.check(x.len(), y.len()), "topk_regression")?;
+    let bad = Error::Shape { kernel: "topk_regression" };
+    let mut store = [(0f32, 0usize); MAX_K];
+    let best = store.get_mut(..p.k).ok_or(bad)?;
+    // The unfused intermediates have the activation type, the ranked input's.
+    let round = |v: f32| I::from_f32(v).to_f32();
+    for o in 0..p.outer {
+        for i in 0..p.inner {
+            let base = o * p.len * p.inner + i;
+            select(p.len, true, |j| x.get(base + j * p.inner).map_or(0.0, |v| v.to_f32()), best);
+            // As the unfused Softmax: max, exponentials and their sum in f32, then each over the sum.
+            let max = best.iter().fold(f32::NEG_INFINITY, |m, (v, _)| m.max(round(*v)));
+            let sum = best.iter().fold(0f32, |s, (v, _)| s + libm::expf(round(*v) - max));
+            // As the unfused Cast, Mul and ReduceSum: weight and index rounded, product rounded, summed in f32.
+            let acc = best.iter().fold(0f32, |a, (v, j)| {
+                let w = round(libm::expf(round(*v) - max) / sum);
+                a + round(round(*j as f32) * w)
+            });
+            *y.get_mut(o * p.inner + i).ok_or(bad)? = O::from_f32(acc);
         }
     }
     Ok(())
@@ -134,5 +197,31 @@ mod tests {
         let mut ix = [0i64; 2];
         topk(&p, &x, &mut v, &mut ix).unwrap();
         assert_eq!(ix, [2, 4]);
+    }
+
+    #[test]
+    fn the_regression_is_bit_identical_to_its_unfused_steps() {
+        use crate::elementwise::{binary, unary, Binary, BinaryOp, Unary, UnaryOp};
+        use crate::reduce::{reduce, Reduce, ReduceOp};
+        use crate::softmax::{softmax, Softmax};
+        use half::f16;
+        let (outer, len, inner, k) = (2, 48, 37, 2);
+        let x = crate::testutil::to_f16(&values(11, outer * len * inner).iter().map(|v| v * 8.0).collect::<Vec<f32>>());
+        let n = outer * k * inner;
+        let (mut v, mut ix) = (vec![f16::ZERO; n], vec![0i64; n]);
+        topk(&TopK { outer, len, inner, k, largest: true }, &x, &mut v, &mut ix).unwrap();
+        let mut w = vec![f16::ZERO; n];
+        softmax(&Softmax { outer, len: k, inner, log: false }, &v, &mut w).unwrap();
+        let mut c = vec![f16::ZERO; n];
+        unary(&Unary { op: UnaryOp::Cast, len: n }, &ix, &mut c).unwrap();
+        let mut m = vec![f16::ZERO; n];
+        let flat = [1, 1, 1, 1, 1, n];
+        binary(&Binary { op: BinaryOp::Mul, out: flat, a: flat, b: flat }, &c, &w, &mut m).unwrap();
+        let mut want = vec![f16::ZERO; outer * inner];
+        reduce(&Reduce { op: ReduceOp::Sum, outer, len: k, inner }, &m, &mut want).unwrap();
+        let mut got = vec![f16::ZERO; outer * inner];
+        regression(&TopKRegression { outer, len, inner, k }, &x, &mut got).unwrap();
+        let bits = |t: &[f16]| t.iter().map(|e| e.to_bits()).collect::<Vec<u16>>();
+        assert_eq!(bits(&got), bits(&want));
     }
 }

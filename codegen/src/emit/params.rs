@@ -145,6 +145,13 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
                 format!("rt::reduce::Reduce {{ op: rt::reduce::ReduceOp::{op}, outer: {}, len: {}, inner: {} }}", p.outer, p.len, p.inner),
             )
         }
+        Kernel::TopKRegression(p) => (
+            "rt::topk::TopKRegression",
+            format!(
+                "rt::topk::TopKRegression {{ outer: {}, len: {}, inner: {}, k: {} }}",
+                p.outer, p.len, p.inner, p.k
+            ),
+        ),
         Kernel::Cgf(p) => (
             "rt::cgf::Cgf",
             format!(
@@ -218,6 +225,7 @@ pub fn function(k: &Kernel) -> &'static str {
         Kernel::Binary(_) => "rt::elementwise::binary",
         Kernel::ContextUpsample(_) => "rt::context::context_upsample",
         Kernel::Cgf(_) => "rt::cgf::cgf_par",
+        Kernel::TopKRegression(_) => "rt::topk::regression",
         Kernel::Unary(_) => "rt::elementwise::unary",
         Kernel::Reduce(_) => "rt::reduce::reduce",
         Kernel::Softmax(_) => "rt::softmax::softmax_par",

@@ -307,6 +307,18 @@ pub enum Op {
     /// W]`, then weight and bias of the attention, gate and aggregation; output
     /// the aggregated volume.
     Cgf(Box<CgfAttrs>),
+    /// The top-k disparity regression as one kernel (made by
+    /// `passes::fuse_topk_regression`, never imported): input the ranked
+    /// tensor; output, along `axis`, the sum of the `k` best indices weighted
+    /// by the softmax of their values (`axis` kept as 1 when `keepdims`).
+    TopKRegression {
+        /// The ranked axis (non-negative).
+        axis: usize,
+        /// How many best values.
+        k: usize,
+        /// Keep the axis as 1.
+        keepdims: bool,
+    },
 }
 
 impl Op {

@@ -1,7 +1,7 @@
 //! Graph passes, each in its own file, run in this order by [`run_all`]:
 //! specialise (bind the resolution, infer shapes, fold constants), prune,
 //! fold_batchnorm, fuse_activation, fuse_afv, fuse_cgf, fuse_expand_depthwise, stream_conv_pairs,
-//! fuse_context_upsample, prune again. Precision assignment runs
+//! fuse_context_upsample, fuse_topk_regression, prune again. Precision assignment runs
 //! after them, on the final graph.
 
 pub mod fold_batchnorm;
@@ -10,6 +10,7 @@ pub mod fuse_afv;
 pub mod fuse_cgf;
 pub mod fuse_context_upsample;
 pub mod fuse_expand_depthwise;
+pub mod fuse_topk_regression;
 pub mod precision;
 pub mod prune;
 pub mod specialise;
@@ -58,6 +59,9 @@ pub struct PassOptions {
     /// Compute the context upsampling (shifted copies of the 1/4-scale
     /// disparity, upsampled, weighted, summed) as one kernel.
     pub fuse_context_upsample: bool,
+    /// Compute the top-k disparity regression (TopK, Softmax, Cast, Mul,
+    /// ReduceSum) as one kernel.
+    pub fuse_topk_regression: bool,
 }
 
 impl Default for PassOptions {
@@ -70,6 +74,7 @@ impl Default for PassOptions {
             fuse_expand_depthwise: true,
             stream_conv_pairs: true,
             fuse_context_upsample: true,
+            fuse_topk_regression: true,
         }
     }
 }
@@ -99,6 +104,9 @@ pub fn run_all(g: &mut Graph, io: &GraphIo, height: usize, width: usize, opts: P
     }
     if opts.fuse_context_upsample {
         fuse_context_upsample::run(g)?;
+    }
+    if opts.fuse_topk_regression {
+        fuse_topk_regression::run(g)?;
     }
     prune::run(g);
     Ok(())
