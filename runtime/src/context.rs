@@ -43,8 +43,8 @@ impl ContextUpsample {
         self.taps <= MAX_TAPS
             && self.factor[0] > 0
             && self.factor[1] > 0
-            && h.div_ceil(self.factor[0]) <= self.src_height
-            && w.div_ceil(self.factor[1]) <= self.src_width
+            && h <= self.src_height * self.factor[0]
+            && w <= self.src_width * self.factor[1]
             && w_len == self.taps * h * w
             && src_len == self.src_height * self.src_width
             && y_len == h * w

@@ -162,7 +162,11 @@ const fn chunk_cols(a: &Conv) -> usize {
 /// Rows of `a`'s output a transposed `b` reads for one output row: at most
 /// `(kernel - 1) * dilation / stride + 1`.
 const fn transposed_rows(b: &Conv) -> usize {
-    (b.kernel[1] - 1) * b.dilation[1] / b.stride[1] + 1
+    // `checked_div`: no division that can panic (a zero stride fails `check`).
+    match (b.kernel[1].saturating_sub(1) * b.dilation[1]).checked_div(b.stride[1]) {
+        Some(q) => q + 1,
+        None => 1,
+    }
 }
 
 /// The input rows `lo..=hi` of transposed `b` that output row `oy` reads (a
