@@ -18,6 +18,7 @@
 use core::num::NonZeroUsize;
 
 use crate::conv::{conv_par, Conv};
+use crate::element::{narrow_slice, widen_slice};
 use crate::error::ensure;
 use crate::parallel::Parallel;
 use crate::{Element, Error};
@@ -112,18 +113,14 @@ pub fn cgf_par<Q: Parallel + ?Sized, E: Element, W: Element>(
         let level = |ch: usize| (ch * p.levels + d) * hw.get();
         for (ch, (ac, cc)) in a.chunks_exact_mut(hw.get()).zip(c.chunks_exact(hw.get())).enumerate() {
             let xc = x.get(level(ch)..level(ch) + hw.get()).ok_or(bad)?;
-            for ((o, cv), xv) in ac.iter_mut().zip(cc).zip(xc) {
-                *o = E::from_f32(cv.to_f32() + xv.to_f32());
-            }
+            elementwise(ac, cc, xc, |_, cv, xv| cv + xv);
         }
         conv_par(par, &p.att, a, att.0, Some(att.1), b)?;
         conv_par(par, &p.gate, b, gate.0, Some(gate.1), a)?;
         for (ch, (ac, cc)) in a.chunks_exact_mut(hw.get()).zip(c.chunks_exact(hw.get())).enumerate() {
             let xc = x.get(level(ch)..level(ch) + hw.get()).ok_or(bad)?;
-            for ((o, cv), xv) in ac.iter_mut().zip(cc).zip(xc) {
-                let m = E::from_f32(o.to_f32() * cv.to_f32());
-                *o = E::from_f32(m.to_f32() + xv.to_f32());
-            }
+            // The product is stored (rounded) before the sum reads it, as unfused.
+            elementwise(ac, cc, xc, |s, cv, xv| E::from_f32(s * cv).to_f32() + xv);
         }
         conv_par(par, &p.agg, a, agg.0, Some(agg.1), b)?;
         for (ch, bc) in b.chunks_exact(hw.get()).enumerate() {
@@ -134,6 +131,21 @@ pub fn cgf_par<Q: Parallel + ?Sized, E: Element, W: Element>(
         }
     }
     Ok(())
+}
+
+/// `o = f(o, c, x)` element by element, converting 64 at a time.
+fn elementwise<E: Element>(o: &mut [E], c: &[E], x: &[E], f: impl Fn(f32, f32, f32) -> f32) {
+    const N: usize = 64;
+    let (mut of, mut cf, mut xf) = ([0f32; N], [0f32; N], [0f32; N]);
+    for ((oc, cc), xc) in o.chunks_mut(N).zip(c.chunks(N)).zip(x.chunks(N)) {
+        widen_slice(oc, &mut of);
+        widen_slice(cc, &mut cf);
+        widen_slice(xc, &mut xf);
+        for ((ov, cv), xv) in of.iter_mut().zip(&cf).zip(&xf) {
+            *ov = f(*ov, *cv, *xv);
+        }
+        narrow_slice(&of, oc);
+    }
 }
 
 #[cfg(test)]

@@ -112,6 +112,22 @@ pub fn widen_slice<E: Element>(src: &[E], dst: &mut [f32]) {
     E::load(src, dst)
 }
 
+/// Narrow `src` into `dst` (the shorter's length) like [`Element::store`]; in
+/// std builds on x86_64 with F16C, fp16 is converted by the instruction (the
+/// same bits for every non-NaN value, after the same saturation).
+#[inline]
+#[allow(unsafe_code)]
+pub fn narrow_slice<E: Element>(src: &[f32], dst: &mut [E]) {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if std::is_x86_feature_detected!("f16c") && std::is_x86_feature_detected!("avx2") {
+        if let Some(bits) = E::f16_bits_mut(dst) {
+            // SAFETY: the CPU reports the features the function enables.
+            return unsafe { crate::f16c::narrow_f16c(src, bits) };
+        }
+    }
+    E::store(src, dst)
+}
+
 /// f32 -> f16 bits, rounding to nearest even, without branches so that a
 /// loop of it vectorises. Equal to `f16::from_f32` for every non-NaN input
 /// (overflow gives infinity); NaN gives a quiet NaN.
