@@ -57,6 +57,15 @@ fn the_tensor_validator_rejects_overlapping_live_tensors() {
     assert!(validate_tensors(p, &out, c.plan.arena_bytes).unwrap_err().contains("outside the arena"));
 }
 
+/// The disparity of a 64x128 build on fixed images (the interpreter).
+fn disparity(c: &cgi_stereo_codegen::Compiled) -> Vec<f32> {
+    let n = 3 * 64 * 128;
+    let left: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+    let right: Vec<f32> = (0..n).map(|i| ((i * 53 % 97) as f32 / 48.0) - 1.0).collect();
+    let images = cgi_stereo_runtime::image::Images::F32 { left: &left, right: &right };
+    cgi_stereo_codegen::execute::run(c, images, &mut cgi_stereo_runtime::NoProbe).expect("runs")
+}
+
 /// disparity = mean_c(Conv1x1(Conv3x3(left)) + Conv1x1(Conv3x3(right))), with the
 /// nodes in an order that keeps both 16-channel tensors live at once.
 fn two_branches() -> Model {
@@ -106,14 +115,7 @@ fn the_schedule_lowers_the_peak_and_computes_the_same_disparity() {
         }
         s.outputs.iter().for_each(|o| written[*o] = true);
     }
-    let n = 3 * 64 * 128;
-    let left: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
-    let right: Vec<f32> = (0..n).map(|i| ((i * 53 % 97) as f32 / 48.0) - 1.0).collect();
-    let run = |c: &cgi_stereo_codegen::Compiled| {
-        let images = cgi_stereo_runtime::image::Images::F32 { left: &left, right: &right };
-        cgi_stereo_codegen::execute::run(c, images, &mut cgi_stereo_runtime::NoProbe).expect("runs")
-    };
-    let (a, b) = (run(&on), run(&off));
+    let (a, b) = (disparity(&on), disparity(&off));
     assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "the order changed the result");
 }
 
@@ -161,13 +163,6 @@ fn a_tensor_of_the_images_is_recomputed_when_keeping_it_raises_the_peak() {
     // Between the two, the 3-channel image is kept instead of 16 channels (the
     // peak moves to the late product, whose input and output are 16 channels).
     assert!(on.lower_bound < off.lower_bound, "{} vs {}", on.lower_bound, off.lower_bound);
-    let n = 3 * 64 * 128;
-    let left: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
-    let right: Vec<f32> = (0..n).map(|i| ((i * 53 % 97) as f32 / 48.0) - 1.0).collect();
-    let run = |c: &cgi_stereo_codegen::Compiled| {
-        let images = cgi_stereo_runtime::image::Images::F32 { left: &left, right: &right };
-        cgi_stereo_codegen::execute::run(c, images, &mut cgi_stereo_runtime::NoProbe).expect("runs")
-    };
-    let (a, b) = (run(&on), run(&off));
+    let (a, b) = (disparity(&on), disparity(&off));
     assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "recomputing changed the result");
 }

@@ -129,6 +129,16 @@ fn gather_window<E: Element>(
     }
 }
 
+/// Copy one output row `row` (`[c, w]`) into row `at` of `y` (planes of `plane` elements).
+fn put_output_row<E: Copy>(row: &[E], w: NonZeroUsize, at: usize, plane: NonZeroUsize, y: &mut [E]) {
+    for (c, yc) in y.chunks_exact_mut(plane.get()).enumerate() {
+        let src = row.get(c * w.get()..(c + 1) * w.get()).unwrap_or_default();
+        for (d, s) in yc.get_mut(at * w.get()..).unwrap_or_default().iter_mut().zip(src) {
+            *d = *s;
+        }
+    }
+}
+
 /// Copy row `src` (`[c, w]`) into row `slot` of the window `win` (`[c, k, w]`).
 fn put_row<E: Copy>(src: &[E], w: NonZeroUsize, k: usize, slot: usize, win: &mut [E]) {
     let Some(chan) = NonZeroUsize::new(k * w.get()) else { return };
@@ -259,12 +269,7 @@ fn transposed_pair<Q: Parallel + ?Sized, E: Element, W: Element>(
         let win = bwin.get(..row.x_len()).ok_or(bad)?;
         let out = brow.get_mut(..row.y_len()).ok_or(bad)?;
         conv_transpose_par(par, &row, win, b_wb.0, Some(b_wb.1), out)?;
-        for (c, yc) in y.chunks_exact_mut(out_plane.get()).enumerate() {
-            let src = out.get(c * bw.get()..(c + 1) * bw.get()).unwrap_or_default();
-            for (d, s) in yc.get_mut(oy * bw.get()..).unwrap_or_default().iter_mut().zip(src) {
-                *d = *s;
-            }
-        }
+        put_output_row(out, bw, oy, out_plane, y);
     }
     Ok(())
 }
@@ -331,12 +336,7 @@ pub fn conv_pair_par<Q: Parallel + ?Sized, E: Element, W: Element>(
             }
         }
         conv_par(par, &br, bwin, b_wb.0, Some(b_wb.1), brow)?;
-        for (c, yc) in y.chunks_exact_mut(out_plane.get()).enumerate() {
-            let row = brow.get(c * bw.get()..(c + 1) * bw.get()).unwrap_or_default();
-            for (d, s) in yc.get_mut(yo * bw.get()..).unwrap_or_default().iter_mut().zip(row) {
-                *d = *s;
-            }
-        }
+        put_output_row(brow, bw, yo, out_plane, y);
     }
     Ok(())
 }

@@ -10,7 +10,7 @@
 //! the gate, the product or the sum before the aggregation exists as a
 //! volume. Bit-identical to the unfused steps.
 
-use super::conv_bias;
+use super::{conv_bias, sole_producer};
 use crate::error::Result;
 use crate::ir::{Activation, BinaryOp, CgfAttrs, ConvAttrs, Graph, Op, TensorId};
 use crate::resolve;
@@ -42,15 +42,6 @@ struct Matched {
     /// Weights of the attention, gate and aggregation convolutions.
     weights: [TensorId; 3],
     attrs: CgfAttrs,
-}
-
-/// The node writing `t` (its index) when `reader` is the only node reading it.
-fn sole_producer(g: &Graph, t: TensorId, reader: usize) -> Option<usize> {
-    let consumers = g.consumers();
-    if consumers[t][..] != [reader] || g.is_output(t) {
-        return None;
-    }
-    g.nodes.iter().position(|n| n.outputs.contains(&t))
 }
 
 /// A 3D convolution of kernel depth 1 (or 1x1x1 when `pointwise`) that keeps

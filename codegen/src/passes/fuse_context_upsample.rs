@@ -12,6 +12,7 @@
 //! unmatched parts of the graph are left alone; the replaced nodes become
 //! dead and are pruned.
 
+use super::sole_producer;
 use crate::error::Result;
 use crate::ir::{BinaryOp, ContextAttrs, Graph, Op, ReduceOp, TensorId};
 use crate::resolve;
@@ -29,15 +30,6 @@ pub fn run(g: &mut Graph) -> Result<usize> {
         }
     }
     Ok(fused)
-}
-
-/// The node writing `t` (its index) when `reader` is the only node reading it.
-fn sole_producer(g: &Graph, t: TensorId, reader: usize) -> Option<usize> {
-    let consumers = g.consumers();
-    if consumers[t][..] != [reader] || g.is_output(t) {
-        return None;
-    }
-    g.nodes.iter().position(|n| n.outputs.contains(&t))
 }
 
 /// `(weights, source, attributes)` when reduction node `i` ends a context upsampling.

@@ -6,6 +6,7 @@
 //! intermediate read only by the next step) and replaces the reduction with
 //! [`Op::TopKRegression`] (`rt::topk::regression`), bit-identical to the steps.
 
+use super::sole_producer;
 use crate::error::Result;
 use crate::ir::{BinaryOp, ElemType, Graph, Op, ReduceOp, TensorId};
 use crate::resolve;
@@ -23,15 +24,6 @@ pub fn run(g: &mut Graph) -> Result<usize> {
         }
     }
     Ok(fused)
-}
-
-/// The node writing `t` (its index) when `reader` is the only node reading it.
-fn sole_producer(g: &Graph, t: TensorId, reader: usize) -> Option<usize> {
-    let consumers = g.consumers();
-    if consumers[t][..] != [reader] || g.is_output(t) {
-        return None;
-    }
-    g.nodes.iter().position(|n| n.outputs.contains(&t))
 }
 
 /// `(ranked input, replacement op)` when reduction node `i` ends a regression.

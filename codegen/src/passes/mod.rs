@@ -37,6 +37,17 @@ pub(crate) fn conv_bias(g: &mut Graph, conv: usize) -> Option<TensorId> {
     Some(g.add_const(name, Value::f32(vec![c_out], vec![0.0; c_out])))
 }
 
+/// The node writing `t` (its index) when node `reader` is the only one
+/// reading it and it is not a graph output: the test each fusion makes
+/// before it removes an intermediate.
+pub(crate) fn sole_producer(g: &Graph, t: TensorId, reader: usize) -> Option<usize> {
+    let consumers = g.consumers();
+    if consumers[t][..] != [reader] || g.is_output(t) {
+        return None;
+    }
+    g.nodes.iter().position(|n| n.outputs.contains(&t))
+}
+
 /// Which optional passes run.
 #[derive(Debug, Clone, Copy)]
 pub struct PassOptions {
