@@ -14,6 +14,7 @@ use core::num::NonZeroUsize;
 use core::ops::Range;
 
 use crate::error::ensure;
+use crate::fma::mul_add;
 use crate::parallel::{bands, run_each, Parallel, Planes, Rows, Sequential, MAX_TASKS};
 use crate::{Element, Error};
 
@@ -301,21 +302,26 @@ const LANES: usize = 16;
 
 /// Multiply-accumulate `w * buf` into at least the first `n` lanes of `acc`
 /// (rounded up to [`LANES`]; the extra lanes hold values never stored).
-/// Fixed-size chunks let the compiler vectorise without a scalar tail; the
-/// product and the sum are rounded separately (no fused multiply-add), so
-/// every target and SIMD width gives the same bits.
+/// Fixed-size chunks let the compiler vectorise without a scalar tail. Each
+/// step gives the bits of one fused multiply-add, as the SIMD kernels do, so
+/// every target and SIMD width gives the same bits: with `EXACT` (inputs and
+/// weights of at most 24 significant bits together, e.g. both f16) the
+/// product is exact and a plain multiply and add is that; otherwise
+/// [`crate::fma::mul_add`] (on targets without a vector FMA in `core`, a
+/// scalar instruction per step, so f16 models keep the plain form).
 #[inline(always)]
-fn fma_row(acc: &mut [f32; TILE], buf: &[f32; TILE], w: f32, n: usize) {
+fn fma_row<const EXACT: bool>(acc: &mut [f32; TILE], buf: &[f32; TILE], w: f32, n: usize) {
+    let step = |a: &mut f32, v: f32| *a = if EXACT { *a + w * v } else { mul_add(w, v, *a) };
     if n == TILE {
         for (a, v) in acc.iter_mut().zip(buf.iter()) {
-            *a += w * *v;
+            step(a, *v);
         }
         return;
     }
     let chunks = n.div_ceil(LANES);
     for (a, v) in acc.chunks_exact_mut(LANES).zip(buf.chunks_exact(LANES)).take(chunks) {
         for (a, v) in a.iter_mut().zip(v) {
-            *a += w * *v;
+            step(a, *v);
         }
     }
 }
@@ -534,9 +540,9 @@ struct Part {
 /// no_std builds use the target features they are compiled for. With the
 /// `std` feature on x86_64 the CPU is asked at run time and the same loops are
 /// compiled a second and third time for AVX2 and AVX-512 (both with F16C,
-/// whose instructions convert fp16 rows and weights). No path fuses the
-/// multiply and the add, and the conversions give the bits of the bit code, so
-/// every path gives the same bits.
+/// whose instructions convert fp16 rows and weights). Every path accumulates
+/// with fused multiply-adds in the same order, and the conversions give the
+/// bits of the bit code, so every path gives the same bits.
 #[allow(unsafe_code)]
 fn run_image<I: Element, W: Element, O: Element, R: Rows<O>>(
     p: &Conv,
@@ -554,8 +560,8 @@ fn run_image<I: Element, W: Element, O: Element, R: Rows<O>>(
             // SAFETY: the CPU reports AVX-512F and F16C, the features the function enables.
             return unsafe { run_image_avx512(p, x, w, b, y, transposed, part) };
         }
-        if f16c && std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU reports AVX2 and F16C, the features the function enables.
+        if f16c && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU reports AVX2, FMA and F16C, the features the function enables.
             return unsafe { run_image_avx2(p, x, w, b, y, transposed, part) };
         }
     }
@@ -599,7 +605,7 @@ fn run_image_avx512<I: Element, W: Element, O: Element, R: Rows<O>>(
 
 /// [`run_image_body`] compiled for AVX2.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
-#[target_feature(enable = "avx2,f16c")]
+#[target_feature(enable = "avx2,fma,f16c")]
 fn run_image_avx2<I: Element, W: Element, O: Element, R: Rows<O>>(
     p: &Conv,
     x: &[I],
@@ -612,14 +618,33 @@ fn run_image_avx2<I: Element, W: Element, O: Element, R: Rows<O>>(
     run_image_body::<I, W, O, R, AVX2>(p, x, w, b, y, transposed, part)
 }
 
-/// The convolution loops (inlined into each SIMD variant); `ISA` picks the
-/// inner kernel of full channel blocks (see [`flush_block`]).
+/// The convolution loops (inlined into each SIMD variant): depthwise
+/// convolutions channel by channel ([`depthwise`]), all others by
+/// [`run_general`].
+#[inline(always)]
+fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut R,
+    transposed: bool,
+    part: Part,
+) -> Result<(), Error> {
+    if depthwise::applies(p, transposed) {
+        return depthwise::run::<I, W, O, R, ISA>(p, x, w, b, y, part);
+    }
+    run_general::<I, W, O, R, ISA>(p, x, w, b, y, transposed, part)
+}
+
+/// The general convolution loops; `ISA` picks the inner kernel of full
+/// channel blocks (see [`flush_block`]).
 ///
 /// Output is computed tile by tile (one output row segment of up to [`TILE`]
 /// columns) for up to [`SUPER`] channel blocks of one group at once, so each
 /// input row is converted to f32 once per tile for all of them.
 #[inline(always)]
-fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
+fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     p: &Conv,
     x: &[I],
     w: &[W],
@@ -688,7 +713,7 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                     if reuse {
                                         // One converted row serves every horizontal tap.
                                         if !panel.fits(kw) {
-                                            flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                                            flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                         }
                                         let slot = panel.row()?;
                                         let from = ox0 as isize - p.pad[2] as isize;
@@ -718,7 +743,7 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                             (ox0 * sx.get() + kx * dx) as isize - p.pad[2] as isize
                                         };
                                         if !panel.fits(1) {
-                                            flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                                            flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                         }
                                         let slot = panel.row()?;
                                         let step = if transposed { 1 } else { sx.get() };
@@ -728,7 +753,7 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                 }
                             }
                         }
-                        flush_super::<W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                        flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                         for (j, a) in acc.iter().enumerate().take(blocks) {
                             let oc0 = sb + j * OC_BLOCK;
                             let nb = OC_BLOCK.min(sb_end - oc0);
@@ -762,7 +787,7 @@ struct SuperBlock {
 
 /// Apply the panel to every block of the super-block, then empty it.
 #[inline(always)]
-fn flush_super<W: Element, const ISA: u8>(
+fn flush_super<I: Element, W: Element, const ISA: u8>(
     panel: &mut Panel,
     acc: &mut [[[f32; TILE]; OC_BLOCK]; SUPER],
     lay: &Layout,
@@ -772,7 +797,7 @@ fn flush_super<W: Element, const ISA: u8>(
     for (j, a) in acc.iter_mut().enumerate().take(s.blocks) {
         let ob = s.ob0 + j * OC_BLOCK;
         let nb = OC_BLOCK.min(s.sb_end - (s.sb + j * OC_BLOCK));
-        flush_block::<W, ISA>(panel, a, lay, w, (s.g, ob, nb), s.n);
+        flush_block::<I, W, ISA>(panel, a, lay, w, (s.g, ob, nb), s.n);
     }
     panel.clear();
 }
@@ -822,6 +847,21 @@ impl Layout {
             }
         }
         out
+    }
+
+    /// The weight of channel `ob` of group `g` for input channel `ci` of the
+    /// group and kernel position `tap`, widened.
+    #[inline(always)]
+    fn weight<W: Element>(&self, w: &[W], g: usize, ob: usize, ci: usize, tap: usize) -> f32 {
+        let at = match self.layout {
+            WeightLayout::Blocked => {
+                let blk = g * self.cout_g.div_ceil(OC_BLOCK) + ob / OC_BLOCK;
+                ((blk * self.cin_g + ci) * self.ksize + tap) * OC_BLOCK + ob % OC_BLOCK
+            }
+            WeightLayout::Onnx if self.transposed => ((g * self.cin_g + ci) * self.cout_g + ob) * self.ksize + tap,
+            WeightLayout::Onnx => ((g * self.cout_g + ob) * self.cin_g + ci) * self.ksize + tap,
+        };
+        w.get(at).map_or(0.0, |v| v.to_f32())
     }
 }
 
@@ -893,10 +933,10 @@ impl Panel {
 
 /// Apply every tap of `panel`, in tap order, to lanes `..n` of one block's
 /// accumulators (rounded up to a whole vector): the block of `nb` channels
-/// at channel `ob` of group `g`.
+/// at channel `ob` of group `g`, from inputs of type `I`.
 #[inline(always)]
 #[allow(unsafe_code)]
-fn flush_block<W: Element, const ISA: u8>(
+fn flush_block<I: Element, W: Element, const ISA: u8>(
     panel: &Panel,
     acc: &mut [[f32; TILE]; OC_BLOCK],
     lay: &Layout,
@@ -930,13 +970,18 @@ fn flush_block<W: Element, const ISA: u8>(
                     continue;
                 };
                 for (a, &wv) in acc.iter_mut().zip(w).take(nb) {
-                    fma_row(a, v, wv, n);
+                    if I::SIGNIFICAND_BITS + W::SIGNIFICAND_BITS <= 24 {
+                        fma_row::<true>(a, v, wv, n);
+                    } else {
+                        fma_row::<false>(a, v, wv, n);
+                    }
                 }
             }
         }
     }
 }
 
+mod depthwise;
 #[cfg(any(all(feature = "std", target_arch = "x86_64"), all(target_arch = "aarch64", target_feature = "neon")))]
 mod simd;
 

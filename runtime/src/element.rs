@@ -16,6 +16,12 @@ pub enum DType {
 /// A type a tensor can be stored as. Kernels compute in f32 and convert on
 /// load and store.
 pub trait Element: bytemuck::Pod + Default + Send + Sync + 'static {
+    /// Significant bits of a value widened to f32 (f16: 11, f32: 24; i64:
+    /// 24, as it widens to f32). The product of two values whose bits sum to
+    /// at most 24 is exact in f32, so rounding it before a sum gives the same
+    /// bits as a fused multiply-add.
+    const SIGNIFICAND_BITS: u32;
+
     /// Widen to f32 (exact for f16 and f32).
     fn to_f32(self) -> f32;
     /// Narrow from f32: f16 rounds to nearest even and saturates at ±65504
@@ -56,6 +62,8 @@ pub trait Element: bytemuck::Pod + Default + Send + Sync + 'static {
 }
 
 impl Element for f16 {
+    const SIGNIFICAND_BITS: u32 = 11;
+
     #[inline(always)]
     fn to_f32(self) -> f32 {
         // With FEAT_FP16 (e.g. `-C target-cpu=cortex-a76`) `half` converts with
@@ -180,6 +188,8 @@ pub fn widen_f16_bits(h: u16) -> f32 {
 }
 
 impl Element for f32 {
+    const SIGNIFICAND_BITS: u32 = 24;
+
     #[inline(always)]
     fn to_f32(self) -> f32 {
         self
@@ -194,6 +204,8 @@ impl Element for f32 {
 }
 
 impl Element for i64 {
+    const SIGNIFICAND_BITS: u32 = 24;
+
     #[inline(always)]
     fn to_f32(self) -> f32 {
         self as f32

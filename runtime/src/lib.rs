@@ -38,6 +38,7 @@ pub mod elementwise;
 pub mod error;
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 mod f16c;
+pub mod fma;
 pub mod image;
 pub mod layout;
 pub mod pair;

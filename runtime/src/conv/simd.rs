@@ -1,20 +1,26 @@
 //! Register-blocked inner kernels of the convolution for full channel blocks.
 //!
-//! Each keeps the [`OC_BLOCK`] accumulators of one group of lanes in vector
-//! registers over all taps of a panel, loading each input vector once per
-//! tap and broadcasting the tap's weights. Products and sums are rounded
-//! separately, in tap order, exactly as the portable path does, so results
-//! are bit-identical to it.
+//! Each keeps the [`OC_BLOCK`] accumulators of one or more vectors of lanes in
+//! registers over all taps of a panel, loading each input vector once per tap
+//! and applying the tap's eight weights to it with fused multiply-adds. The
+//! taps are applied in panel order and each step rounds once, exactly as the
+//! portable path does with [`crate::fma::mul_add`], so results are
+//! bit-identical to it.
 
 #![allow(unsafe_code)]
 
 use super::{OC_BLOCK, TILE};
 
-/// Defines one kernel from an instruction set's vector type, lane count,
-/// load/store of exactly `LANES` f32, broadcast, multiply and add.
+/// Defines one kernel from an instruction set's target feature, vector type,
+/// lane count, vectors kept per channel (`vecs`), load / store of exactly
+/// `lanes` f32 and a `tap` function that applies one tap's weights to the
+/// accumulators. Lanes are processed `vecs` vectors at a time, the rest of
+/// the tile one vector at a time.
 macro_rules! block_kernel {
-    ($(#[$attr:meta])* $name:ident, $lanes:expr, $vec:ty, $zero:expr, $load:expr, $store:expr, $splat:expr, $mul:expr, $add:expr) => {
+    ($(#[$attr:meta])* $name:ident, $feature:literal, $vec:ty, lanes = $lanes:expr, vecs = $vecs:expr,
+     zero = $zero:expr, load = $load:path, store = $store:path, tap = $tap:path) => {
         $(#[$attr])*
+        #[target_feature(enable = $feature)]
         pub(super) fn $name(
             acc: &mut [[f32; TILE]; OC_BLOCK],
             flat: &[f32],
@@ -22,28 +28,56 @@ macro_rules! block_kernel {
             weights: &[[f32; OC_BLOCK]],
             n: usize,
         ) {
-            const L: usize = $lanes;
-            for c in (0..n.div_ceil(L)).map(|c| c * L) {
-                let mut r: [$vec; OC_BLOCK] = [$zero; OC_BLOCK];
+            /// Lanes `c..c + V * L` of every channel of the block, over all taps.
+            #[inline]
+            #[target_feature(enable = $feature)]
+            fn chunk<const V: usize>(
+                acc: &mut [[f32; TILE]; OC_BLOCK],
+                flat: &[f32],
+                offsets: &[usize],
+                weights: &[[f32; OC_BLOCK]],
+                c: usize,
+            ) {
+                const L: usize = $lanes;
+                let mut r: [[$vec; V]; OC_BLOCK] = [[$zero; V]; OC_BLOCK];
                 for (r, a) in r.iter_mut().zip(acc.iter()) {
-                    if let Some(a) = a.get(c..c + L).and_then(|a| <&[f32; L]>::try_from(a).ok()) {
-                        *r = $load(a);
+                    let Some(a) = a.get(c..c + V * L) else { continue };
+                    for (r, a) in r.iter_mut().zip(a.chunks_exact(L)) {
+                        if let Ok(a) = <&[f32; L]>::try_from(a) {
+                            *r = $load(a);
+                        }
                     }
                 }
                 for (&off, ws) in offsets.iter().zip(weights) {
-                    let Some(v) = flat.get(off + c..off + c + L).and_then(|v| <&[f32; L]>::try_from(v).ok()) else {
-                        continue;
-                    };
-                    let v = $load(v);
-                    for (r, &w) in r.iter_mut().zip(ws) {
-                        *r = $add(*r, $mul($splat(w), v));
+                    let Some(v) = flat.get(off + c..off + c + V * L) else { continue };
+                    let mut x: [$vec; V] = [$zero; V];
+                    for (x, v) in x.iter_mut().zip(v.chunks_exact(L)) {
+                        if let Ok(v) = <&[f32; L]>::try_from(v) {
+                            *x = $load(v);
+                        }
                     }
+                    $tap(&mut r, &x, ws);
                 }
                 for (r, a) in r.iter().zip(acc.iter_mut()) {
-                    if let Some(a) = a.get_mut(c..c + L).and_then(|a| <&mut [f32; L]>::try_from(a).ok()) {
-                        $store(a, *r);
+                    let Some(a) = a.get_mut(c..c + V * L) else { continue };
+                    for (r, a) in r.iter().zip(a.chunks_exact_mut(L)) {
+                        if let Ok(a) = <&mut [f32; L]>::try_from(a) {
+                            $store(a, *r);
+                        }
                     }
                 }
+            }
+            const L: usize = $lanes;
+            const V: usize = $vecs;
+            let lanes = n.min(TILE).div_ceil(L) * L;
+            let mut c = 0;
+            while c + V * L <= lanes {
+                chunk::<V>(acc, flat, offsets, weights, c);
+                c += V * L;
+            }
+            while c < lanes {
+                chunk::<1>(acc, flat, offsets, weights, c);
+                c += L;
             }
         }
     };
@@ -51,6 +85,7 @@ macro_rules! block_kernel {
 
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 mod x86 {
+    use super::OC_BLOCK;
     use core::arch::x86_64::*;
 
     /// Load 16 lanes.
@@ -67,6 +102,17 @@ mod x86 {
         // SAFETY: the array holds 16 f32; unaligned stores are allowed.
         unsafe { _mm512_storeu_ps(s.as_mut_ptr(), v) }
     }
+    /// One tap: `r[o][k] = x[k] * w[o] + r[o][k]`, fused.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn tap16<const V: usize>(r: &mut [[__m512; V]; OC_BLOCK], x: &[__m512; V], ws: &[f32; OC_BLOCK]) {
+        for (r, &w) in r.iter_mut().zip(ws) {
+            let w = _mm512_set1_ps(w);
+            for (r, x) in r.iter_mut().zip(x) {
+                *r = _mm512_fmadd_ps(*x, w, *r);
+            }
+        }
+    }
     /// Load 8 lanes.
     #[inline]
     #[target_feature(enable = "avx2")]
@@ -81,30 +127,36 @@ mod x86 {
         // SAFETY: the array holds 8 f32; unaligned stores are allowed.
         unsafe { _mm256_storeu_ps(s.as_mut_ptr(), v) }
     }
+    /// One tap on 8-lane vectors, fused.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn tap8<const V: usize>(r: &mut [[__m256; V]; OC_BLOCK], x: &[__m256; V], ws: &[f32; OC_BLOCK]) {
+        for (r, &w) in r.iter_mut().zip(ws) {
+            let w = _mm256_set1_ps(w);
+            for (r, x) in r.iter_mut().zip(x) {
+                *r = _mm256_fmadd_ps(*x, w, *r);
+            }
+        }
+    }
 }
 
-#[cfg(all(feature = "std", target_arch = "x86_64"))]
-use core::arch::x86_64::{
-    __m256, __m512, _mm256_add_ps, _mm256_mul_ps, _mm256_set1_ps, _mm256_setzero_ps, _mm512_add_ps, _mm512_mul_ps,
-    _mm512_set1_ps, _mm512_setzero_ps,
-};
-
 block_kernel!(
-    /// AVX-512F: 16 lanes x 8 channels in 8 zmm registers.
+    /// AVX-512F: 2 x 16 lanes x 8 channels in 16 zmm registers.
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    #[target_feature(enable = "avx512f")]
-    block_avx512, 16, __m512, _mm512_setzero_ps(), x86::load16, x86::store16, _mm512_set1_ps, _mm512_mul_ps, _mm512_add_ps
+    block_avx512, "avx512f", core::arch::x86_64::__m512, lanes = 16, vecs = 2,
+    zero = core::arch::x86_64::_mm512_setzero_ps(), load = x86::load16, store = x86::store16, tap = x86::tap16
 );
 
 block_kernel!(
-    /// AVX2: 8 lanes x 8 channels in 8 ymm registers.
+    /// AVX2 + FMA: 8 lanes x 8 channels in 8 of the 16 ymm registers.
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    #[target_feature(enable = "avx2")]
-    block_avx2, 8, __m256, _mm256_setzero_ps(), x86::load8, x86::store8, _mm256_set1_ps, _mm256_mul_ps, _mm256_add_ps
+    block_avx2, "avx2,fma", core::arch::x86_64::__m256, lanes = 8, vecs = 1,
+    zero = core::arch::x86_64::_mm256_setzero_ps(), load = x86::load8, store = x86::store8, tap = x86::tap8
 );
 
 #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
 mod arm {
+    use super::OC_BLOCK;
     use core::arch::aarch64::*;
 
     /// Load 4 lanes.
@@ -121,14 +173,41 @@ mod arm {
         // SAFETY: the array holds 4 f32.
         unsafe { vst1q_f32(s.as_mut_ptr(), v) }
     }
+    /// One tap: the eight weights in two registers, each applied by lane
+    /// (`fmla v.4s, v.4s, w.s[i]`, fused), so no broadcast is needed.
+    #[inline]
+    #[target_feature(enable = "neon")]
+    pub(super) fn tap4<const V: usize>(
+        r: &mut [[float32x4_t; V]; OC_BLOCK],
+        x: &[float32x4_t; V],
+        ws: &[f32; OC_BLOCK],
+    ) {
+        const { assert!(OC_BLOCK == 8) };
+        // SAFETY: `ws` holds 8 f32 (asserted above): elements 0..4 and 4..8.
+        let (lo, hi) = unsafe { (vld1q_f32(ws.as_ptr()), vld1q_f32(ws.as_ptr().add(4))) };
+        let [r0, r1, r2, r3, r4, r5, r6, r7] = r;
+        macro_rules! lane {
+            ($r:ident, $w:ident, $i:literal) => {
+                for (a, x) in $r.iter_mut().zip(x) {
+                    *a = vfmaq_laneq_f32::<$i>(*a, *x, $w);
+                }
+            };
+        }
+        lane!(r0, lo, 0);
+        lane!(r1, lo, 1);
+        lane!(r2, lo, 2);
+        lane!(r3, lo, 3);
+        lane!(r4, hi, 0);
+        lane!(r5, hi, 1);
+        lane!(r6, hi, 2);
+        lane!(r7, hi, 3);
+    }
 }
 
-#[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
-use core::arch::aarch64::{float32x4_t, vaddq_f32, vdupq_n_f32, vmulq_f32};
-
 block_kernel!(
-    /// NEON: 4 lanes x 8 channels in 8 q registers (the baseline of aarch64).
+    /// NEON: 2 x 4 lanes x 8 channels in 16 of the 32 q registers (the
+    /// baseline of aarch64).
     #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
-    #[target_feature(enable = "neon")]
-    block_neon, 4, float32x4_t, vdupq_n_f32(0.0), arm::load4, arm::store4, vdupq_n_f32, vmulq_f32, vaddq_f32
+    block_neon, "neon", core::arch::aarch64::float32x4_t, lanes = 4, vecs = 2,
+    zero = core::arch::aarch64::vdupq_n_f32(0.0), load = arm::load4, store = arm::store4, tap = arm::tap4
 );

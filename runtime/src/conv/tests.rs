@@ -246,6 +246,104 @@ fn threads_give_the_same_bits() {
     }
 }
 
+/// With f32 values (whose products are not exact in f32, unlike those of
+/// two f16 values) a SIMD path that rounded the product before the sum would
+/// differ from the portable path's fused multiply-add: every path must give
+/// its bits, full channel blocks and partial ones, one vector or several.
+#[test]
+fn f32_values_give_the_portable_bits_on_every_path() {
+    for (seed, c_out, width) in [(21, 16, 150), (22, 11, 37), (23, 8, 9)] {
+        let p = Conv {
+            batch: 1,
+            c_in: 5,
+            c_out,
+            groups: 1,
+            input: [1, 4, width],
+            output: [1, 4, width],
+            kernel: [1, 3, 3],
+            stride: [1, 1, 1],
+            dilation: [1, 1, 1],
+            pad: [0, 1, 1],
+            act: Activation::None,
+            layout: WeightLayout::Onnx,
+        };
+        let x = values(seed, p.x_len());
+        let w = values(seed + 1, p.w_len());
+        let mut y = vec![0f32; p.y_len()];
+        conv(&p, &x, &w, None, &mut y).unwrap();
+        let mut portable = vec![0f32; p.y_len()];
+        let rows = p.output[0] * p.output[1];
+        let mut out = crate::parallel::Planes::new(&mut portable, 0, rows, p.output[2]);
+        let all = Part { channels: 0..c_out, rows: 0..rows };
+        run_image_body::<f32, f32, f32, _, PORTABLE>(&p, &x, &w, None, &mut out, false, all).unwrap();
+        let differ = y.iter().zip(&portable).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+        assert_eq!(differ, 0, "values differing from the portable path: c_out {c_out}, width {width}");
+        // And the portable path is the fused one: each output is the chain of
+        // fused multiply-adds over the taps in order (c_in, ky, kx).
+        let (c, yy, xx) = (c_out - 1, 2, width / 2);
+        let mut want = 0f32;
+        for ci in 0..p.c_in {
+            for ky in 0..3 {
+                for kx in 0..3 {
+                    let v = x[(ci * 4 + yy + ky - 1) * width + xx + kx - 1];
+                    want = crate::fma::mul_add(w[((c * p.c_in + ci) * 3 + ky) * 3 + kx], v, want);
+                }
+            }
+        }
+        assert_eq!(portable[(c * 4 + yy) * width + xx].to_bits(), want.to_bits(), "fused chain");
+    }
+}
+
+/// The depthwise kernel gives the general loop's bits (f16 and f32 values,
+/// stride 1 rows wider than a tile, stride 2, dilation, 5x5, 3D, activation).
+#[test]
+fn depthwise_kernel_gives_the_general_loops_bits() {
+    #[allow(clippy::type_complexity)]
+    let cases: [(usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3], [usize; 3]); 5] = [
+        (6, [1, 5, 150], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1]),
+        (5, [1, 9, 70], [1, 3, 3], [1, 2, 2], [1, 1, 1], [0, 1, 1]),
+        (3, [1, 8, 20], [1, 3, 3], [1, 1, 1], [1, 2, 2], [0, 2, 2]),
+        (4, [1, 7, 33], [1, 5, 5], [1, 1, 1], [1, 1, 1], [0, 2, 2]),
+        (2, [4, 5, 9], [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1]),
+    ];
+    for (seed, (c, input, kernel, stride, dilation, pad)) in cases.into_iter().enumerate() {
+        let out = |i: usize| (input[i] + 2 * pad[i] - dilation[i] * (kernel[i] - 1) - 1) / stride[i] + 1;
+        let p = Conv {
+            batch: 1,
+            c_in: c,
+            c_out: c,
+            groups: c,
+            input,
+            output: [out(0), out(1), out(2)],
+            kernel,
+            stride,
+            dilation,
+            pad,
+            act: Activation::LeakyRelu(0.1),
+            layout: WeightLayout::Onnx,
+        };
+        assert!(depthwise::applies(&p, false));
+        let rows = p.output[0] * p.output[1];
+        let all = Part { channels: 0..c, rows: 0..rows };
+        let b = values(seed as u64 + 40, c);
+        let (x, w) = (values(seed as u64 + 30, p.x_len()), values(seed as u64 + 35, p.w_len()));
+        let (mut dw, mut general) = (vec![0f32; p.y_len()], vec![0f32; p.y_len()]);
+        conv(&p, &x, &w, Some(&b), &mut dw).unwrap();
+        let mut planes = crate::parallel::Planes::new(&mut general, 0, rows, p.output[2]);
+        run_general::<f32, f32, f32, _, PORTABLE>(&p, &x, &w, Some(&b), &mut planes, false, all.clone()).unwrap();
+        let differ = dw.iter().zip(&general).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+        assert_eq!(differ, 0, "f32 case {seed}: values differing from the general loop");
+        let (x, w) = (to_f16(&x), to_f16(&w));
+        let (mut dw, mut general) = (vec![f16::ZERO; p.y_len()], vec![f16::ZERO; p.y_len()]);
+        let pb = Conv { layout: WeightLayout::Blocked, ..p };
+        conv(&pb, &x, &to_blocked(&p, &w, false), Some(&b), &mut dw).unwrap();
+        let mut planes = crate::parallel::Planes::new(&mut general, 0, rows, p.output[2]);
+        run_general::<f16, f16, f16, _, PORTABLE>(&p, &x, &w, Some(&b), &mut planes, false, all).unwrap();
+        let differ = dw.iter().zip(&general).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+        assert_eq!(differ, 0, "f16 case {seed}: values differing from the general loop");
+    }
+}
+
 #[test]
 fn full_channel_blocks_through_the_register_kernel() {
     // c_out a multiple of OC_BLOCK, rows wider than a tile and not a multiple

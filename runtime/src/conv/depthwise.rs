@@ -1,0 +1,90 @@
+//! Depthwise convolutions (one input and one output channel per group, as in
+//! MobileNetV2's 3x3 layers): one channel at a time, from each converted input
+//! row straight into one tile of accumulators, without the general loop's
+//! channel blocks, panel and eight-wide weight vectors, of which a depthwise
+//! group would use one lane. The taps are applied in the general loop's order
+//! (`kz`, `ky`, `kx`) with the same rounding, so the bits are the same.
+
+use core::num::NonZeroUsize;
+
+use super::{fma_row, gather, in_coord, store, Conv, Layout, Part, Span, HALO, ROW, TILE};
+use crate::parallel::Rows;
+use crate::{Element, Error};
+
+/// Whether [`run`] computes `p`: a (non-transposed) convolution with one
+/// input and one output channel per group.
+pub(super) const fn applies(p: &Conv, transposed: bool) -> bool {
+    !transposed && p.groups > 0 && p.c_in == p.groups && p.c_out == p.groups
+}
+
+/// The output channels and rows of `part`, channel by channel.
+#[inline(always)]
+pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut R,
+    part: Part,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "conv" };
+    let [Some(sz), Some(sy), Some(sx)] = p.stride.map(NonZeroUsize::new) else { return Err(bad) };
+    let [id, ih, iw] = p.input;
+    let [_, oh, ow] = p.output;
+    let oh_nz = NonZeroUsize::new(oh).ok_or(bad)?;
+    let [kd, kh, kw] = p.kernel;
+    let in_plane = id * ih * iw;
+    let dx = p.dilation[2];
+    let reuse = sx.get() == 1 && kw > 0 && (kw - 1) * dx <= HALO;
+    let lay = Layout { layout: p.layout, transposed: false, cin_g: 1, cout_g: 1, ksize: kd * kh * kw };
+    let exact = I::SIGNIFICAND_BITS + W::SIGNIFICAND_BITS <= 24;
+    let tap = |acc: &mut [f32; TILE], v: &[f32; TILE], wv: f32, n: usize| {
+        if exact {
+            fma_row::<true>(acc, v, wv, n);
+        } else {
+            fma_row::<false>(acc, v, wv, n);
+        }
+    };
+    let mut span = Span::new();
+    let mut buf = [0f32; ROW];
+    let (mut acc, mut out) = ([0f32; TILE], [0f32; TILE]);
+    for c in part.channels.clone() {
+        let bias = b.and_then(|b| b.get(c)).copied().unwrap_or(0.0);
+        for zy in part.rows.clone() {
+            let (oz, oy) = (zy / oh_nz, zy % oh_nz);
+            for t0 in (0..ow).step_by(TILE) {
+                let n = TILE.min(ow - t0);
+                acc.fill(bias);
+                for kz in 0..kd {
+                    let Some(iz) = in_coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else { continue };
+                    for ky in 0..kh {
+                        let Some(iy) = in_coord(oy, ky, sy, p.dilation[1], p.pad[1], ih) else { continue };
+                        let start = c * in_plane + (iz * ih + iy) * iw;
+                        let row = x.get(start..start + iw).ok_or(bad)?;
+                        let tap0 = (kz * kh + ky) * kw;
+                        if reuse {
+                            // One converted row serves every horizontal tap.
+                            let from = t0 as isize - p.pad[2] as isize;
+                            gather::<I, ISA>(row, start, &mut buf, from, 1, n + (kw - 1) * dx, &mut span);
+                            for kx in 0..kw {
+                                let v = buf.get(kx * dx..kx * dx + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
+                                tap(&mut acc, v.ok_or(bad)?, lay.weight(w, c, 0, 0, tap0 + kx), n);
+                            }
+                        } else {
+                            for kx in 0..kw {
+                                let from = (t0 * sx.get() + kx * dx) as isize - p.pad[2] as isize;
+                                let v = buf.first_chunk_mut::<TILE>().ok_or(bad)?;
+                                gather::<I, ISA>(row, start, v, from, sx.get(), n, &mut span);
+                                tap(&mut acc, v, lay.weight(w, c, 0, 0, tap0 + kx), n);
+                            }
+                        }
+                    }
+                }
+                p.act.apply_all(&acc, &mut out);
+                let dst = y.row_mut(c, zy).and_then(|line| line.get_mut(t0..t0 + n)).ok_or(bad)?;
+                store::<O, ISA>(&out, dst);
+            }
+        }
+    }
+    Ok(())
+}
