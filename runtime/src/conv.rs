@@ -376,6 +376,32 @@ fn in_coord(o: usize, k: usize, stride: NonZeroUsize, dilation: usize, pad: usiz
     (i >= 0 && (i as usize) < len).then_some(i as usize)
 }
 
+/// First input column of a transposed convolution's tap: `(pos - neg) / stride`
+/// (`pos` = first output column + padding, `neg` = tap offset), when it
+/// divides exactly. Unsigned division by the non-zero stride has no panic path.
+#[inline(always)]
+fn transposed_from(pos: usize, neg: usize, stride: NonZeroUsize) -> Option<isize> {
+    let (mag, negative) = if pos >= neg { (pos - neg, false) } else { (neg - pos, true) };
+    let (q, r) = div_rem(mag, stride);
+    if r != 0 {
+        return None;
+    }
+    let q = q as isize;
+    Some(if negative { -q } else { q })
+}
+
+/// `(x / s, x % s)`, with shifts for the strides convolutions have (1 and 2):
+/// a division instruction per tap and row cost more than a narrow tap's
+/// multiply-adds.
+#[inline(always)]
+fn div_rem(x: usize, s: NonZeroUsize) -> (usize, usize) {
+    match s.get() {
+        1 => (x, 0),
+        2 => (x >> 1, x & 1),
+        _ => (x / s, x % s),
+    }
+}
+
 /// Input coordinate of a transposed convolution: `(o + pad - k * dilation) / stride`
 /// when it divides exactly and is inside `0..len`.
 #[inline(always)]
@@ -388,7 +414,8 @@ fn in_coord_transposed(
     len: usize,
 ) -> Option<usize> {
     let q = usize::try_from((o + pad) as isize - (k * dilation) as isize).ok()?;
-    (q % stride == 0 && q / stride < len).then_some(q / stride)
+    let (i, r) = div_rem(q, stride);
+    (r == 0 && i < len).then_some(i)
 }
 
 /// Convolution `y = act(conv(x, w) + b)`; f32 accumulation, one rounding on store.
@@ -723,22 +750,36 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                         }
                                         continue;
                                     }
+                                    if transposed {
+                                        // The taps of this phase read contiguous input from
+                                        // columns a few apart: one converted row serves all of
+                                        // them when their starts fit in the halo.
+                                        let from = |kx| transposed_from(ox0 + p.pad[2], kx * dx, sx);
+                                        let (mut lo, mut hi, mut count) = (isize::MAX, isize::MIN, 0);
+                                        for f in (0..kw).filter_map(from) {
+                                            (lo, hi, count) = (lo.min(f), hi.max(f), count + 1);
+                                        }
+                                        if count > 1 && hi - lo <= HALO as isize && count <= PANEL_TAPS {
+                                            if !panel.fits(count) {
+                                                flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                                            }
+                                            let slot = panel.row()?;
+                                            let len = n + (hi - lo) as usize;
+                                            gather::<I, ISA>(row, start, slot, lo, 1, len, &mut span);
+                                            for kx in 0..kw {
+                                                if let Some(f) = from(kx) {
+                                                    panel.tap((f - lo) as usize, (ci, tap0 + kx));
+                                                }
+                                            }
+                                            continue;
+                                        }
+                                    }
                                     for kx in 0..kw {
                                         let from = if transposed {
-                                            // Input column (ox0 + pad - kx * dilation) / stride, when exact;
-                                            // unsigned division by the non-zero stride has no panic path.
-                                            let (pos, neg) = (ox0 + p.pad[2], kx * dx);
-                                            let (mag, negative) =
-                                                if pos >= neg { (pos - neg, false) } else { (neg - pos, true) };
-                                            if mag % sx != 0 {
+                                            let Some(f) = transposed_from(ox0 + p.pad[2], kx * dx, sx) else {
                                                 continue;
-                                            }
-                                            let q = (mag / sx) as isize;
-                                            if negative {
-                                                -q
-                                            } else {
-                                                q
-                                            }
+                                            };
+                                            f
                                         } else {
                                             (ox0 * sx.get() + kx * dx) as isize - p.pad[2] as isize
                                         };

@@ -45,8 +45,11 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
             fma_row::<false>(acc, v, wv, n);
         }
     };
+    // Stride 2 with a kernel extent inside the halo: columns split by parity.
+    let phases = !reuse && sx.get() == 2 && kw > 0 && (kw - 1) * dx <= HALO;
     let mut span = Span::new();
     let mut buf = [0f32; ROW];
+    let (mut wide, mut even, mut odd) = ([0f32; 2 * ROW], [0f32; ROW], [0f32; ROW]);
     let (mut acc, mut out) = ([0f32; TILE], [0f32; TILE]);
     for c in part.channels.clone() {
         let bias = b.and_then(|b| b.get(c)).copied().unwrap_or(0.0);
@@ -68,6 +71,31 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                             gather::<I, ISA>(row, start, &mut buf, from, 1, n + (kw - 1) * dx, &mut span);
                             for kx in 0..kw {
                                 let v = buf.get(kx * dx..kx * dx + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
+                                tap(&mut acc, v.ok_or(bad)?, lay.weight(w, c, 0, 0, tap0 + kx), n);
+                            }
+                        } else if phases {
+                            // Stride 2: one converted stretch, split into its even and
+                            // odd columns; tap `kx` reads one of them from column
+                            // `kx * dx / 2`.
+                            let from = (t0 * 2) as isize - p.pad[2] as isize;
+                            gather::<I, ISA>(
+                                row,
+                                start,
+                                &mut wide,
+                                from,
+                                1,
+                                2 * (n - 1) + (kw - 1) * dx + 1,
+                                &mut span,
+                            );
+                            for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(wide.chunks_exact(2)) {
+                                if let [a, b] = *pair {
+                                    (*e, *o) = (a, b);
+                                }
+                            }
+                            for kx in 0..kw {
+                                let (half, parity) = (kx * dx / 2, kx * dx % 2);
+                                let split = if parity == 0 { &even } else { &odd };
+                                let v = split.get(half..half + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
                                 tap(&mut acc, v.ok_or(bad)?, lay.weight(w, c, 0, 0, tap0 + kx), n);
                             }
                         } else {
