@@ -890,6 +890,45 @@ impl Layout {
         out
     }
 
+    /// [`Layout::widen`] for each of `taps` into `out`. In the blocked layout
+    /// the weights of taps that follow each other in `(ci, tap)` order are
+    /// contiguous (a panel's taps mostly are): each such run is widened in
+    /// one call, with vector conversions, instead of eight values at a time.
+    #[inline(always)]
+    fn widen_taps<W: Element, const ISA: u8>(
+        &self,
+        w: &[W],
+        (g, ob, nb): (usize, usize, usize),
+        taps: &[(usize, usize)],
+        out: &mut [[f32; OC_BLOCK]],
+    ) {
+        if self.layout != WeightLayout::Blocked {
+            for (o, &(ci, tap)) in out.iter_mut().zip(taps) {
+                *o = self.widen::<W, ISA>(w, g, ob, nb, ci, tap);
+            }
+            return;
+        }
+        let blk = g * self.cout_g.div_ceil(OC_BLOCK) + ob / OC_BLOCK;
+        let base = blk * self.cin_g * self.ksize;
+        let linear = |&(ci, tap): &(usize, usize)| ci * self.ksize + tap;
+        let mut k = 0;
+        while let Some(first) = taps.get(k).map(linear) {
+            let run = 1 + taps
+                .get(k + 1..)
+                .unwrap_or_default()
+                .iter()
+                .zip(1..)
+                .take_while(|(t, i)| linear(t) == first + i)
+                .count();
+            let start = (base + first) * OC_BLOCK;
+            let dst = out.get_mut(k..k + run).unwrap_or_default().as_flattened_mut();
+            if let Some(src) = w.get(start..start + dst.len()) {
+                load::<W, ISA>(src, dst);
+            }
+            k += run;
+        }
+    }
+
     /// The weight of channel `ob` of group `g` for input channel `ci` of the
     /// group and kernel position `tap`, widened.
     #[inline(always)]
@@ -989,9 +1028,7 @@ fn flush_block<I: Element, W: Element, const ISA: u8>(
     let n_taps = panel.n_taps.min(PANEL_TAPS);
     let offsets = &panel.offsets[..n_taps];
     let mut ws = [[0f32; OC_BLOCK]; PANEL_TAPS];
-    for (wt, &(ci, tap)) in ws.iter_mut().zip(&panel.taps[..n_taps]) {
-        *wt = lay.widen::<W, ISA>(w, g, ob, nb, ci, tap);
-    }
+    lay.widen_taps::<W, ISA>(w, (g, ob, nb), &panel.taps[..n_taps], &mut ws[..n_taps]);
     let ws = &ws[..n_taps];
     match ISA {
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
