@@ -51,7 +51,7 @@ impl Activation {
             Activation::Relu => map_into(src, dst, |v| v.max(0.0)),
             Activation::LeakyRelu(a) => map_into(src, dst, |v| if v < 0.0 { v * a } else { v }),
             Activation::Clip(lo, hi) => map_into(src, dst, |v| v.max(lo).min(hi)),
-            Activation::Sigmoid => map_into(src, dst, |v| 1.0 / (1.0 + libm::expf(-v))),
+            Activation::Sigmoid => map_into(src, dst, |v| 1.0 / (1.0 + crate::exp::expf(-v))),
         }
     }
 
@@ -69,7 +69,7 @@ impl Activation {
                 }
             }
             Activation::Clip(lo, hi) => v.max(lo).min(hi),
-            Activation::Sigmoid => 1.0 / (1.0 + libm::expf(-v)),
+            Activation::Sigmoid => 1.0 / (1.0 + crate::exp::expf(-v)),
         }
     }
 }
@@ -922,8 +922,9 @@ impl Layout {
                 .count();
             let start = (base + first) * OC_BLOCK;
             let dst = out.get_mut(k..k + run).unwrap_or_default().as_flattened_mut();
-            if let Some(src) = w.get(start..start + dst.len()) {
-                load::<W, ISA>(src, dst);
+            match w.get(start..start + dst.len()) {
+                Some(src) => load::<W, ISA>(src, dst),
+                None => dst.fill(0.0),
             }
             k += run;
         }
@@ -958,6 +959,9 @@ struct Panel {
     taps: [(usize, usize); PANEL_TAPS],
     /// Taps in use.
     n_taps: usize,
+    /// The widened weights of one channel block for each tap (filled by
+    /// [`flush_block`]; kept here so that no flush zeroes its own).
+    weights: [[f32; OC_BLOCK]; PANEL_TAPS],
 }
 
 /// Columns of a panel row: a tile plus the halo of a stride-1 kernel.
@@ -975,6 +979,7 @@ impl Panel {
             offsets: [0; PANEL_TAPS],
             taps: [(0, 0); PANEL_TAPS],
             n_taps: 0,
+            weights: [[0.0; OC_BLOCK]; PANEL_TAPS],
         }
     }
 
@@ -1017,19 +1022,19 @@ impl Panel {
 #[inline(always)]
 #[allow(unsafe_code)]
 fn flush_block<I: Element, W: Element, const ISA: u8>(
-    panel: &Panel,
+    panel: &mut Panel,
     acc: &mut [[f32; TILE]; OC_BLOCK],
     lay: &Layout,
     w: &[W],
     (g, ob, nb): (usize, usize, usize),
     n: usize,
 ) {
-    let flat = panel.rows.as_flattened();
-    let n_taps = panel.n_taps.min(PANEL_TAPS);
-    let offsets = &panel.offsets[..n_taps];
-    let mut ws = [[0f32; OC_BLOCK]; PANEL_TAPS];
-    lay.widen_taps::<W, ISA>(w, (g, ob, nb), &panel.taps[..n_taps], &mut ws[..n_taps]);
-    let ws = &ws[..n_taps];
+    let Panel { rows, offsets, taps, n_taps, weights, .. } = panel;
+    let flat = rows.as_flattened();
+    let n_taps = (*n_taps).min(PANEL_TAPS);
+    let offsets = &offsets[..n_taps];
+    lay.widen_taps::<W, ISA>(w, (g, ob, nb), &taps[..n_taps], &mut weights[..n_taps]);
+    let ws = &weights[..n_taps];
     match ISA {
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
         // SAFETY: ISA is AVX512 only inside `run_image_avx512`, entered after

@@ -270,7 +270,7 @@ impl UnaryOp {
             UnaryOp::Act(a) => a.apply(v),
             UnaryOp::Neg => -v,
             UnaryOp::Abs => v.abs(),
-            UnaryOp::Exp => libm::expf(v),
+            UnaryOp::Exp => crate::exp::expf(v),
             UnaryOp::Log => libm::logf(v),
             UnaryOp::Sqrt => libm::sqrtf(v),
             UnaryOp::Reciprocal => 1.0 / v,

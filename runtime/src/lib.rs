@@ -36,6 +36,7 @@ pub mod conv;
 pub mod element;
 pub mod elementwise;
 pub mod error;
+pub mod exp;
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 mod f16c;
 pub mod fma;

@@ -1,6 +1,8 @@
 //! Softmax over one axis of `[outer, len, inner]`.
 
+use crate::element::{narrow_slice, widen_slice};
 use crate::error::ensure;
+use crate::exp::expf;
 use crate::parallel::{bands, run_each, Band, Parallel, Rows, Sequential, MAX_TASKS};
 use crate::{Element, Error};
 
@@ -63,48 +65,68 @@ pub fn softmax_par<Q: Parallel + ?Sized, I: Element, O: Element>(
 }
 
 /// The rows of one band: `width` consecutive inner positions at a time.
+/// The first [`KEEP`] inputs of the axis are widened once and replaced by
+/// their exponentials; the values of longer axes are widened again where
+/// needed. Lanes past `width` hold values that are never stored.
 fn band<I: Element, O: Element>(p: &Softmax, x: &[I], y: &mut Band<'_, O>, width: usize) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "softmax" };
-    let mut e = [[0f32; CHUNK]; KEEP];
+    let mut kept = [[0f32; CHUNK]; KEEP];
+    let (mut tmp, mut out) = ([0f32; CHUNK], [0f32; CHUNK]);
     for row in y.range() {
         for o in 0..p.outer {
             let pos = row * width;
-            let at = |k: usize, i: usize| x.get((o * p.len + k) * p.inner + pos + i).map_or(0.0, |v| v.to_f32());
+            // Input `k` at this row's positions, widened into `dst`.
+            let load = |k: usize, dst: &mut [f32; CHUNK]| {
+                let at = (o * p.len + k) * p.inner + pos;
+                if let Some(src) = x.get(at..at + width) {
+                    widen_slice(src, dst);
+                }
+            };
             let mut max = [f32::NEG_INFINITY; CHUNK];
             for k in 0..p.len {
-                for (i, m) in max.iter_mut().enumerate().take(width) {
-                    *m = m.max(at(k, i));
+                let v = if let Some(v) = kept.get_mut(k) { v } else { &mut tmp };
+                load(k, v);
+                for (m, v) in max.iter_mut().zip(v.iter()) {
+                    *m = m.max(*v);
                 }
             }
             let mut sum = [0f32; CHUNK];
             for k in 0..p.len {
-                let mut kept = e.get_mut(k);
-                for (i, (s, m)) in sum.iter_mut().zip(&max).enumerate().take(width) {
-                    let v = libm::expf(at(k, i) - m);
-                    if let Some(slot) = kept.as_mut().and_then(|r| r.get_mut(i)) {
-                        *slot = v;
-                    }
-                    *s += v;
+                let v = if let Some(v) = kept.get_mut(k) {
+                    v
+                } else {
+                    load(k, &mut tmp);
+                    &mut tmp
+                };
+                for ((s, m), v) in sum.iter_mut().zip(&max).zip(v.iter_mut()) {
+                    *v = expf(*v - m);
+                    *s += *v;
                 }
             }
             let mut log_sum = [0f32; CHUNK];
             if p.log {
-                for (l, s) in log_sum.iter_mut().zip(&sum).take(width) {
+                for (l, s) in log_sum.iter_mut().zip(&sum) {
                     *l = libm::logf(*s);
                 }
             }
             for k in 0..p.len {
-                let kept = e.get(k);
-                let out = y.row_mut(o * p.len + k, row).ok_or(bad)?;
-                for (i, (d, (m, (s, l)))) in out.iter_mut().zip(max.iter().zip(sum.iter().zip(&log_sum))).enumerate() {
-                    let v = at(k, i) - m;
-                    let r = if p.log {
-                        v - l
-                    } else {
-                        kept.and_then(|r| r.get(i)).copied().unwrap_or_else(|| libm::expf(v)) / s
-                    };
-                    *d = O::from_f32(r);
+                if p.log {
+                    load(k, &mut tmp);
+                    for (d, ((v, m), l)) in out.iter_mut().zip(tmp.iter().zip(&max).zip(&log_sum)) {
+                        *d = *v - m - l;
+                    }
+                } else if let Some(e) = kept.get(k) {
+                    for (d, (e, s)) in out.iter_mut().zip(e.iter().zip(&sum)) {
+                        *d = e / s;
+                    }
+                } else {
+                    load(k, &mut tmp);
+                    for (d, ((v, m), s)) in out.iter_mut().zip(tmp.iter().zip(&max).zip(&sum)) {
+                        *d = expf(*v - m) / s;
+                    }
                 }
+                let dst = y.row_mut(o * p.len + k, row).ok_or(bad)?;
+                narrow_slice(out.get(..width).unwrap_or_default(), dst);
             }
         }
     }

@@ -129,10 +129,10 @@ pub fn regression<I: Element, O: Element>(p: &TopKRegression, x: &[I], y: &mut [
             select(p.len, true, |j| x.get(base + j * p.inner).map_or(0.0, |v| v.to_f32()), best);
             // As the unfused Softmax: max, exponentials and their sum in f32, then each over the sum.
             let max = best.iter().fold(f32::NEG_INFINITY, |m, (v, _)| m.max(round(*v)));
-            let sum = best.iter().fold(0f32, |s, (v, _)| s + libm::expf(round(*v) - max));
+            let sum = best.iter().fold(0f32, |s, (v, _)| s + crate::exp::expf(round(*v) - max));
             // As the unfused Cast, Mul and ReduceSum: weight and index rounded, product rounded, summed in f32.
             let acc = best.iter().fold(0f32, |a, (v, j)| {
-                let w = round(libm::expf(round(*v) - max) / sum);
+                let w = round(crate::exp::expf(round(*v) - max) / sum);
                 a + round(round(*j as f32) * w)
             });
             *y.get_mut(o * p.inner + i).ok_or(bad)? = O::from_f32(acc);
