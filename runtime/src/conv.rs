@@ -304,14 +304,15 @@ const LANES: usize = 16;
 /// (rounded up to [`LANES`]; the extra lanes hold values never stored).
 /// Fixed-size chunks let the compiler vectorise without a scalar tail. Each
 /// step gives the bits of one fused multiply-add, as the SIMD kernels do, so
-/// every target and SIMD width gives the same bits: with `EXACT` (inputs and
-/// weights of at most 24 significant bits together, e.g. both f16) the
+/// every target and SIMD width gives the same bits: where inputs `I` and
+/// weights `W` have at most 24 significant bits together (e.g. both f16) the
 /// product is exact and a plain multiply and add is that; otherwise
 /// [`crate::fma::mul_add`] (on targets without a vector FMA in `core`, a
 /// scalar instruction per step, so f16 models keep the plain form).
 #[inline(always)]
-fn fma_row<const EXACT: bool>(acc: &mut [f32; TILE], buf: &[f32; TILE], w: f32, n: usize) {
-    let step = |a: &mut f32, v: f32| *a = if EXACT { *a + w * v } else { mul_add(w, v, *a) };
+fn fma_row<I: Element, W: Element>(acc: &mut [f32; TILE], buf: &[f32; TILE], w: f32, n: usize) {
+    let exact = I::SIGNIFICAND_BITS + W::SIGNIFICAND_BITS <= 24;
+    let step = |a: &mut f32, v: f32| *a = if exact { *a + w * v } else { mul_add(w, v, *a) };
     if n == TILE {
         for (a, v) in acc.iter_mut().zip(buf.iter()) {
             step(a, *v);
@@ -870,20 +871,14 @@ impl Layout {
         let mut out = [0f32; OC_BLOCK];
         match self.layout {
             WeightLayout::Blocked => {
-                let blk = g * self.cout_g.div_ceil(OC_BLOCK) + ob / OC_BLOCK;
-                let start = ((blk * self.cin_g + ci) * self.ksize + tap) * OC_BLOCK;
+                let start = ((self.block(g, ob) * self.cin_g + ci) * self.ksize + tap) * OC_BLOCK;
                 if let Some(src) = w.get(start..start + OC_BLOCK) {
                     load::<W, ISA>(src, &mut out);
                 }
             }
             WeightLayout::Onnx => {
                 for (o, v) in out.iter_mut().enumerate().take(nb) {
-                    let wi = if self.transposed {
-                        ((g * self.cin_g + ci) * self.cout_g + ob + o) * self.ksize + tap
-                    } else {
-                        ((g * self.cout_g + ob + o) * self.cin_g + ci) * self.ksize + tap
-                    };
-                    *v = w.get(wi).map_or(0.0, |v| v.to_f32());
+                    *v = self.weight(w, g, ob + o, ci, tap);
                 }
             }
         }
@@ -908,8 +903,7 @@ impl Layout {
             }
             return;
         }
-        let blk = g * self.cout_g.div_ceil(OC_BLOCK) + ob / OC_BLOCK;
-        let base = blk * self.cin_g * self.ksize;
+        let base = self.block(g, ob) * self.cin_g * self.ksize;
         let linear = |&(ci, tap): &(usize, usize)| ci * self.ksize + tap;
         let mut k = 0;
         while let Some(first) = taps.get(k).map(linear) {
@@ -930,14 +924,19 @@ impl Layout {
         }
     }
 
+    /// The channel block (in the blocked layout) of channel `ob` of group `g`.
+    #[inline(always)]
+    fn block(&self, g: usize, ob: usize) -> usize {
+        g * self.cout_g.div_ceil(OC_BLOCK) + ob / OC_BLOCK
+    }
+
     /// The weight of channel `ob` of group `g` for input channel `ci` of the
     /// group and kernel position `tap`, widened.
     #[inline(always)]
     fn weight<W: Element>(&self, w: &[W], g: usize, ob: usize, ci: usize, tap: usize) -> f32 {
         let at = match self.layout {
             WeightLayout::Blocked => {
-                let blk = g * self.cout_g.div_ceil(OC_BLOCK) + ob / OC_BLOCK;
-                ((blk * self.cin_g + ci) * self.ksize + tap) * OC_BLOCK + ob % OC_BLOCK
+                ((self.block(g, ob) * self.cin_g + ci) * self.ksize + tap) * OC_BLOCK + ob % OC_BLOCK
             }
             WeightLayout::Onnx if self.transposed => ((g * self.cin_g + ci) * self.cout_g + ob) * self.ksize + tap,
             WeightLayout::Onnx => ((g * self.cout_g + ob) * self.cin_g + ci) * self.ksize + tap,
@@ -1053,11 +1052,7 @@ fn flush_block<I: Element, W: Element, const ISA: u8>(
                     continue;
                 };
                 for (a, &wv) in acc.iter_mut().zip(w).take(nb) {
-                    if I::SIGNIFICAND_BITS + W::SIGNIFICAND_BITS <= 24 {
-                        fma_row::<true>(a, v, wv, n);
-                    } else {
-                        fma_row::<false>(a, v, wv, n);
-                    }
+                    fma_row::<I, W>(a, v, wv, n);
                 }
             }
         }

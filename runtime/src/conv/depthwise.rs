@@ -37,14 +37,6 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     let dx = p.dilation[2];
     let reuse = sx.get() == 1 && kw > 0 && (kw - 1) * dx <= HALO;
     let lay = Layout { layout: p.layout, transposed: false, cin_g: 1, cout_g: 1, ksize: kd * kh * kw };
-    let exact = I::SIGNIFICAND_BITS + W::SIGNIFICAND_BITS <= 24;
-    let tap = |acc: &mut [f32; TILE], v: &[f32; TILE], wv: f32, n: usize| {
-        if exact {
-            fma_row::<true>(acc, v, wv, n);
-        } else {
-            fma_row::<false>(acc, v, wv, n);
-        }
-    };
     // Stride 2 with a kernel extent inside the halo: columns split by parity.
     let phases = !reuse && sx.get() == 2 && kw > 0 && (kw - 1) * dx <= HALO;
     let mut span = Span::new();
@@ -71,7 +63,7 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                             gather::<I, ISA>(row, start, &mut buf, from, 1, n + (kw - 1) * dx, &mut span);
                             for kx in 0..kw {
                                 let v = buf.get(kx * dx..kx * dx + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
-                                tap(&mut acc, v.ok_or(bad)?, lay.weight(w, c, 0, 0, tap0 + kx), n);
+                                fma_row::<I, W>(&mut acc, v.ok_or(bad)?, lay.weight(w, c, 0, 0, tap0 + kx), n);
                             }
                         } else if phases {
                             // Stride 2: one converted stretch, split into its even and
@@ -96,14 +88,14 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                 let (half, parity) = (kx * dx / 2, kx * dx % 2);
                                 let split = if parity == 0 { &even } else { &odd };
                                 let v = split.get(half..half + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
-                                tap(&mut acc, v.ok_or(bad)?, lay.weight(w, c, 0, 0, tap0 + kx), n);
+                                fma_row::<I, W>(&mut acc, v.ok_or(bad)?, lay.weight(w, c, 0, 0, tap0 + kx), n);
                             }
                         } else {
                             for kx in 0..kw {
                                 let from = (t0 * sx.get() + kx * dx) as isize - p.pad[2] as isize;
                                 let v = buf.first_chunk_mut::<TILE>().ok_or(bad)?;
                                 gather::<I, ISA>(row, start, v, from, sx.get(), n, &mut span);
-                                tap(&mut acc, v, lay.weight(w, c, 0, 0, tap0 + kx), n);
+                                fma_row::<I, W>(&mut acc, v, lay.weight(w, c, 0, 0, tap0 + kx), n);
                             }
                         }
                     }
