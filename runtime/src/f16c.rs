@@ -88,6 +88,42 @@ mod tests {
     use super::*;
     use crate::Element;
 
+    /// Every length up to three vectors: whole vectors, overlapped tails and
+    /// slices shorter than one vector.
+    #[test]
+    fn every_length_converts_every_element() {
+        if !(std::is_x86_feature_detected!("f16c") && std::is_x86_feature_detected!("avx2")) {
+            return;
+        }
+        let avx512 = std::is_x86_feature_detected!("avx512f");
+        for n in 0..48 {
+            let halves: Vec<u16> = (0..n as u16).map(|i| 0x3c00 + 37 * i).collect();
+            let floats: Vec<f32> = halves.iter().map(|&h| f16::from_bits(h).to_f32()).collect();
+            let mut wide = std::vec![-1f32; n + 3];
+            let mut narrow = std::vec![0xffffu16; n + 3];
+            // SAFETY: the CPU reports AVX2 and F16C.
+            unsafe { widen_f16c(&halves, &mut wide) };
+            assert_eq!(wide[..n], floats[..], "widen_f16c, {n} elements");
+            assert_eq!(wide[n..], [-1.0; 3], "widen_f16c wrote past {n}");
+            // SAFETY: as above.
+            unsafe { narrow_f16c(&floats, &mut narrow) };
+            assert_eq!(narrow[..n], halves[..], "narrow_f16c, {n} elements");
+            assert_eq!(narrow[n..], [0xffff; 3], "narrow_f16c wrote past {n}");
+            if avx512 {
+                wide.fill(-1.0);
+                narrow.fill(0xffff);
+                // SAFETY: the CPU reports AVX-512F and F16C.
+                unsafe { widen_avx512(&halves, &mut wide) };
+                assert_eq!(wide[..n], floats[..], "widen_avx512, {n} elements");
+                assert_eq!(wide[n..], [-1.0; 3], "widen_avx512 wrote past {n}");
+                // SAFETY: as above.
+                unsafe { narrow_avx512(&floats, &mut narrow) };
+                assert_eq!(narrow[..n], halves[..], "narrow_avx512, {n} elements");
+                assert_eq!(narrow[n..], [0xffff; 3], "narrow_avx512 wrote past {n}");
+            }
+        }
+    }
+
     #[test]
     fn conversion_instructions_give_the_bits_of_the_bit_code() {
         if !(std::is_x86_feature_detected!("f16c") && std::is_x86_feature_detected!("avx2")) {
