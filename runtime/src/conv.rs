@@ -253,32 +253,53 @@ fn gather<I: Element, const ISA: u8>(
     } else {
         // Widen the stretch the taps read in one go (vector conversion), then
         // pick every `step`-th value of it.
+        let Some(step) = NonZeroUsize::new(step) else { return };
+        let n = n.min(buf.len());
         let lo = start.max(0);
-        let hi = (start + ((n.max(1) - 1) * step) as isize + 1).min(len).max(lo);
+        let hi = (start + ((n.max(1) - 1) * step.get()) as isize + 1).min(len).max(lo);
         if span.key != key || lo < span.lo || hi > span.hi {
             let end = (lo + STRIDED_SPAN as isize).min(len).max(lo);
             if let Some(src) = row.get(lo as usize..end as usize) {
-                load::<I, ISA>(src, &mut span.vals);
+                load::<I, ISA>(src, &mut span.vals[..src.len()]);
                 (span.key, span.lo, span.hi) = (key, lo, end);
             }
         }
-        let cached = span.key == key && lo >= span.lo && hi <= span.hi;
-        for (t, b) in buf.iter_mut().enumerate().take(n) {
-            let ix = start + (t * step) as isize;
-            *b = if ix < lo || ix >= hi {
-                0.0
-            } else if cached {
-                span.vals.get((ix - span.lo) as usize).copied().unwrap_or(0.0)
+        // Lanes `t_lo..t_hi` read columns inside `lo..hi`; the others are zero.
+        let t_lo = div_rem((lo - start) as usize + step.get() - 1, step).0.min(n);
+        let t_hi = div_rem((hi - start) as usize + step.get() - 1, step).0.clamp(t_lo, n);
+        let Some((head, rest)) = buf.split_at_mut_checked(t_lo) else { return };
+        let Some((mid, tail)) = rest.split_at_mut_checked(t_hi - t_lo) else { return };
+        head.fill(0.0);
+        tail.fill(0.0);
+        let first = start + (t_lo * step.get()) as isize;
+        if span.key == key && lo >= span.lo && hi <= span.hi {
+            let vals = span.vals.get((first - span.lo) as usize..).unwrap_or_default();
+            if step.get() == 2 {
+                // Pairs rather than `step_by`, which the compiler vectorises.
+                for (b, pair) in mid.iter_mut().zip(vals.chunks_exact(2)) {
+                    if let [v, _] = pair {
+                        *b = *v;
+                    }
+                }
             } else {
-                row.get(ix as usize).map_or(0.0, |v| v.to_f32())
-            };
+                for (b, v) in mid.iter_mut().zip(vals.iter().step_by(step.get())) {
+                    *b = *v;
+                }
+            }
+        } else {
+            for (t, b) in mid.iter_mut().enumerate() {
+                let ix = first + (t * step.get()) as isize;
+                *b = row.get(ix as usize).map_or(0.0, |v| v.to_f32());
+            }
         }
     }
 }
 
 /// The last stretch of an input row widened by a strided [`gather`].
 struct Span {
-    vals: [f32; STRIDED_SPAN],
+    /// Widened values; a few past [`STRIDED_SPAN`] so that the last pick of
+    /// a stride-2 row has a whole pair.
+    vals: [f32; STRIDED_SPAN + 4],
     /// Which row (its offset in the input); `usize::MAX` for none.
     key: usize,
     /// Columns `lo..hi` of that row are in `vals`.
@@ -288,7 +309,7 @@ struct Span {
 
 impl Span {
     fn new() -> Self {
-        Span { vals: [0.0; STRIDED_SPAN], key: usize::MAX, lo: 0, hi: 0 }
+        Span { vals: [0.0; STRIDED_SPAN + 4], key: usize::MAX, lo: 0, hi: 0 }
     }
 }
 
@@ -692,9 +713,16 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     let [kd, kh, kw] = p.kernel;
     let ksize = kd * kh * kw;
     let in_plane = id * ih * iw;
-    let coord = if transposed { in_coord_transposed } else { in_coord };
+    // A closure, not a function pointer: it inlines (one call per tap row).
+    let coord = |o, k, s, d, pad, len| {
+        if transposed {
+            in_coord_transposed(o, k, s, d, pad, len)
+        } else {
+            in_coord(o, k, s, d, pad, len)
+        }
+    };
     let mut acc = [[[0f32; TILE]; OC_BLOCK]; SUPER];
-    let mut panel = Panel::new();
+    let mut panel = Panel::new(ksize);
     let mut span = Span::new();
     let dx = p.dilation[2];
     let reuse = !transposed && sx.get() == 1 && (kw - 1) * dx <= HALO;
@@ -714,18 +742,28 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
             let sb_end = hi.min(sb + OC_BLOCK * SUPER);
             let blocks = (sb_end - sb).div_ceil(OC_BLOCK);
             let ob0 = sb - g * cout_g;
+            // With few channel blocks, the phases of a transposed convolution
+            // share the tile (their accumulators side by side): the taps of
+            // every phase read the same input stretch, converted once for all.
+            let joint = phases > 1 && phases <= PHASES && blocks * phases <= SUPER && ow % step == 0;
+            let (outer, inner) = if joint { (1, phases) } else { (phases, 1) };
             for zy in part.rows.clone() {
                 let (oz, oy) = (zy / oh_nz, zy % oh_nz);
-                for r in 0..phases.min(ow) {
-                    let cols = (ow - r).div_ceil(step.get());
+                for r0 in 0..outer.min(ow) {
+                    let cols = (ow - r0).div_ceil(step.get());
                     for t0 in (0..cols).step_by(TILE) {
                         let n = TILE.min(cols - t0);
-                        let ox0 = r + t0 * step.get();
-                        for (j, a) in acc.iter_mut().enumerate().take(blocks) {
-                            let oc0 = sb + j * OC_BLOCK;
-                            init_block(a, b, oc0, OC_BLOCK.min(sb_end - oc0), n);
+                        // First output column of each phase of the tile.
+                        let first = |q: usize| r0 + q + t0 * step.get();
+                        for q in 0..inner {
+                            for j in 0..blocks {
+                                let oc0 = sb + j * OC_BLOCK;
+                                if let Some(a) = acc.get_mut(q * blocks + j) {
+                                    init_block(a, b, oc0, OC_BLOCK.min(sb_end - oc0), n);
+                                }
+                            }
                         }
-                        let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, n };
+                        let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, phases: inner, n };
                         for ci in 0..cin_g {
                             for kz in 0..kd {
                                 let Some(iz) = coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else {
@@ -744,21 +782,23 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                             flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                         }
                                         let slot = panel.row()?;
-                                        let from = ox0 as isize - p.pad[2] as isize;
+                                        let from = first(0) as isize - p.pad[2] as isize;
                                         gather::<I, ISA>(row, start, slot, from, 1, n + (kw - 1) * dx, &mut span);
                                         for kx in 0..kw {
-                                            panel.tap(kx * dx, (ci, tap0 + kx));
+                                            panel.tap(0, kx * dx, (ci, tap0 + kx));
                                         }
                                         continue;
                                     }
                                     if transposed {
-                                        // The taps of this phase read contiguous input from
-                                        // columns a few apart: one converted row serves all of
-                                        // them when their starts fit in the halo.
-                                        let from = |kx| transposed_from(ox0 + p.pad[2], kx * dx, sx);
+                                        // The taps of the tile's phases read contiguous input
+                                        // from columns a few apart: one converted row serves all
+                                        // of them when their starts fit in the halo.
+                                        let from = |q: usize, kx| transposed_from(first(q) + p.pad[2], kx * dx, sx);
                                         let (mut lo, mut hi, mut count) = (isize::MAX, isize::MIN, 0);
-                                        for f in (0..kw).filter_map(from) {
-                                            (lo, hi, count) = (lo.min(f), hi.max(f), count + 1);
+                                        for q in 0..inner {
+                                            for f in (0..kw).filter_map(|kx| from(q, kx)) {
+                                                (lo, hi, count) = (lo.min(f), hi.max(f), count + 1);
+                                            }
                                         }
                                         if count > 1 && hi - lo <= HALO as isize && count <= PANEL_TAPS {
                                             if !panel.fits(count) {
@@ -767,39 +807,46 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                             let slot = panel.row()?;
                                             let len = n + (hi - lo) as usize;
                                             gather::<I, ISA>(row, start, slot, lo, 1, len, &mut span);
-                                            for kx in 0..kw {
-                                                if let Some(f) = from(kx) {
-                                                    panel.tap((f - lo) as usize, (ci, tap0 + kx));
+                                            for q in 0..inner {
+                                                for kx in 0..kw {
+                                                    if let Some(f) = from(q, kx) {
+                                                        panel.tap(q, (f - lo) as usize, (ci, tap0 + kx));
+                                                    }
                                                 }
                                             }
                                             continue;
                                         }
                                     }
-                                    for kx in 0..kw {
-                                        let from = if transposed {
-                                            let Some(f) = transposed_from(ox0 + p.pad[2], kx * dx, sx) else {
-                                                continue;
+                                    for q in 0..inner {
+                                        for kx in 0..kw {
+                                            let from = if transposed {
+                                                let Some(f) = transposed_from(first(q) + p.pad[2], kx * dx, sx) else {
+                                                    continue;
+                                                };
+                                                f
+                                            } else {
+                                                (first(q) * sx.get() + kx * dx) as isize - p.pad[2] as isize
                                             };
-                                            f
-                                        } else {
-                                            (ox0 * sx.get() + kx * dx) as isize - p.pad[2] as isize
-                                        };
-                                        if !panel.fits(1) {
-                                            flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                                            if !panel.fits(1) {
+                                                flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                                            }
+                                            let slot = panel.row()?;
+                                            let step = if transposed { 1 } else { sx.get() };
+                                            gather::<I, ISA>(row, start, slot, from, step, n, &mut span);
+                                            panel.tap(q, 0, (ci, tap0 + kx));
                                         }
-                                        let slot = panel.row()?;
-                                        let step = if transposed { 1 } else { sx.get() };
-                                        gather::<I, ISA>(row, start, slot, from, step, n, &mut span);
-                                        panel.tap(0, (ci, tap0 + kx));
                                     }
                                 }
                             }
                         }
                         flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
-                        for (j, a) in acc.iter().enumerate().take(blocks) {
-                            let oc0 = sb + j * OC_BLOCK;
-                            let nb = OC_BLOCK.min(sb_end - oc0);
-                            store_block::<O, R, ISA>(a, y, p.act, oc0, nb, zy, ox0, (n, step))?;
+                        for q in 0..inner {
+                            for j in 0..blocks {
+                                let oc0 = sb + j * OC_BLOCK;
+                                let nb = OC_BLOCK.min(sb_end - oc0);
+                                let Some(a) = acc.get(q * blocks + j) else { continue };
+                                store_block::<O, R, ISA>(a, y, p.act, oc0, nb, zy, first(q), (n, step))?;
+                            }
                         }
                     }
                 }
@@ -812,6 +859,10 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
 /// Channel blocks computed together over one converted panel.
 const SUPER: usize = 8;
 
+/// The most phases of a transposed convolution computed in one tile (its
+/// stride; see [`run_general`]).
+const PHASES: usize = 2;
+
 /// The channel blocks of one group computed together for one tile.
 struct SuperBlock {
     /// Group.
@@ -821,13 +872,16 @@ struct SuperBlock {
     /// First and past-the-last output channel.
     sb: usize,
     sb_end: usize,
-    /// Channel blocks (at most [`SUPER`]).
+    /// Channel blocks (`blocks * phases` at most [`SUPER`]).
     blocks: usize,
+    /// Phases in the tile (accumulators `q * blocks + j` for phase `q`).
+    phases: usize,
     /// Lanes of the tile.
     n: usize,
 }
 
-/// Apply the panel to every block of the super-block, then empty it.
+/// Apply the panel's taps of each phase to every block of that phase, then
+/// empty it.
 #[inline(always)]
 fn flush_super<I: Element, W: Element, const ISA: u8>(
     panel: &mut Panel,
@@ -836,10 +890,14 @@ fn flush_super<I: Element, W: Element, const ISA: u8>(
     w: &[W],
     s: &SuperBlock,
 ) {
-    for (j, a) in acc.iter_mut().enumerate().take(s.blocks) {
-        let ob = s.ob0 + j * OC_BLOCK;
-        let nb = OC_BLOCK.min(s.sb_end - (s.sb + j * OC_BLOCK));
-        flush_block::<I, W, ISA>(panel, a, lay, w, (s.g, ob, nb), s.n);
+    let Panel { rows, lists, weights, .. } = panel;
+    for (q, list) in lists.iter().enumerate().take(s.phases) {
+        let accs = acc.get_mut(q * s.blocks..(q + 1) * s.blocks).unwrap_or_default();
+        for (j, a) in accs.iter_mut().enumerate() {
+            let ob = s.ob0 + j * OC_BLOCK;
+            let nb = OC_BLOCK.min(s.sb_end - (s.sb + j * OC_BLOCK));
+            flush_block::<I, W, ISA>(rows, list, weights, a, lay, w, (s.g, ob, nb), s.n);
+        }
     }
     panel.clear();
 }
@@ -887,14 +945,16 @@ impl Layout {
 
     /// [`Layout::widen`] for each of `taps` into `out`. In the blocked layout
     /// the weights of taps that follow each other in `(ci, tap)` order are
-    /// contiguous (a panel's taps mostly are): each such run is widened in
-    /// one call, with vector conversions, instead of eight values at a time.
+    /// contiguous (a panel's taps mostly are): each of the panel's `runs` of
+    /// such taps is widened in one call, with vector conversions, instead of
+    /// eight values at a time.
     #[inline(always)]
     fn widen_taps<W: Element, const ISA: u8>(
         &self,
         w: &[W],
         (g, ob, nb): (usize, usize, usize),
         taps: &[(usize, usize)],
+        runs: &[Run],
         out: &mut [[f32; OC_BLOCK]],
     ) {
         if self.layout != WeightLayout::Blocked {
@@ -904,23 +964,13 @@ impl Layout {
             return;
         }
         let base = self.block(g, ob) * self.cin_g * self.ksize;
-        let linear = |&(ci, tap): &(usize, usize)| ci * self.ksize + tap;
-        let mut k = 0;
-        while let Some(first) = taps.get(k).map(linear) {
-            let run = 1 + taps
-                .get(k + 1..)
-                .unwrap_or_default()
-                .iter()
-                .zip(1..)
-                .take_while(|(t, i)| linear(t) == first + i)
-                .count();
-            let start = (base + first) * OC_BLOCK;
-            let dst = out.get_mut(k..k + run).unwrap_or_default().as_flattened_mut();
+        for run in runs {
+            let start = (base + run.linear) * OC_BLOCK;
+            let dst = out.get_mut(run.first..run.first + run.len).unwrap_or_default().as_flattened_mut();
             match w.get(start..start + dst.len()) {
                 Some(src) => load::<W, ISA>(src, dst),
                 None => dst.fill(0.0),
             }
-            k += run;
         }
     }
 
@@ -947,45 +997,101 @@ impl Layout {
 
 /// Converted input rows in f32 of one column tile: converted once, each
 /// read by one or more taps (row and column offset, input channel and kernel
-/// position) before they are applied to the accumulators together.
+/// position) before they are applied to the accumulators together. Each
+/// phase of a tile has its own list of taps.
 struct Panel {
     rows: [[f32; ROW]; PANEL_ROWS],
     /// Rows in use.
     n_rows: usize,
-    /// Per tap: flat offset into `rows` of its first lane.
+    /// The taps of each phase.
+    lists: [Taps; PHASES],
+    /// The widened weights of one channel block for each tap of a list
+    /// (filled by [`flush_block`]; kept here so that no flush zeroes its own).
+    weights: [[f32; OC_BLOCK]; PANEL_TAPS],
+}
+
+/// The taps of one phase of a panel.
+struct Taps {
+    /// Per tap: flat offset into the panel's rows of its first lane.
     offsets: [usize; PANEL_TAPS],
     /// Per tap: input channel (within the group) and kernel position.
     taps: [(usize, usize); PANEL_TAPS],
     /// Taps in use.
     n_taps: usize,
-    /// The widened weights of one channel block for each tap (filled by
-    /// [`flush_block`]; kept here so that no flush zeroes its own).
-    weights: [[f32; OC_BLOCK]; PANEL_TAPS],
+    /// The taps in runs of consecutive `(ci, tap)` (found as taps are added,
+    /// once for all the channel blocks the panel is applied to).
+    runs: [Run; PANEL_TAPS],
+    /// Runs in use.
+    n_runs: usize,
+    /// Kernel positions per input channel: `(ci, tap)` is `ci * ksize + tap`
+    /// in the order of the weights.
+    ksize: usize,
+}
+
+/// Taps `first..first + len` of a list, whose `(ci, tap)` are consecutive
+/// from `ci * ksize + tap == linear`.
+#[derive(Clone, Copy, Default)]
+struct Run {
+    first: usize,
+    len: usize,
+    linear: usize,
 }
 
 /// Columns of a panel row: a tile plus the halo of a stride-1 kernel.
 const ROW: usize = TILE + HALO;
 /// Rows a panel holds (7.5 KiB of f32).
 const PANEL_ROWS: usize = 24;
-/// Taps a panel holds.
+/// Taps a panel's list holds.
 const PANEL_TAPS: usize = 64;
 
-impl Panel {
-    fn new() -> Self {
-        Panel {
-            rows: [[0.0; ROW]; PANEL_ROWS],
-            n_rows: 0,
+impl Taps {
+    fn new(ksize: usize) -> Self {
+        Taps {
             offsets: [0; PANEL_TAPS],
             taps: [(0, 0); PANEL_TAPS],
             n_taps: 0,
+            runs: [Run::default(); PANEL_TAPS],
+            n_runs: 0,
+            ksize,
+        }
+    }
+
+    /// Add a tap reading from flat offset `offset`, for input channel and
+    /// kernel position `tap`.
+    #[inline(always)]
+    fn push(&mut self, offset: usize, tap: (usize, usize)) {
+        let k = self.n_taps;
+        let (Some(off), Some(t)) = (self.offsets.get_mut(k), self.taps.get_mut(k)) else { return };
+        *off = offset;
+        *t = tap;
+        self.n_taps += 1;
+        let linear = tap.0 * self.ksize + tap.1;
+        match self.n_runs.checked_sub(1).and_then(|r| self.runs.get_mut(r)) {
+            Some(run) if run.linear + run.len == linear => run.len += 1,
+            _ => {
+                if let Some(run) = self.runs.get_mut(self.n_runs) {
+                    *run = Run { first: k, len: 1, linear };
+                    self.n_runs += 1;
+                }
+            }
+        }
+    }
+}
+
+impl Panel {
+    fn new(ksize: usize) -> Self {
+        Panel {
+            rows: [[0.0; ROW]; PANEL_ROWS],
+            n_rows: 0,
+            lists: [Taps::new(ksize), Taps::new(ksize)],
             weights: [[0.0; OC_BLOCK]; PANEL_TAPS],
         }
     }
 
-    /// Room for one more row read by `taps` taps.
+    /// Room for one more row read by `taps` taps of any one phase.
     #[inline(always)]
     fn fits(&self, taps: usize) -> bool {
-        self.n_rows < PANEL_ROWS && self.n_taps + taps <= PANEL_TAPS
+        self.n_rows < PANEL_ROWS && self.lists.iter().all(|l| l.n_taps + taps <= PANEL_TAPS)
     }
 
     /// The next free row, to be gathered into.
@@ -996,14 +1102,13 @@ impl Panel {
         Ok(row)
     }
 
-    /// Add a tap reading the last row from column `offset`, for input channel
-    /// and kernel position `tap`.
+    /// Add a tap of phase `q` reading the last row from column `offset`, for
+    /// input channel and kernel position `tap`.
     #[inline(always)]
-    fn tap(&mut self, offset: usize, tap: (usize, usize)) {
-        if let (Some(off), Some(t)) = (self.offsets.get_mut(self.n_taps), self.taps.get_mut(self.n_taps)) {
-            *off = (self.n_rows - 1) * ROW + offset;
-            *t = tap;
-            self.n_taps += 1;
+    fn tap(&mut self, q: usize, offset: usize, tap: (usize, usize)) {
+        let at = (self.n_rows - 1) * ROW + offset;
+        if let Some(list) = self.lists.get_mut(q) {
+            list.push(at, tap);
         }
     }
 
@@ -1011,28 +1116,33 @@ impl Panel {
     #[inline(always)]
     fn clear(&mut self) {
         self.n_rows = 0;
-        self.n_taps = 0;
+        for l in &mut self.lists {
+            l.n_taps = 0;
+            l.n_runs = 0;
+        }
     }
 }
 
-/// Apply every tap of `panel`, in tap order, to lanes `..n` of one block's
+/// Apply every tap of `list`, in order, to lanes `..n` of one block's
 /// accumulators (rounded up to a whole vector): the block of `nb` channels
-/// at channel `ob` of group `g`, from inputs of type `I`.
+/// at channel `ob` of group `g`, from inputs of type `I` in `rows`.
 #[inline(always)]
-#[allow(unsafe_code)]
+#[allow(unsafe_code, clippy::too_many_arguments)]
 fn flush_block<I: Element, W: Element, const ISA: u8>(
-    panel: &mut Panel,
+    rows: &[[f32; ROW]; PANEL_ROWS],
+    list: &Taps,
+    weights: &mut [[f32; OC_BLOCK]; PANEL_TAPS],
     acc: &mut [[f32; TILE]; OC_BLOCK],
     lay: &Layout,
     w: &[W],
     (g, ob, nb): (usize, usize, usize),
     n: usize,
 ) {
-    let Panel { rows, offsets, taps, n_taps, weights, .. } = panel;
     let flat = rows.as_flattened();
-    let n_taps = (*n_taps).min(PANEL_TAPS);
-    let offsets = &offsets[..n_taps];
-    lay.widen_taps::<W, ISA>(w, (g, ob, nb), &taps[..n_taps], &mut weights[..n_taps]);
+    let n_taps = list.n_taps.min(PANEL_TAPS);
+    let offsets = &list.offsets[..n_taps];
+    let runs = list.runs.get(..list.n_runs).unwrap_or_default();
+    lay.widen_taps::<W, ISA>(w, (g, ob, nb), &list.taps[..n_taps], runs, &mut weights[..n_taps]);
     let ws = &weights[..n_taps];
     match ISA {
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
@@ -1046,6 +1156,15 @@ fn flush_block<I: Element, W: Element, const ISA: u8>(
         #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
         // SAFETY: this arm exists only in builds whose target enables NEON.
         NEON if nb == OC_BLOCK => unsafe { simd::block_neon(acc, flat, offsets, ws, n) },
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        // SAFETY: as for `block_avx512`.
+        AVX512 if nb == 1 => unsafe { simd::single_avx512(&mut acc[0], flat, offsets, ws, n) },
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        // SAFETY: as for `block_avx2`.
+        AVX2 if nb == 1 => unsafe { simd::single_avx2(&mut acc[0], flat, offsets, ws, n) },
+        #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+        // SAFETY: as for `block_neon`.
+        NEON if nb == 1 => unsafe { simd::single_neon(&mut acc[0], flat, offsets, ws, n) },
         _ => {
             for (&off, w) in offsets.iter().zip(ws) {
                 let Some(v) = flat.get(off..off + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok()) else {

@@ -83,6 +83,64 @@ macro_rules! block_kernel {
     };
 }
 
+/// Defines the kernel of a block with one channel (a convolution to one
+/// channel, the last of nine): `vecs` vectors of lanes of that channel in
+/// registers over all taps, one fused multiply-add per vector and tap with the
+/// tap's first weight, `fma(acc, x, w)`.
+macro_rules! single_kernel {
+    ($(#[$attr:meta])* $name:ident, $feature:literal, $vec:ty, lanes = $lanes:expr, vecs = $vecs:expr,
+     zero = $zero:expr, load = $load:path, store = $store:path, fma = $fma:path) => {
+        $(#[$attr])*
+        #[target_feature(enable = $feature)]
+        pub(super) fn $name(acc: &mut [f32; TILE], flat: &[f32], offsets: &[usize], weights: &[[f32; OC_BLOCK]], n: usize) {
+            /// Lanes `c..c + V * L` over all taps.
+            #[inline]
+            #[target_feature(enable = $feature)]
+            fn chunk<const V: usize>(
+                acc: &mut [f32; TILE],
+                flat: &[f32],
+                offsets: &[usize],
+                weights: &[[f32; OC_BLOCK]],
+                c: usize,
+            ) {
+                const L: usize = $lanes;
+                let Some(a) = acc.get_mut(c..c + V * L) else { return };
+                let mut r: [$vec; V] = [$zero; V];
+                for (r, a) in r.iter_mut().zip(a.chunks_exact(L)) {
+                    if let Ok(a) = <&[f32; L]>::try_from(a) {
+                        *r = $load(a);
+                    }
+                }
+                for (&off, &[w, ..]) in offsets.iter().zip(weights) {
+                    let Some(v) = flat.get(off + c..off + c + V * L) else { continue };
+                    for (r, v) in r.iter_mut().zip(v.chunks_exact(L)) {
+                        if let Ok(v) = <&[f32; L]>::try_from(v) {
+                            *r = $fma(*r, $load(v), w);
+                        }
+                    }
+                }
+                for (r, a) in r.iter().zip(a.chunks_exact_mut(L)) {
+                    if let Ok(a) = <&mut [f32; L]>::try_from(a) {
+                        $store(a, *r);
+                    }
+                }
+            }
+            const L: usize = $lanes;
+            const V: usize = $vecs;
+            let lanes = n.min(TILE).div_ceil(L) * L;
+            let mut c = 0;
+            while c + V * L <= lanes {
+                chunk::<V>(acc, flat, offsets, weights, c);
+                c += V * L;
+            }
+            while c < lanes {
+                chunk::<1>(acc, flat, offsets, weights, c);
+                c += L;
+            }
+        }
+    };
+}
+
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 mod x86 {
     use super::OC_BLOCK;
@@ -113,6 +171,12 @@ mod x86 {
             }
         }
     }
+    /// `x * w + a`, fused.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn fma16(a: __m512, x: __m512, w: f32) -> __m512 {
+        _mm512_fmadd_ps(x, _mm512_set1_ps(w), a)
+    }
     /// Load 8 lanes.
     #[inline]
     #[target_feature(enable = "avx2")]
@@ -126,6 +190,12 @@ mod x86 {
     pub(super) fn store8(s: &mut [f32; 8], v: __m256) {
         // SAFETY: the array holds 8 f32; unaligned stores are allowed.
         unsafe { _mm256_storeu_ps(s.as_mut_ptr(), v) }
+    }
+    /// `x * w + a` on 8 lanes, fused.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn fma8(a: __m256, x: __m256, w: f32) -> __m256 {
+        _mm256_fmadd_ps(x, _mm256_set1_ps(w), a)
     }
     /// One tap on 8-lane vectors, fused.
     #[inline]
@@ -173,6 +243,12 @@ mod arm {
         // SAFETY: the array holds 4 f32.
         unsafe { vst1q_f32(s.as_mut_ptr(), v) }
     }
+    /// `x * w + a` on 4 lanes, fused.
+    #[inline]
+    #[target_feature(enable = "neon")]
+    pub(super) fn fma4(a: float32x4_t, x: float32x4_t, w: f32) -> float32x4_t {
+        vfmaq_n_f32(a, x, w)
+    }
     /// One tap: the eight weights in two registers, each applied by lane
     /// (`fmla v.4s, v.4s, w.s[i]`, fused), so no broadcast is needed.
     #[inline]
@@ -210,4 +286,25 @@ block_kernel!(
     #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
     block_neon, "neon", core::arch::aarch64::float32x4_t, lanes = 4, vecs = 2,
     zero = core::arch::aarch64::vdupq_n_f32(0.0), load = arm::load4, store = arm::store4, tap = arm::tap4
+);
+
+single_kernel!(
+    /// AVX-512F, one channel: 4 x 16 lanes.
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    single_avx512, "avx512f", core::arch::x86_64::__m512, lanes = 16, vecs = 4,
+    zero = core::arch::x86_64::_mm512_setzero_ps(), load = x86::load16, store = x86::store16, fma = x86::fma16
+);
+
+single_kernel!(
+    /// AVX2 + FMA, one channel: 4 x 8 lanes.
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    single_avx2, "avx2,fma", core::arch::x86_64::__m256, lanes = 8, vecs = 4,
+    zero = core::arch::x86_64::_mm256_setzero_ps(), load = x86::load8, store = x86::store8, fma = x86::fma8
+);
+
+single_kernel!(
+    /// NEON, one channel: 4 x 4 lanes.
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    single_neon, "neon", core::arch::aarch64::float32x4_t, lanes = 4, vecs = 4,
+    zero = core::arch::aarch64::vdupq_n_f32(0.0), load = arm::load4, store = arm::store4, fma = arm::fma4
 );

@@ -252,7 +252,7 @@ fn threads_give_the_same_bits() {
 /// its bits, full channel blocks and partial ones, one vector or several.
 #[test]
 fn f32_values_give_the_portable_bits_on_every_path() {
-    for (seed, c_out, width) in [(21, 16, 150), (22, 11, 37), (23, 8, 9)] {
+    for (seed, c_out, width) in [(21, 16, 150), (22, 11, 37), (23, 8, 9), (24, 9, 150), (25, 1, 70)] {
         let p = Conv {
             batch: 1,
             c_in: 5,
