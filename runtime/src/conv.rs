@@ -935,9 +935,13 @@ impl Layout {
                 }
             }
             WeightLayout::Onnx => {
-                for (o, v) in out.iter_mut().enumerate().take(nb) {
-                    *v = self.weight(w, g, ob + o, ci, tap);
+                // The block's weights are strided here: collected, then
+                // widened together (one vector conversion, not one per value).
+                let mut vals = [W::default(); OC_BLOCK];
+                for (o, v) in vals.iter_mut().enumerate().take(nb) {
+                    *v = w.get(self.index(g, ob + o, ci, tap)).copied().unwrap_or_default();
                 }
+                load::<W, ISA>(&vals, &mut out);
             }
         }
         out
@@ -984,14 +988,19 @@ impl Layout {
     /// group and kernel position `tap`, widened.
     #[inline(always)]
     fn weight<W: Element>(&self, w: &[W], g: usize, ob: usize, ci: usize, tap: usize) -> f32 {
-        let at = match self.layout {
+        w.get(self.index(g, ob, ci, tap)).map_or(0.0, |v| v.to_f32())
+    }
+
+    /// Where [`Layout::weight`]'s weight is in `w`.
+    #[inline(always)]
+    fn index(&self, g: usize, ob: usize, ci: usize, tap: usize) -> usize {
+        match self.layout {
             WeightLayout::Blocked => {
                 ((self.block(g, ob) * self.cin_g + ci) * self.ksize + tap) * OC_BLOCK + ob % OC_BLOCK
             }
             WeightLayout::Onnx if self.transposed => ((g * self.cin_g + ci) * self.cout_g + ob) * self.ksize + tap,
             WeightLayout::Onnx => ((g * self.cout_g + ob) * self.cin_g + ci) * self.ksize + tap,
-        };
-        w.get(at).map_or(0.0, |v| v.to_f32())
+        }
     }
 }
 

@@ -223,6 +223,7 @@ fn transposed_pair<Q: Parallel + ?Sized, E: Element, W: Element>(
     let (bwin, brow) = rest.split_at_mut_checked(ring_rows.get() * row_len.get()).ok_or(bad)?;
     let out_plane = NonZeroUsize::new(b.output[1] * bw.get()).ok_or(bad)?;
     let mut next = 0; // a's next row to compute
+    let mut window = None; // the rows in `bwin`
     for oy in 0..b.output[1] {
         let (lo, hi, pad) = transposed_window(b, oy, sb);
         while next <= hi {
@@ -254,16 +255,20 @@ fn transposed_pair<Q: Parallel + ?Sized, E: Element, W: Element>(
             }
             next += 1;
         }
-        // The window `[c, rows, w]` of rows lo..=hi, from the ring.
+        // The window `[c, rows, w]` of rows lo..=hi, from the ring (output rows
+        // reading the same rows share it: with stride 2, pairs of rows).
         let rows = hi + 1 - lo;
-        let Some(chan) = NonZeroUsize::new(rows * aw.get()) else { return Err(bad) };
-        for (c, wc) in bwin.chunks_exact_mut(chan.get()).take(a.c_out).enumerate() {
-            for (t, dst) in wc.chunks_exact_mut(aw.get()).enumerate() {
-                let at = ((lo + t) % ring_rows) * row_len.get() + c * aw.get();
-                for (d, v) in dst.iter_mut().zip(ring.get(at..at + aw.get()).ok_or(bad)?) {
-                    *d = *v;
+        if window != Some((lo, hi)) {
+            let Some(chan) = NonZeroUsize::new(rows * aw.get()) else { return Err(bad) };
+            for (c, wc) in bwin.chunks_exact_mut(chan.get()).take(a.c_out).enumerate() {
+                for (t, dst) in wc.chunks_exact_mut(aw.get()).enumerate() {
+                    let at = ((lo + t) % ring_rows) * row_len.get() + c * aw.get();
+                    for (d, v) in dst.iter_mut().zip(ring.get(at..at + aw.get()).ok_or(bad)?) {
+                        *d = *v;
+                    }
                 }
             }
+            window = Some((lo, hi));
         }
         let row = Conv { input: [1, rows, b.input[2]], output: [1, 1, b.output[2]], pad: [0, pad, b.pad[2]], ..*b };
         let win = bwin.get(..row.x_len()).ok_or(bad)?;
