@@ -731,6 +731,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     // phases: columns `r, r + s, ..` receive exactly the taps `kx` with
     // `(r + pad - kx * dilation) % s == 0`, from contiguous input columns.
     let (phases, step) = if transposed { (sx.get(), sx) } else { (1, NonZeroUsize::MIN) };
+    let dy = NonZeroUsize::new(p.dilation[1]).ok_or(bad)?;
     for g in 0..p.groups {
         // This task's channel blocks of the group, SUPER at a time.
         let lo = part.channels.start.max(g * cout_g);
@@ -742,20 +743,27 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
             let sb_end = hi.min(sb + OC_BLOCK * SUPER);
             let blocks = (sb_end - sb).div_ceil(OC_BLOCK);
             let ob0 = sb - g * cout_g;
-            // With few channel blocks, the phases of a transposed convolution
-            // share the tile (their accumulators side by side): the taps of
-            // every phase read the same input stretch, converted once for all.
-            let joint = phases > 1 && phases <= PHASES && blocks * phases <= SUPER && ow % step == 0;
+            // With few channel blocks the tile holds several sets of
+            // accumulators side by side, each input row converted once for
+            // all of them: the phases of a transposed convolution (their taps
+            // read the same input stretch), or consecutive output rows of a
+            // convolution (which read overlapping input rows).
+            let joint = phases > 1 && phases <= SETS && blocks * phases <= SUPER && ow % step == 0;
             let (outer, inner) = if joint { (1, phases) } else { (phases, 1) };
-            for zy in part.rows.clone() {
+            let rows_per = if reuse { (SUPER / blocks).clamp(1, SETS) } else { 1 };
+            let mut zy = part.rows.start;
+            while zy < part.rows.end {
                 let (oz, oy) = (zy / oh_nz, zy % oh_nz);
+                // Output rows zy..zy + m, of one depth slice.
+                let m = rows_per.min(part.rows.end - zy).min(oh - oy);
+                let sets = if transposed { inner } else { m };
                 for r0 in 0..outer.min(ow) {
                     let cols = (ow - r0).div_ceil(step.get());
                     for t0 in (0..cols).step_by(TILE) {
                         let n = TILE.min(cols - t0);
-                        // First output column of each phase of the tile.
-                        let first = |q: usize| r0 + q + t0 * step.get();
-                        for q in 0..inner {
+                        // First output column of set `q`'s tile (a phase or a row).
+                        let first = |q: usize| if transposed { r0 + q + t0 * step.get() } else { t0 };
+                        for q in 0..sets {
                             for j in 0..blocks {
                                 let oc0 = sb + j * OC_BLOCK;
                                 if let Some(a) = acc.get_mut(q * blocks + j) {
@@ -763,39 +771,27 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                 }
                             }
                         }
-                        let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, phases: inner, n };
+                        let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, sets, n };
                         for ci in 0..cin_g {
                             for kz in 0..kd {
                                 let Some(iz) = coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else {
                                     continue;
                                 };
-                                for ky in 0..kh {
-                                    let Some(iy) = coord(oy, ky, sy, p.dilation[1], p.pad[1], ih) else {
-                                        continue;
-                                    };
-                                    let start = (g * cin_g + ci) * in_plane + (iz * ih + iy) * iw;
-                                    let row = x.get(start..start + iw).ok_or(bad)?;
-                                    let tap0 = (kz * kh + ky) * kw;
-                                    if reuse {
-                                        // One converted row serves every horizontal tap.
-                                        if !panel.fits(kw) {
-                                            flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
-                                        }
-                                        let slot = panel.row()?;
-                                        let from = first(0) as isize - p.pad[2] as isize;
-                                        gather::<I, ISA>(row, start, slot, from, 1, n + (kw - 1) * dx, &mut span);
-                                        for kx in 0..kw {
-                                            panel.tap(0, kx * dx, (ci, tap0 + kx));
-                                        }
-                                        continue;
-                                    }
-                                    if transposed {
+                                let plane = (g * cin_g + ci) * in_plane + iz * ih * iw;
+                                if transposed {
+                                    for ky in 0..kh {
+                                        let Some(iy) = coord(oy, ky, sy, p.dilation[1], p.pad[1], ih) else {
+                                            continue;
+                                        };
+                                        let start = plane + iy * iw;
+                                        let row = x.get(start..start + iw).ok_or(bad)?;
+                                        let tap0 = (kz * kh + ky) * kw;
                                         // The taps of the tile's phases read contiguous input
                                         // from columns a few apart: one converted row serves all
                                         // of them when their starts fit in the halo.
                                         let from = |q: usize, kx| transposed_from(first(q) + p.pad[2], kx * dx, sx);
                                         let (mut lo, mut hi, mut count) = (isize::MAX, isize::MIN, 0);
-                                        for q in 0..inner {
+                                        for q in 0..sets {
                                             for f in (0..kw).filter_map(|kx| from(q, kx)) {
                                                 (lo, hi, count) = (lo.min(f), hi.max(f), count + 1);
                                             }
@@ -807,7 +803,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                             let slot = panel.row()?;
                                             let len = n + (hi - lo) as usize;
                                             gather::<I, ISA>(row, start, slot, lo, 1, len, &mut span);
-                                            for q in 0..inner {
+                                            for q in 0..sets {
                                                 for kx in 0..kw {
                                                     if let Some(f) = from(q, kx) {
                                                         panel.tap(q, (f - lo) as usize, (ci, tap0 + kx));
@@ -816,23 +812,67 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                             }
                                             continue;
                                         }
-                                    }
-                                    for q in 0..inner {
-                                        for kx in 0..kw {
-                                            let from = if transposed {
-                                                let Some(f) = transposed_from(first(q) + p.pad[2], kx * dx, sx) else {
-                                                    continue;
-                                                };
-                                                f
-                                            } else {
-                                                (first(q) * sx.get() + kx * dx) as isize - p.pad[2] as isize
-                                            };
-                                            if !panel.fits(1) {
-                                                flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                                        for q in 0..sets {
+                                            for kx in 0..kw {
+                                                let Some(f) = from(q, kx) else { continue };
+                                                if !panel.fits(1) {
+                                                    flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                                                }
+                                                let slot = panel.row()?;
+                                                gather::<I, ISA>(row, start, slot, f, 1, n, &mut span);
+                                                panel.tap(q, 0, (ci, tap0 + kx));
                                             }
-                                            let slot = panel.row()?;
-                                            let step = if transposed { 1 } else { sx.get() };
-                                            gather::<I, ISA>(row, start, slot, from, step, n, &mut span);
+                                        }
+                                    }
+                                    continue;
+                                }
+                                // The input rows the m output rows read, in order; each
+                                // is converted once for the rows (sets) that read it,
+                                // so every set still gets its taps in (ky, kx) order.
+                                let top = (oy * sy.get()) as isize - p.pad[1] as isize;
+                                let bottom = top + ((m - 1) * sy.get() + (kh - 1) * dy.get()) as isize;
+                                for iy in top.max(0)..(bottom + 1).min(ih as isize) {
+                                    let mut readers = [(0usize, 0usize); SETS];
+                                    let mut nr = 0;
+                                    for q in 0..m {
+                                        let Ok(d) = usize::try_from(iy - top - (q * sy.get()) as isize) else {
+                                            continue;
+                                        };
+                                        let (ky, r) = div_rem(d, dy);
+                                        if r == 0 && ky < kh {
+                                            if let Some(slot) = readers.get_mut(nr) {
+                                                *slot = (q, (kz * kh + ky) * kw);
+                                                nr += 1;
+                                            }
+                                        }
+                                    }
+                                    let readers = readers.get(..nr).unwrap_or_default();
+                                    if readers.is_empty() {
+                                        continue;
+                                    }
+                                    let start = plane + iy as usize * iw;
+                                    let row = x.get(start..start + iw).ok_or(bad)?;
+                                    if reuse {
+                                        // One converted row serves every horizontal tap.
+                                        if !panel.fits(kw) {
+                                            flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                                        }
+                                        let slot = panel.row()?;
+                                        let from = t0 as isize - p.pad[2] as isize;
+                                        gather::<I, ISA>(row, start, slot, from, 1, n + (kw - 1) * dx, &mut span);
+                                        for &(q, tap0) in readers {
+                                            panel.taps(q, dx, (ci, tap0), kw);
+                                        }
+                                        continue;
+                                    }
+                                    for kx in 0..kw {
+                                        if !panel.fits(1) {
+                                            flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                                        }
+                                        let slot = panel.row()?;
+                                        let from = (t0 * sx.get() + kx * dx) as isize - p.pad[2] as isize;
+                                        gather::<I, ISA>(row, start, slot, from, sx.get(), n, &mut span);
+                                        for &(q, tap0) in readers {
                                             panel.tap(q, 0, (ci, tap0 + kx));
                                         }
                                     }
@@ -840,16 +880,18 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                             }
                         }
                         flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
-                        for q in 0..inner {
+                        for q in 0..sets {
+                            let row = if transposed { zy } else { zy + q };
                             for j in 0..blocks {
                                 let oc0 = sb + j * OC_BLOCK;
                                 let nb = OC_BLOCK.min(sb_end - oc0);
                                 let Some(a) = acc.get(q * blocks + j) else { continue };
-                                store_block::<O, R, ISA>(a, y, p.act, oc0, nb, zy, first(q), (n, step))?;
+                                store_block::<O, R, ISA>(a, y, p.act, oc0, nb, row, first(q), (n, step))?;
                             }
                         }
                     }
                 }
+                zy += m;
             }
         }
     }
@@ -859,9 +901,9 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
 /// Channel blocks computed together over one converted panel.
 const SUPER: usize = 8;
 
-/// The most phases of a transposed convolution computed in one tile (its
-/// stride; see [`run_general`]).
-const PHASES: usize = 2;
+/// The most sets of accumulators in one tile: phases of a transposed
+/// convolution (its stride) or output rows (see [`run_general`]).
+const SETS: usize = 4;
 
 /// The channel blocks of one group computed together for one tile.
 struct SuperBlock {
@@ -872,10 +914,10 @@ struct SuperBlock {
     /// First and past-the-last output channel.
     sb: usize,
     sb_end: usize,
-    /// Channel blocks (`blocks * phases` at most [`SUPER`]).
+    /// Channel blocks (`blocks * sets` at most [`SUPER`]).
     blocks: usize,
-    /// Phases in the tile (accumulators `q * blocks + j` for phase `q`).
-    phases: usize,
+    /// Sets of accumulators in the tile (`q * blocks + j` for set `q`).
+    sets: usize,
     /// Lanes of the tile.
     n: usize,
 }
@@ -891,7 +933,7 @@ fn flush_super<I: Element, W: Element, const ISA: u8>(
     s: &SuperBlock,
 ) {
     let Panel { rows, lists, weights, .. } = panel;
-    for (q, list) in lists.iter().enumerate().take(s.phases) {
+    for (q, list) in lists.iter().enumerate().take(s.sets) {
         let accs = acc.get_mut(q * s.blocks..(q + 1) * s.blocks).unwrap_or_default();
         for (j, a) in accs.iter_mut().enumerate() {
             let ob = s.ob0 + j * OC_BLOCK;
@@ -1012,8 +1054,8 @@ struct Panel {
     rows: [[f32; ROW]; PANEL_ROWS],
     /// Rows in use.
     n_rows: usize,
-    /// The taps of each phase.
-    lists: [Taps; PHASES],
+    /// The taps of each set of accumulators.
+    lists: [Taps; SETS],
     /// The widened weights of one channel block for each tap of a list
     /// (filled by [`flush_block`]; kept here so that no flush zeroes its own).
     weights: [[f32; OC_BLOCK]; PANEL_TAPS],
@@ -1087,12 +1129,38 @@ impl Taps {
     }
 }
 
+impl Taps {
+    /// [`Taps::push`] of `count` taps at offsets `at, at + step, ..` for
+    /// kernel positions `tap, tap + 1, ..` of input channel `ci`: one run.
+    #[inline(always)]
+    fn push_run(&mut self, at: usize, step: usize, (ci, tap): (usize, usize), count: usize) {
+        let k = self.n_taps;
+        let (Some(offsets), Some(taps)) = (self.offsets.get_mut(k..k + count), self.taps.get_mut(k..k + count)) else {
+            return;
+        };
+        for (i, (o, t)) in offsets.iter_mut().zip(taps.iter_mut()).enumerate() {
+            (*o, *t) = (at + i * step, (ci, tap + i));
+        }
+        self.n_taps += count;
+        let linear = ci * self.ksize + tap;
+        match self.n_runs.checked_sub(1).and_then(|r| self.runs.get_mut(r)) {
+            Some(run) if run.linear + run.len == linear => run.len += count,
+            _ => {
+                if let Some(run) = self.runs.get_mut(self.n_runs) {
+                    *run = Run { first: k, len: count, linear };
+                    self.n_runs += 1;
+                }
+            }
+        }
+    }
+}
+
 impl Panel {
     fn new(ksize: usize) -> Self {
         Panel {
             rows: [[0.0; ROW]; PANEL_ROWS],
             n_rows: 0,
-            lists: [Taps::new(ksize), Taps::new(ksize)],
+            lists: core::array::from_fn(|_| Taps::new(ksize)),
             weights: [[0.0; OC_BLOCK]; PANEL_TAPS],
         }
     }
@@ -1111,13 +1179,24 @@ impl Panel {
         Ok(row)
     }
 
-    /// Add a tap of phase `q` reading the last row from column `offset`, for
+    /// Add a tap of set `q` reading the last row from column `offset`, for
     /// input channel and kernel position `tap`.
     #[inline(always)]
     fn tap(&mut self, q: usize, offset: usize, tap: (usize, usize)) {
         let at = (self.n_rows - 1) * ROW + offset;
         if let Some(list) = self.lists.get_mut(q) {
             list.push(at, tap);
+        }
+    }
+
+    /// Add the `count` taps of set `q` that read the last row from columns
+    /// `0, step, 2 * step, ..` for the consecutive kernel positions from
+    /// `tap` of input channel `ci` (a row's horizontal taps).
+    #[inline(always)]
+    fn taps(&mut self, q: usize, step: usize, (ci, tap): (usize, usize), count: usize) {
+        let at = (self.n_rows - 1) * ROW;
+        if let Some(list) = self.lists.get_mut(q) {
+            list.push_run(at, step, (ci, tap), count);
         }
     }
 
