@@ -922,7 +922,7 @@ struct SuperBlock {
     n: usize,
 }
 
-/// Apply the panel's taps of each phase to every block of that phase, then
+/// Apply the panel's taps of each set to every block of that set, then
 /// empty it.
 #[inline(always)]
 fn flush_super<I: Element, W: Element, const ISA: u8>(
@@ -1049,7 +1049,7 @@ impl Layout {
 /// Converted input rows in f32 of one column tile: converted once, each
 /// read by one or more taps (row and column offset, input channel and kernel
 /// position) before they are applied to the accumulators together. Each
-/// phase of a tile has its own list of taps.
+/// set of accumulators (a phase or an output row) has its own list of taps.
 struct Panel {
     rows: [[f32; ROW]; PANEL_ROWS],
     /// Rows in use.
@@ -1061,7 +1061,7 @@ struct Panel {
     weights: [[f32; OC_BLOCK]; PANEL_TAPS],
 }
 
-/// The taps of one phase of a panel.
+/// The taps of one set of accumulators of a panel.
 struct Taps {
     /// Per tap: flat offset into the panel's rows of its first lane.
     offsets: [usize; PANEL_TAPS],
@@ -1165,7 +1165,7 @@ impl Panel {
         }
     }
 
-    /// Room for one more row read by `taps` taps of any one phase.
+    /// Room for one more row read by `taps` taps of any one set.
     #[inline(always)]
     fn fits(&self, taps: usize) -> bool {
         self.n_rows < PANEL_ROWS && self.lists.iter().all(|l| l.n_taps + taps <= PANEL_TAPS)
