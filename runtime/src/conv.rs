@@ -260,7 +260,7 @@ fn gather<I: Element, const ISA: u8>(
         if span.key != key || lo < span.lo || hi > span.hi {
             let end = (lo + STRIDED_SPAN as isize).min(len).max(lo);
             if let Some(src) = row.get(lo as usize..end as usize) {
-                load::<I, ISA>(src, &mut span.vals[..src.len()]);
+                load::<I, ISA>(src, &mut span.vals);
                 (span.key, span.lo, span.hi) = (key, lo, end);
             }
         }
@@ -750,7 +750,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
             // convolution (which read overlapping input rows).
             let joint = phases > 1 && phases <= SETS && blocks * phases <= SUPER && ow % step == 0;
             let (outer, inner) = if joint { (1, phases) } else { (phases, 1) };
-            let rows_per = if reuse { (SUPER / blocks).clamp(1, SETS) } else { 1 };
+            let rows_per = if reuse { SUPER.checked_div(blocks).unwrap_or(1).clamp(1, SETS) } else { 1 };
             let mut zy = part.rows.start;
             while zy < part.rows.end {
                 let (oz, oy) = (zy / oh_nz, zy % oh_nz);
