@@ -297,8 +297,10 @@ fn gather<I: Element, const ISA: u8>(
 
 /// The last stretch of an input row widened by a strided [`gather`].
 struct Span {
-    /// Widened values; a few past [`STRIDED_SPAN`] so that the last pick of
-    /// a stride-2 row has a whole pair.
+    /// Widened values. The last pick of a stride-2 row (at most
+    /// `STRIDED_SPAN - 1`) needs one more for a whole pair; four keep the
+    /// array a whole number of vectors (with one, the Cortex-A53 image ran
+    /// 4.6 M more instructions).
     vals: [f32; STRIDED_SPAN + 4],
     /// Which row (its offset in the input); `usize::MAX` for none.
     key: usize,

@@ -11,6 +11,26 @@
 
 use super::{OC_BLOCK, TILE};
 
+/// The lanes of a tile (`n` rounded up to whole vectors of `lanes`), `vecs`
+/// vectors at a time, then one at a time: `chunk::<V>(args.., c)` for each
+/// first lane `c` (the driver of both kernels below).
+macro_rules! over_lanes {
+    ($n:expr, $lanes:expr, $vecs:expr, $chunk:ident($($arg:expr),*)) => {{
+        const L: usize = $lanes;
+        const V: usize = $vecs;
+        let lanes = $n.min(TILE).div_ceil(L) * L;
+        let mut c = 0;
+        while c + V * L <= lanes {
+            $chunk::<V>($($arg,)* c);
+            c += V * L;
+        }
+        while c < lanes {
+            $chunk::<1>($($arg,)* c);
+            c += L;
+        }
+    }};
+}
+
 /// Defines one kernel from an instruction set's target feature, vector type,
 /// lane count, vectors kept per channel (`vecs`), load / store of exactly
 /// `lanes` f32 and a `tap` function that applies one tap's weights to the
@@ -67,18 +87,7 @@ macro_rules! block_kernel {
                     }
                 }
             }
-            const L: usize = $lanes;
-            const V: usize = $vecs;
-            let lanes = n.min(TILE).div_ceil(L) * L;
-            let mut c = 0;
-            while c + V * L <= lanes {
-                chunk::<V>(acc, flat, offsets, weights, c);
-                c += V * L;
-            }
-            while c < lanes {
-                chunk::<1>(acc, flat, offsets, weights, c);
-                c += L;
-            }
+            over_lanes!(n, $lanes, $vecs, chunk(acc, flat, offsets, weights));
         }
     };
 }
@@ -125,18 +134,7 @@ macro_rules! single_kernel {
                     }
                 }
             }
-            const L: usize = $lanes;
-            const V: usize = $vecs;
-            let lanes = n.min(TILE).div_ceil(L) * L;
-            let mut c = 0;
-            while c + V * L <= lanes {
-                chunk::<V>(acc, flat, offsets, weights, c);
-                c += V * L;
-            }
-            while c < lanes {
-                chunk::<1>(acc, flat, offsets, weights, c);
-                c += L;
-            }
+            over_lanes!(n, $lanes, $vecs, chunk(acc, flat, offsets, weights));
         }
     };
 }
