@@ -184,7 +184,8 @@ impl Conv {
 }
 
 /// Widen `src` into `dst` with `ISA`'s conversion instructions where the
-/// element is f16 (F16C / AVX-512 on x86_64), else element by element.
+/// element is f16 (F16C / AVX-512 on x86_64, `fcvtl` on aarch64), else
+/// element by element.
 #[inline(always)]
 #[allow(unsafe_code)]
 fn load<E: Element, const ISA: u8>(src: &[E], dst: &mut [f32]) {
@@ -199,6 +200,10 @@ fn load<E: Element, const ISA: u8>(src: &[E], dst: &mut [f32]) {
             AVX2 => return unsafe { crate::f16c::widen_f16c(bits, dst) },
             _ => {}
         }
+    }
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    if let (NEON, Some(bits)) = (ISA, E::f16_bits(src)) {
+        return crate::f16neon::widen(bits, dst);
     }
     E::load(src, dst)
 }
@@ -217,6 +222,10 @@ fn store<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E]) {
             AVX2 => return unsafe { crate::f16c::narrow_f16c(src, bits) },
             _ => {}
         }
+    }
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    if let (NEON, Some(bits)) = (ISA, E::f16_bits_mut(dst)) {
+        return crate::f16neon::narrow(src, bits);
     }
     E::store(src, dst)
 }

@@ -12,10 +12,10 @@
 //! to compile rather than at run time.
 //!
 //! Arena views are cast with `bytemuck` and split with `split_at_mut` (see
-//! [`arena`]). The only `unsafe` is with the `std` feature: calling the AVX2 /
-//! AVX-512 variants of the convolution after the CPU has reported the feature,
-//! and handing borrowed tasks to the long-lived workers of
-//! [`parallel::Threads`].
+//! [`arena`]). The only `unsafe` is in SIMD code (calling the AVX2 / AVX-512
+//! variants of the convolution after the CPU has reported the feature, the
+//! NEON kernels and fp16 conversions of aarch64) and, with the `std` feature,
+//! handing borrowed tasks to the long-lived workers of [`parallel::Threads`].
 //!
 //! Features: `std` (off by default) adds run-time SIMD detection on x86_64
 //! and the [`parallel::Threads`] worker pool; the results are bit-identical
@@ -39,6 +39,8 @@ pub mod error;
 pub mod exp;
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 mod f16c;
+#[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+mod f16neon;
 pub mod fma;
 pub mod image;
 pub mod layout;

@@ -1,0 +1,135 @@
+//! fp16 <-> f32 of slices with the Advanced SIMD conversions of every aarch64
+//! core (`fcvtl`/`fcvtl2`, `fcvtn`/`fcvtn2`, eight values per pair), instead
+//! of one scalar conversion per value. Widening is exact; narrowing saturates
+//! at ±65504 like [`crate::Element::from_f32`] and then rounds to nearest
+//! even (the rounding mode every aarch64 environment starts with, FPCR.RMode
+//! = 0), so both give the bits of the bit code for every non-NaN value. The
+//! conversions are written as inline assembly: the intrinsics take the f16
+//! vector type, which stable Rust does not have.
+#![allow(unsafe_code)]
+use core::arch::aarch64::*;
+use core::arch::asm;
+
+use crate::element::{narrow_f16_bits, widen_f16_bits};
+
+/// Widen `src` into `dst` (the shorter's length), 8 at a time.
+#[inline]
+pub fn widen(src: &[u16], dst: &mut [f32]) {
+    let n = src.len().min(dst.len());
+    let (src, dst) = (&src[..n], &mut dst[..n]);
+    let (mut s, mut d) = (src.chunks_exact(8), dst.chunks_exact_mut(8));
+    for (s, d) in (&mut s).zip(&mut d) {
+        // SAFETY: both chunks hold 8 elements; the asm only converts registers.
+        // `lo` is an `out` operand, so it never shares `x`'s register, which
+        // the second instruction still reads.
+        unsafe {
+            let x = vld1q_u16(s.as_ptr());
+            let (lo, hi): (float32x4_t, float32x4_t);
+            asm!(
+                "fcvtl {lo:v}.4s, {x:v}.4h",
+                "fcvtl2 {hi:v}.4s, {x:v}.8h",
+                x = in(vreg) x, lo = out(vreg) lo, hi = lateout(vreg) hi,
+                options(pure, nomem, nostack, preserves_flags),
+            );
+            vst1q_f32(d.as_mut_ptr(), lo);
+            vst1q_f32(d.as_mut_ptr().add(4), hi);
+        }
+    }
+    for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *d = widen_f16_bits(*s);
+    }
+}
+
+/// Narrow `src` into `dst` (the shorter's length), 8 at a time.
+#[inline]
+pub fn narrow(src: &[f32], dst: &mut [u16]) {
+    let n = src.len().min(dst.len());
+    let (src, dst) = (&src[..n], &mut dst[..n]);
+    let (mut s, mut d) = (src.chunks_exact(8), dst.chunks_exact_mut(8));
+    for (s, d) in (&mut s).zip(&mut d) {
+        // SAFETY: both chunks hold 8 elements; the asm only converts registers.
+        // `h` is an `out` operand, so it never shares `b`'s register, which
+        // the second instruction reads after the first wrote `h`.
+        unsafe {
+            let (lo, hi) = (vdupq_n_f32(-65504.0), vdupq_n_f32(65504.0));
+            // fmax / fmin return NaN when an operand is NaN: NaN stays NaN.
+            let a = vminq_f32(vmaxq_f32(vld1q_f32(s.as_ptr()), lo), hi);
+            let b = vminq_f32(vmaxq_f32(vld1q_f32(s.as_ptr().add(4)), lo), hi);
+            let h: uint16x8_t;
+            asm!(
+                "fcvtn {h:v}.4h, {a:v}.4s",
+                "fcvtn2 {h:v}.8h, {b:v}.4s",
+                a = in(vreg) a, b = in(vreg) b, h = out(vreg) h,
+                options(pure, nomem, nostack, preserves_flags),
+            );
+            vst1q_u16(d.as_mut_ptr(), h);
+        }
+    }
+    for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *d = narrow_f16_bits(s.clamp(-65504.0, 65504.0));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use half::f16;
+
+    #[test]
+    fn every_f16_widens_to_halfs_value() {
+        let src: [u16; 1 << 16] = core::array::from_fn(|i| i as u16);
+        let mut dst = [0f32; 1 << 16];
+        widen(&src, &mut dst);
+        for (&h, &v) in src.iter().zip(&dst) {
+            let want = f16::from_bits(h).to_f32();
+            if want.is_nan() {
+                assert!(v.is_nan(), "{h:#06x}");
+            } else {
+                assert_eq!(v.to_bits(), want.to_bits(), "{h:#06x}");
+            }
+        }
+    }
+
+    #[test]
+    fn narrowing_gives_the_bit_codes_bits() {
+        // Every f16 rounding boundary and its neighbours (both signs, the
+        // saturation bound, infinities, NaNs), plus a stride through all f32,
+        // 16 Ki values at a time.
+        for chunk in 0..16 {
+            let vals: [f32; 1 << 14] = core::array::from_fn(|j| {
+                let i = (chunk << 14) + j;
+                let m = f16::from_bits((i >> 2) as u16).to_f32().to_bits();
+                f32::from_bits(match i & 3 {
+                    0 => m.wrapping_add(1 << 12),
+                    1 => m.wrapping_add((1 << 12) - 1),
+                    2 => m.wrapping_add((1 << 12) + 1),
+                    _ => (i as u32).wrapping_mul(16_411),
+                })
+            });
+            let mut got = [0u16; 1 << 14];
+            narrow(&vals, &mut got);
+            for (&v, &g) in vals.iter().zip(&got) {
+                if v.is_nan() {
+                    assert!(f16::from_bits(g).is_nan(), "{v:e}");
+                } else {
+                    assert_eq!(g, narrow_f16_bits(v.clamp(-65504.0, 65504.0)), "{:#010x} {v:e}", v.to_bits());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_length_converts_every_element_and_nothing_past_it() {
+        for n in 0..40 {
+            let src: [u16; 40] = core::array::from_fn(|i| f16::from_f32(i as f32 + 0.5).to_bits());
+            let mut wide = [-1f32; 41];
+            widen(&src[..n], &mut wide[..n]);
+            assert!(wide[..n].iter().enumerate().all(|(i, &v)| v == i as f32 + 0.5), "{n}");
+            assert!(wide[n..].iter().all(|&v| v == -1.0), "{n}");
+            let mut back = [0xffffu16; 41];
+            narrow(&wide[..n], &mut back[..n]);
+            assert_eq!(&back[..n], &src[..n], "{n}");
+            assert!(back[n..].iter().all(|&b| b == 0xffff), "{n}");
+        }
+    }
+}
