@@ -105,8 +105,8 @@ impl Element for f16 {
 }
 
 /// Widen `src` into `dst` (the shorter's length) like [`Element::load`]; in
-/// std builds on x86_64 with F16C, fp16 is converted by the instruction
-/// (the same values).
+/// std builds on x86_64 with F16C and on every aarch64 build, fp16 is
+/// converted by vector instructions (the same values).
 #[inline]
 #[allow(unsafe_code)]
 pub fn widen_slice<E: Element>(src: &[E], dst: &mut [f32]) {
@@ -117,12 +117,17 @@ pub fn widen_slice<E: Element>(src: &[E], dst: &mut [f32]) {
             return unsafe { crate::f16c::widen_f16c(bits, dst) };
         }
     }
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    if let Some(bits) = E::f16_bits(src) {
+        return crate::f16neon::widen(bits, dst);
+    }
     E::load(src, dst)
 }
 
 /// Narrow `src` into `dst` (the shorter's length) like [`Element::store`]; in
-/// std builds on x86_64 with F16C, fp16 is converted by the instruction (the
-/// same bits for every non-NaN value, after the same saturation).
+/// std builds on x86_64 with F16C and on every aarch64 build, fp16 is
+/// converted by vector instructions (the same bits for every non-NaN value,
+/// after the same saturation).
 #[inline]
 #[allow(unsafe_code)]
 pub fn narrow_slice<E: Element>(src: &[f32], dst: &mut [E]) {
@@ -132,6 +137,10 @@ pub fn narrow_slice<E: Element>(src: &[f32], dst: &mut [E]) {
             // SAFETY: the CPU reports the features the function enables.
             return unsafe { crate::f16c::narrow_f16c(src, bits) };
         }
+    }
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    if let Some(bits) = E::f16_bits_mut(dst) {
+        return crate::f16neon::narrow(src, bits);
     }
     E::store(src, dst)
 }
