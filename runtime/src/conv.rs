@@ -230,8 +230,9 @@ fn store<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E]) {
     E::store(src, dst)
 }
 /// Fill `buf[..n]` with `row[start + t * step]` for `t < n`, zero where out
-/// of range. Strided rows are widened through `span`, which keeps the last
-/// widened stretch of row `key` for the next horizontal tap.
+/// of range; the rest of `buf` is left as it is. Strided rows are widened
+/// through `span`, which keeps the last widened stretch of row `key` for the
+/// next horizontal tap.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn gather<I: Element, const ISA: u8>(
@@ -244,10 +245,15 @@ fn gather<I: Element, const ISA: u8>(
     span: &mut Span,
 ) {
     let len = row.len() as isize;
+    // Only `buf[..n]` is written: the lanes past it are never stored, and
+    // zeroing a whole panel row (80 values) for a narrow tile made this
+    // function mostly a memset at small widths.
+    let n = n.min(buf.len());
+    let Some(buf) = buf.get_mut(..n) else { return };
     if step == 1 {
         // min/max rather than clamp: clamp asserts its bounds, and a slice
         // length always fits isize, so 0 <= lo <= hi <= n.
-        let n = n.min(buf.len()) as isize;
+        let n = n as isize;
         let lo = (-start).max(0).min(n);
         let hi = (len - start).max(lo).min(n);
         let (lo, hi) = (lo as usize, hi as usize);
@@ -263,7 +269,6 @@ fn gather<I: Element, const ISA: u8>(
         // Widen the stretch the taps read in one go (vector conversion), then
         // pick every `step`-th value of it.
         let Some(step) = NonZeroUsize::new(step) else { return };
-        let n = n.min(buf.len());
         let lo = start.max(0);
         let hi = (start + ((n.max(1) - 1) * step.get()) as isize + 1).min(len).max(lo);
         if span.key != key || lo < span.lo || hi > span.hi {
