@@ -68,15 +68,18 @@ macro_rules! block_kernel {
                         }
                     }
                 }
-                for (&off, ws) in offsets.iter().zip(weights) {
-                    let Some(v) = flat.get(off + c..off + c + V * L) else { continue };
-                    let mut x: [$vec; V] = [$zero; V];
-                    for (x, v) in x.iter_mut().zip(v.chunks_exact(L)) {
-                        if let Ok(v) = <&[f32; L]>::try_from(v) {
-                            *x = $load(v);
-                        }
-                    }
-                    $tap(&mut r, &x, ws);
+                // Four taps per iteration (in order): a quarter of the loop control.
+                let k = offsets.len().min(weights.len());
+                let (offsets, weights) = (offsets.get(..k).unwrap_or_default(), weights.get(..k).unwrap_or_default());
+                let ((o4, o1), (w4, w1)) = (offsets.as_chunks::<4>(), weights.as_chunks::<4>());
+                for (&[a, b, d, e], [wa, wb, wd, we]) in o4.iter().zip(w4) {
+                    apply::<V>(&mut r, flat, a + c, wa);
+                    apply::<V>(&mut r, flat, b + c, wb);
+                    apply::<V>(&mut r, flat, d + c, wd);
+                    apply::<V>(&mut r, flat, e + c, we);
+                }
+                for (&a, wa) in o1.iter().zip(w1) {
+                    apply::<V>(&mut r, flat, a + c, wa);
                 }
                 for (r, a) in r.iter().zip(acc.iter_mut()) {
                     let Some(a) = a.get_mut(c..c + V * L) else { continue };
@@ -86,6 +89,25 @@ macro_rules! block_kernel {
                         }
                     }
                 }
+            }
+            /// One tap on the `V` vectors of lanes from `flat[at..]`.
+            #[inline]
+            #[target_feature(enable = $feature)]
+            fn apply<const V: usize>(
+                r: &mut [[$vec; V]; OC_BLOCK],
+                flat: &[f32],
+                at: usize,
+                ws: &[f32; OC_BLOCK],
+            ) {
+                const L: usize = $lanes;
+                let Some(v) = flat.get(at..at + V * L) else { return };
+                let mut x: [$vec; V] = [$zero; V];
+                for (x, v) in x.iter_mut().zip(v.chunks_exact(L)) {
+                    if let Ok(v) = <&[f32; L]>::try_from(v) {
+                        *x = $load(v);
+                    }
+                }
+                $tap(r, &x, ws);
             }
             over_lanes!(n, $lanes, $vecs, chunk(acc, flat, offsets, weights));
         }
