@@ -10,7 +10,9 @@
 use core::arch::aarch64::*;
 use core::arch::asm;
 
-use crate::element::{narrow_f16_bits, widen_f16_bits};
+use half::f16;
+
+use crate::Element;
 
 /// Widen `src` into `dst` (the shorter's length), 8 at a time.
 #[inline]
@@ -36,7 +38,7 @@ pub fn widen(src: &[u16], dst: &mut [f32]) {
         }
     }
     for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
-        *d = widen_f16_bits(*s);
+        *d = <f16 as Element>::to_f32(f16::from_bits(*s));
     }
 }
 
@@ -66,14 +68,14 @@ pub fn narrow(src: &[f32], dst: &mut [u16]) {
         }
     }
     for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
-        *d = narrow_f16_bits(s.clamp(-65504.0, 65504.0));
+        *d = <f16 as Element>::from_f32(*s).to_bits();
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use half::f16;
+    use crate::element::narrow_f16_bits;
 
     #[test]
     fn every_f16_widens_to_halfs_value() {
