@@ -43,15 +43,17 @@ pub enum Activation {
 }
 
 impl Activation {
-    /// Apply to every value of `src` into `dst` (the match is outside the loop).
+    /// Apply to lanes `..n` of `src` into `dst`, rounded up to a whole
+    /// [`ACT_CHUNK`] (the match is outside the loop). A narrow tile's
+    /// activation so costs its lanes, not the whole tile's.
     #[inline(always)]
-    pub fn apply_all(self, src: &[f32; TILE], dst: &mut [f32; TILE]) {
+    pub fn apply_all(self, src: &[f32; TILE], dst: &mut [f32; TILE], n: usize) {
         match self {
-            Activation::None => *dst = *src,
-            Activation::Relu => map_into(src, dst, |v| v.max(0.0)),
-            Activation::LeakyRelu(a) => map_into(src, dst, |v| if v < 0.0 { v * a } else { v }),
-            Activation::Clip(lo, hi) => map_into(src, dst, |v| v.max(lo).min(hi)),
-            Activation::Sigmoid => map_into(src, dst, |v| 1.0 / (1.0 + crate::exp::expf(-v))),
+            Activation::None => map_into(src, dst, n, |v| v),
+            Activation::Relu => map_into(src, dst, n, |v| v.max(0.0)),
+            Activation::LeakyRelu(a) => map_into(src, dst, n, |v| if v < 0.0 { v * a } else { v }),
+            Activation::Clip(lo, hi) => map_into(src, dst, n, |v| v.max(lo).min(hi)),
+            Activation::Sigmoid => map_into(src, dst, n, |v| 1.0 / (1.0 + crate::exp::expf(-v))),
         }
     }
 
@@ -74,11 +76,19 @@ impl Activation {
     }
 }
 
-/// `dst[i] = f(src[i])`, inlined so that `f` is.
+/// Lanes per step of [`Activation::apply_all`] (two NEON vectors, one AVX one).
+pub const ACT_CHUNK: usize = 8;
+
+/// `dst[i] = f(src[i])` for the chunks of [`ACT_CHUNK`] lanes that hold
+/// lanes `..n`, inlined so that `f` is.
 #[inline(always)]
-fn map_into(src: &[f32; TILE], dst: &mut [f32; TILE], f: impl Fn(f32) -> f32) {
-    for (d, v) in dst.iter_mut().zip(src) {
-        *d = f(*v);
+fn map_into(src: &[f32; TILE], dst: &mut [f32; TILE], n: usize, f: impl Fn(f32) -> f32) {
+    const { assert!(TILE % ACT_CHUNK == 0) };
+    let (dst, src) = (dst.as_chunks_mut::<ACT_CHUNK>().0, src.as_chunks::<ACT_CHUNK>().0);
+    for (d, s) in dst.iter_mut().zip(src).take(n.div_ceil(ACT_CHUNK)) {
+        for (d, v) in d.iter_mut().zip(s) {
+            *d = f(*v);
+        }
     }
 }
 
@@ -249,23 +259,23 @@ fn gather<I: Element, const ISA: u8>(
     // zeroing a whole panel row (80 values) for a narrow tile made this
     // function mostly a memset at small widths.
     let n = n.min(buf.len());
-    let Some(buf) = buf.get_mut(..n) else { return };
     if step == 1 {
         // min/max rather than clamp: clamp asserts its bounds, and a slice
         // length always fits isize, so 0 <= lo <= hi <= n.
         let n = n as isize;
         let lo = (-start).max(0).min(n);
         let hi = (len - start).max(lo).min(n);
-        let (lo, hi) = (lo as usize, hi as usize);
-        let Some((head, rest)) = buf.split_at_mut_checked(lo) else { return };
-        head.fill(0.0);
-        let Some((mid, tail)) = rest.split_at_mut_checked(hi - lo) else { return };
+        let (lo, hi, n) = (lo as usize, hi as usize, n as usize);
+        // The zero padding before and after the row's data is mostly a lane
+        // or two, for which a call to memset cost more than the lanes.
+        zero_pad(buf, 0, lo);
         let src_lo = (start + lo as isize) as usize;
-        if let Some(src) = row.get(src_lo..src_lo + mid.len()) {
+        if let (Some(src), Some(mid)) = (row.get(src_lo..src_lo + (hi - lo)), buf.get_mut(lo..hi)) {
             load::<I, ISA>(src, mid);
         }
-        tail.fill(0.0);
+        zero_pad(buf, hi, n - hi);
     } else {
+        let Some(buf) = buf.get_mut(..n) else { return };
         // Widen the stretch the taps read in one go (vector conversion), then
         // pick every `step`-th value of it.
         let Some(step) = NonZeroUsize::new(step) else { return };
@@ -308,6 +318,25 @@ fn gather<I: Element, const ISA: u8>(
         }
     }
 }
+
+/// Zero `buf[at..at + k]`; with `k <= ZERO_RUN` by one fixed-size store of
+/// `ZERO_RUN` lanes where `buf` has them (the lanes past `k` are written
+/// after it or not read: a gather's lanes past its tile are never stored).
+#[inline(always)]
+fn zero_pad(buf: &mut [f32], at: usize, k: usize) {
+    if k == 0 {
+        return;
+    }
+    match buf.get_mut(at..at + ZERO_RUN).and_then(|s| <&mut [f32; ZERO_RUN]>::try_from(s).ok()) {
+        // `black_box` keeps LLVM from merging this store with the fill below
+        // into one call to memset of a computed length (which it does).
+        Some(s) if k <= ZERO_RUN => *s = core::hint::black_box([0.0; ZERO_RUN]),
+        _ => buf.get_mut(at..at + k).unwrap_or_default().fill(0.0),
+    }
+}
+
+/// The widest padding [`zero_pad`] zeroes with one fixed-size store.
+const ZERO_RUN: usize = 8;
 
 /// The last stretch of an input row widened by a strided [`gather`].
 struct Span {
@@ -391,13 +420,13 @@ fn store_block<O: Element, R: Rows<O>, const ISA: u8>(
     let mut out = [0f32; TILE];
     let mut narrow = [O::default(); TILE];
     for (o, a) in acc.iter().enumerate().take(nb) {
-        act.apply_all(a, &mut out);
+        act.apply_all(a, &mut out, n);
         let line = y.row_mut(oc0 + o, row).ok_or(bad)?;
         if step.get() == 1 {
             let dst = line.get_mut(ox0..ox0 + n).ok_or(bad)?;
             store::<O, ISA>(&out, dst);
         } else {
-            store::<O, ISA>(&out, &mut narrow);
+            store::<O, ISA>(&out, narrow.get_mut(..n).unwrap_or_default());
             let dst = line.get_mut(ox0..ox0 + (n - 1) * step.get() + 1).ok_or(bad)?;
             for (d, v) in dst.iter_mut().step_by(step.get()).zip(narrow.iter()) {
                 *d = *v;
@@ -788,6 +817,29 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                             }
                         }
                         let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, sets, n };
+                        // The taps of the tile's phases read contiguous input from
+                        // columns a few apart, the same for every input row: one
+                        // converted row serves all of them when their starts fit
+                        // in the halo. Found once per tile: (set, column past
+                        // `lo`, kx) in tap order.
+                        let from = |q: usize, kx| transposed_from(first(q) + p.pad[2], kx * dx, sx);
+                        let mut shared = [(0usize, 0usize, 0usize); PANEL_TAPS];
+                        let (mut lo, mut hi, mut count) = (isize::MAX, isize::MIN, 0);
+                        if transposed {
+                            for q in 0..sets {
+                                for (kx, f) in (0..kw).filter_map(|kx| from(q, kx).map(|f| (kx, f))) {
+                                    if let Some(t) = shared.get_mut(count) {
+                                        *t = (q, 0, kx);
+                                    }
+                                    (lo, hi, count) = (lo.min(f), hi.max(f), count + 1);
+                                }
+                            }
+                            for (q, off, kx) in shared.iter_mut().take(count) {
+                                *off = from(*q, *kx).map_or(0, |f| (f - lo) as usize);
+                            }
+                        }
+                        let shared = (count > 1 && hi - lo <= HALO as isize && count <= PANEL_TAPS)
+                            .then(|| shared.get(..count).unwrap_or_default());
                         for ci in 0..cin_g {
                             for kz in 0..kd {
                                 let Some(iz) = coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else {
@@ -802,29 +854,15 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                         let start = plane + iy * iw;
                                         let row = x.get(start..start + iw).ok_or(bad)?;
                                         let tap0 = (kz * kh + ky) * kw;
-                                        // The taps of the tile's phases read contiguous input
-                                        // from columns a few apart: one converted row serves all
-                                        // of them when their starts fit in the halo.
-                                        let from = |q: usize, kx| transposed_from(first(q) + p.pad[2], kx * dx, sx);
-                                        let (mut lo, mut hi, mut count) = (isize::MAX, isize::MIN, 0);
-                                        for q in 0..sets {
-                                            for f in (0..kw).filter_map(|kx| from(q, kx)) {
-                                                (lo, hi, count) = (lo.min(f), hi.max(f), count + 1);
-                                            }
-                                        }
-                                        if count > 1 && hi - lo <= HALO as isize && count <= PANEL_TAPS {
-                                            if !panel.fits(count) {
+                                        if let Some(shared) = shared {
+                                            if !panel.fits(shared.len()) {
                                                 flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                             }
                                             let slot = panel.row()?;
                                             let len = n + (hi - lo) as usize;
                                             gather::<I, ISA>(row, start, slot, lo, 1, len, &mut span);
-                                            for q in 0..sets {
-                                                for kx in 0..kw {
-                                                    if let Some(f) = from(q, kx) {
-                                                        panel.tap(q, (f - lo) as usize, (ci, tap0 + kx));
-                                                    }
-                                                }
+                                            for &(q, off, kx) in shared {
+                                                panel.tap(q, off, (ci, tap0 + kx));
                                             }
                                             continue;
                                         }
@@ -1005,23 +1043,31 @@ impl Layout {
         out
     }
 
-    /// [`Layout::widen`] for each of `taps` into `out`. In the blocked layout
-    /// the weights of taps that follow each other in `(ci, tap)` order are
-    /// contiguous (a panel's taps mostly are): each of the panel's `runs` of
-    /// such taps is widened in one call, with vector conversions, instead of
-    /// eight values at a time.
+    /// [`Layout::widen`] for each tap of `runs` into `out`. In the blocked
+    /// layout the weights of taps that follow each other in `(ci, tap)` order
+    /// are contiguous (a panel's taps mostly are): each of the panel's `runs`
+    /// of such taps is widened in one call, with vector conversions, instead
+    /// of eight values at a time.
     #[inline(always)]
     fn widen_taps<W: Element, const ISA: u8>(
         &self,
         w: &[W],
         (g, ob, nb): (usize, usize, usize),
-        taps: &[(usize, usize)],
         runs: &[Run],
         out: &mut [[f32; OC_BLOCK]],
     ) {
         if self.layout != WeightLayout::Blocked {
-            for (o, &(ci, tap)) in out.iter_mut().zip(taps) {
-                *o = self.widen::<W, ISA>(w, g, ob, nb, ci, tap);
+            let Some(ksize) = NonZeroUsize::new(self.ksize) else { return };
+            for run in runs {
+                // The run's taps are `(ci, tap)` from `linear = ci * ksize + tap` on.
+                let (mut ci, mut tap) = (run.linear / ksize, run.linear % ksize);
+                for o in out.get_mut(run.first..run.first + run.len).unwrap_or_default() {
+                    *o = self.widen::<W, ISA>(w, g, ob, nb, ci, tap);
+                    tap += 1;
+                    if tap == ksize.get() {
+                        (ci, tap) = (ci + 1, 0);
+                    }
+                }
             }
             return;
         }
@@ -1081,12 +1127,11 @@ struct Panel {
 struct Taps {
     /// Per tap: flat offset into the panel's rows of its first lane.
     offsets: [usize; PANEL_TAPS],
-    /// Per tap: input channel (within the group) and kernel position.
-    taps: [(usize, usize); PANEL_TAPS],
     /// Taps in use.
     n_taps: usize,
     /// The taps in runs of consecutive `(ci, tap)` (found as taps are added,
-    /// once for all the channel blocks the panel is applied to).
+    /// once for all the channel blocks the panel is applied to): the only
+    /// record of each tap's input channel and kernel position.
     runs: [Run; PANEL_TAPS],
     /// Runs in use.
     n_runs: usize,
@@ -1113,14 +1158,7 @@ const PANEL_TAPS: usize = 64;
 
 impl Taps {
     fn new(ksize: usize) -> Self {
-        Taps {
-            offsets: [0; PANEL_TAPS],
-            taps: [(0, 0); PANEL_TAPS],
-            n_taps: 0,
-            runs: [Run::default(); PANEL_TAPS],
-            n_runs: 0,
-            ksize,
-        }
+        Taps { offsets: [0; PANEL_TAPS], n_taps: 0, runs: [Run::default(); PANEL_TAPS], n_runs: 0, ksize }
     }
 
     /// Add a tap reading from flat offset `offset`, for input channel and
@@ -1128,9 +1166,8 @@ impl Taps {
     #[inline(always)]
     fn push(&mut self, offset: usize, tap: (usize, usize)) {
         let k = self.n_taps;
-        let (Some(off), Some(t)) = (self.offsets.get_mut(k), self.taps.get_mut(k)) else { return };
+        let Some(off) = self.offsets.get_mut(k) else { return };
         *off = offset;
-        *t = tap;
         self.n_taps += 1;
         let linear = tap.0 * self.ksize + tap.1;
         match self.n_runs.checked_sub(1).and_then(|r| self.runs.get_mut(r)) {
@@ -1151,11 +1188,9 @@ impl Taps {
     #[inline(always)]
     fn push_run(&mut self, at: usize, step: usize, (ci, tap): (usize, usize), count: usize) {
         let k = self.n_taps;
-        let (Some(offsets), Some(taps)) = (self.offsets.get_mut(k..k + count), self.taps.get_mut(k..k + count)) else {
-            return;
-        };
-        for (i, (o, t)) in offsets.iter_mut().zip(taps.iter_mut()).enumerate() {
-            (*o, *t) = (at + i * step, (ci, tap + i));
+        let Some(offsets) = self.offsets.get_mut(k..k + count) else { return };
+        for (i, o) in offsets.iter_mut().enumerate() {
+            *o = at + i * step;
         }
         self.n_taps += count;
         let linear = ci * self.ksize + tap;
@@ -1246,7 +1281,7 @@ fn flush_block<I: Element, W: Element, const ISA: u8>(
     let n_taps = list.n_taps.min(PANEL_TAPS);
     let offsets = &list.offsets[..n_taps];
     let runs = list.runs.get(..list.n_runs).unwrap_or_default();
-    lay.widen_taps::<W, ISA>(w, (g, ob, nb), &list.taps[..n_taps], runs, &mut weights[..n_taps]);
+    lay.widen_taps::<W, ISA>(w, (g, ob, nb), runs, &mut weights[..n_taps]);
     let ws = &weights[..n_taps];
     match ISA {
         #[cfg(all(feature = "std", target_arch = "x86_64"))]

@@ -100,7 +100,7 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                         }
                     }
                 }
-                p.act.apply_all(&acc, &mut out);
+                p.act.apply_all(&acc, &mut out, n);
                 let dst = y.row_mut(c, zy).and_then(|line| line.get_mut(t0..t0 + n)).ok_or(bad)?;
                 store::<O, ISA>(&out, dst);
             }
