@@ -76,8 +76,8 @@ impl Activation {
     }
 }
 
-/// Lanes per step of [`Activation::apply_all`] (two NEON vectors, one AVX one).
-pub const ACT_CHUNK: usize = 8;
+/// Lanes per step of [`Activation::apply_all`] (one AVX-512 vector, four NEON ones).
+pub const ACT_CHUNK: usize = 16;
 
 /// `dst[i] = f(src[i])` for the chunks of [`ACT_CHUNK`] lanes that hold
 /// lanes `..n`, inlined so that `f` is.
