@@ -18,7 +18,7 @@
 use core::num::NonZeroUsize;
 
 use crate::conv::{conv_par, Conv};
-use crate::element::widen_slice;
+use crate::element::{narrow_slice, widen_slice};
 use crate::error::ensure;
 use crate::parallel::{run_each, Parallel, MAX_TASKS};
 use crate::{Element, Error};
@@ -291,6 +291,9 @@ fn copy<E: Copy>(dst: &mut [E], src: &[E]) {
     }
 }
 
+/// Values per step of the attention product in [`Levels::aggregate`].
+const ATT_CHUNK: usize = 64;
+
 /// The aggregated volume, one level at a time.
 struct Levels<'a, Q: ?Sized, E, W> {
     par: &'a Q,
@@ -339,8 +342,18 @@ impl<Q: Parallel + ?Sized, E: Element, W: Element> Levels<'_, Q, E, W> {
             );
         }
         conv_par(self.par, &p.stem, self.window, self.stem.0, Some(self.stem.1), self.stem_out)?;
-        for (v, a) in self.stem_out.iter_mut().zip(self.attention) {
-            *v = E::from_f32(v.to_f32() * a.to_f32());
+        // The attention, ATT_CHUNK values at a time through f32 with the
+        // slice conversions (vector instructions where there are some):
+        // one rounding of the exact product, as value by value, at a
+        // fraction of the scalar conversions' cost.
+        let (mut v32, mut a32) = ([0f32; ATT_CHUNK], [0f32; ATT_CHUNK]);
+        for (v, a) in self.stem_out.chunks_mut(ATT_CHUNK).zip(self.attention.chunks(ATT_CHUNK)) {
+            widen_slice(v, &mut v32);
+            widen_slice(a, &mut a32);
+            for (x, y) in v32.iter_mut().zip(&a32) {
+                *x *= *y;
+            }
+            narrow_slice(v32.get(..v.len()).unwrap_or_default(), v);
         }
         conv_par(self.par, &p.agg, self.stem_out, self.agg.0, Some(self.agg.1), self.agg_out)
     }
