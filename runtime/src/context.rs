@@ -9,6 +9,7 @@
 
 use core::num::NonZeroUsize;
 
+use crate::element::{narrow_slice, widen_slice};
 use crate::error::ensure;
 use crate::{Element, Error};
 
@@ -69,20 +70,43 @@ pub fn context_upsample<W: Element, S: Element, O: Element>(
             false => p.fill,
         }
     };
+    // COLS output columns at a time: the weights are widened and the sums
+    // rounded with the slice conversions, and the products vectorise; each
+    // sum still adds its taps' products in order from zero.
+    let (mut acc, mut wv, mut sv) = ([0f32; COLS], [0f32; COLS], [0f32; COLS]);
     for (yy, row) in y.chunks_exact_mut(p.width.max(1)).enumerate().take(p.height) {
         let sr = (yy / fy) as isize;
-        for (xx, out) in row.iter_mut().enumerate() {
-            let sc = (xx / fx) as isize;
-            let mut acc = 0f32;
+        for (c0, out) in (0..).step_by(COLS).zip(row.chunks_mut(COLS)) {
+            let m = out.len();
+            let (acc, wv, sv) = (&mut acc[..m], &mut wv[..m], &mut sv[..m]);
+            acc.fill(0.0);
             for (k, [dy, dx]) in p.offsets.iter().take(p.taps).enumerate() {
-                let wk = w.get(k * plane + yy * p.width + xx).map_or(0.0, |v| v.to_f32());
-                acc += wk * at(sr + *dy as isize, sc + *dx as isize);
+                let start = k * plane + yy * p.width + c0;
+                match w.get(start..start + m) {
+                    Some(wk) => widen_slice(wk, wv),
+                    None => wv.fill(0.0),
+                }
+                // Lane t reads source column (c0 + t) / fx + dx: one value
+                // for each run of fx lanes.
+                let r = sr + *dy as isize;
+                let (mut sc, mut phase, mut t) = (c0 / fx, c0 % fx, 0);
+                while t < m {
+                    let run = (fx.get() - phase).min(m - t);
+                    sv.get_mut(t..t + run).unwrap_or_default().fill(at(r, sc as isize + *dx as isize));
+                    (t, phase, sc) = (t + run, 0, sc + 1);
+                }
+                for ((a, w), s) in acc.iter_mut().zip(wv.iter()).zip(sv.iter()) {
+                    *a += w * s;
+                }
             }
-            *out = O::from_f32(acc);
+            narrow_slice(acc, out);
         }
     }
     Ok(())
 }
+
+/// Output columns per step of [`context_upsample`].
+const COLS: usize = 64;
 
 #[cfg(test)]
 mod tests {
@@ -146,6 +170,45 @@ mod tests {
         let top: Vec<f32> = z[..4 * 20].to_vec();
         assert!(top.iter().all(|v| *v == 2.0), "{top:?}");
         assert_eq!(z[4 * 20], src[0].to_f32());
+    }
+
+    #[test]
+    fn rows_wider_than_a_step_with_an_odd_factor() {
+        // 150 columns (two steps of 64 and a part), factor 3 (runs of 3 lanes
+        // that cross the steps' edges), 5 taps at offsets up to 2 away.
+        let mut offsets = [[0; 2]; MAX_TAPS];
+        offsets[..5].copy_from_slice(&[[0, 0], [-1, 2], [1, -2], [0, 1], [2, 0]]);
+        let p = ContextUpsample {
+            taps: 5,
+            offsets,
+            fill: 0.5,
+            height: 6,
+            width: 150,
+            src_height: 3,
+            src_width: 50,
+            factor: [2, 3],
+        };
+        let w = to_f16(&values(3, 5 * 6 * 150));
+        let src = to_f16(&values(4, 150));
+        let mut y = vec![f16::ZERO; 6 * 150];
+        context_upsample(&p, &w, &src, &mut y).unwrap();
+        let s = |r: i64, c: i64| {
+            if (0..3).contains(&r) && (0..50).contains(&c) {
+                src[(r * 50 + c) as usize].to_f32()
+            } else {
+                0.5
+            }
+        };
+        for yy in 0..6 {
+            for xx in 0..150 {
+                let mut want = 0f32;
+                for (k, [dy, dx]) in offsets.iter().take(5).enumerate() {
+                    let v = s(yy as i64 / 2 + *dy as i64, xx as i64 / 3 + *dx as i64);
+                    want += w[k * 900 + yy * 150 + xx].to_f32() * v;
+                }
+                assert_eq!(y[yy * 150 + xx], f16::from_f32(want), "pixel ({yy}, {xx})");
+            }
+        }
     }
 
     #[test]
