@@ -777,6 +777,8 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     // `(r + pad - kx * dilation) % s == 0`, from contiguous input columns.
     let (phases, step) = if transposed { (sx.get(), sx) } else { (1, NonZeroUsize::MIN) };
     let dy = NonZeroUsize::new(p.dilation[1]).ok_or(bad)?;
+    // A transposed convolution's taps shared by a tile's sets (see below).
+    let mut shared_taps = [(0usize, 0usize, 0usize); PANEL_TAPS];
     for g in 0..p.groups {
         // This task's channel blocks of the group, SUPER at a time.
         let lo = part.channels.start.max(g * cout_g);
@@ -823,7 +825,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                         // in the halo. Found once per tile: (set, column past
                         // `lo`, kx) in tap order.
                         let from = |q: usize, kx| transposed_from(first(q) + p.pad[2], kx * dx, sx);
-                        let mut shared = [(0usize, 0usize, 0usize); PANEL_TAPS];
+                        let shared = &mut shared_taps;
                         let (mut lo, mut hi, mut count) = (isize::MAX, isize::MIN, 0);
                         if transposed {
                             for q in 0..sets {
