@@ -83,7 +83,7 @@ pub const ACT_CHUNK: usize = 16;
 /// lanes `..n`, inlined so that `f` is.
 #[inline(always)]
 fn map_into(src: &[f32; TILE], dst: &mut [f32; TILE], n: usize, f: impl Fn(f32) -> f32) {
-    const { assert!(TILE % ACT_CHUNK == 0) };
+    const { assert!(TILE.is_multiple_of(ACT_CHUNK)) };
     let (dst, src) = (dst.as_chunks_mut::<ACT_CHUNK>().0, src.as_chunks::<ACT_CHUNK>().0);
     for (d, s) in dst.iter_mut().zip(src).take(n.div_ceil(ACT_CHUNK)) {
         for (d, v) in d.iter_mut().zip(s) {
