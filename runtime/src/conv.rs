@@ -240,7 +240,8 @@ fn store<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E]) {
     E::store(src, dst)
 }
 /// Fill `buf[..n]` with `row[start + t * step]` for `t < n`, zero where out
-/// of range; the rest of `buf` is left as it is. Strided rows are widened
+/// of range; the lanes past `n` are not meant to be read (up to [`ZERO_RUN`]
+/// of them may be zeroed, the rest are left as they are). Strided rows are widened
 /// through `span`, which keeps the last widened stretch of row `key` for the
 /// next horizontal tap.
 #[inline(always)]
