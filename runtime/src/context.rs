@@ -128,6 +128,32 @@ mod tests {
         o
     }
 
+    /// The output written out in f32, pixel by pixel: pad the source with
+    /// `fill`, take each tap's shifted plane, upsample it, multiply, sum the
+    /// taps in order.
+    fn by_definition(p: &ContextUpsample, w: &[f16], src: &[f16]) -> Vec<f32> {
+        let (h, wd, sh, sw) = (p.height as i64, p.width as i64, p.src_height as i64, p.src_width as i64);
+        let s = |r: i64, c: i64| {
+            if (0..sh).contains(&r) && (0..sw).contains(&c) {
+                src[(r * sw + c) as usize].to_f32()
+            } else {
+                p.fill
+            }
+        };
+        let mut out = vec![0f32; (h * wd) as usize];
+        for yy in 0..h {
+            for xx in 0..wd {
+                let mut want = 0f32;
+                for (k, [dy, dx]) in p.offsets.iter().take(p.taps).enumerate() {
+                    let v = s(yy / p.factor[0] as i64 + *dy as i64, xx / p.factor[1] as i64 + *dx as i64);
+                    want += w[(k as i64 * h * wd + yy * wd + xx) as usize].to_f32() * v;
+                }
+                out[(yy * wd + xx) as usize] = want;
+            }
+        }
+        out
+    }
+
     #[test]
     fn each_pixel_is_the_weighted_sum_of_its_source_neighbourhood() {
         let p = ContextUpsample {
@@ -144,23 +170,9 @@ mod tests {
         let src = to_f16(&values(2, 15));
         let mut y = vec![0f32; 12 * 20];
         context_upsample(&p, &w, &src, &mut y).unwrap();
-        // Written out: pad the source, take the nine shifted planes, upsample, multiply, sum.
-        let s = |r: i64, c: i64| {
-            if (0..3).contains(&r) && (0..5).contains(&c) {
-                src[(r * 5 + c) as usize].to_f32()
-            } else {
-                0.0
-            }
-        };
-        for yy in 0..12 {
-            for xx in 0..20 {
-                let mut want = 0f32;
-                for k in 0..9 {
-                    let (dy, dx) = (k as i64 / 3 - 1, k as i64 % 3 - 1);
-                    want += w[k * 240 + yy * 20 + xx].to_f32() * s(yy as i64 / 4 + dy, xx as i64 / 4 + dx);
-                }
-                assert_eq!(y[yy * 20 + xx], want, "pixel ({yy}, {xx})");
-            }
+        let want = by_definition(&p, &w, &src);
+        for (i, (y, want)) in y.iter().zip(&want).enumerate() {
+            assert_eq!(y, want, "pixel ({}, {})", i / 20, i % 20);
         }
         // A non-zero fill is used outside the source.
         let q = ContextUpsample { fill: 2.0, taps: 1, offsets: [[-1, 0]; MAX_TAPS], ..p };
@@ -192,22 +204,9 @@ mod tests {
         let src = to_f16(&values(4, 150));
         let mut y = vec![f16::ZERO; 6 * 150];
         context_upsample(&p, &w, &src, &mut y).unwrap();
-        let s = |r: i64, c: i64| {
-            if (0..3).contains(&r) && (0..50).contains(&c) {
-                src[(r * 50 + c) as usize].to_f32()
-            } else {
-                0.5
-            }
-        };
-        for yy in 0..6 {
-            for xx in 0..150 {
-                let mut want = 0f32;
-                for (k, [dy, dx]) in offsets.iter().take(5).enumerate() {
-                    let v = s(yy as i64 / 2 + *dy as i64, xx as i64 / 3 + *dx as i64);
-                    want += w[k * 900 + yy * 150 + xx].to_f32() * v;
-                }
-                assert_eq!(y[yy * 150 + xx], f16::from_f32(want), "pixel ({yy}, {xx})");
-            }
+        let want = by_definition(&p, &w, &src);
+        for (i, (y, want)) in y.iter().zip(&want).enumerate() {
+            assert_eq!(*y, f16::from_f32(*want), "pixel ({}, {})", i / 150, i % 150);
         }
     }
 
