@@ -39,6 +39,10 @@ fn main() {
     ]);
     for (name, file, h, w, fold, blocks, f32_reference) in variants {
         let model = root.join("models").join(file);
+        // Work memory for 4 bands of each streamed pair (the benches' and the
+        // thread tests' 2, 3 and 16 threads run 2 to 4 bands at once); one
+        // kernel keeps 1, whose pairs split each row's convolutions instead.
+        let threads = if name == "random_64x128" { 1 } else { 4 };
         let g = cgi_stereo_codegen::Builder::new(&model)
             .resolution(h, w)
             .module_name(name)
@@ -51,6 +55,7 @@ fn main() {
             .fuse_context_upsample(blocks)
             .fuse_topk_regression(blocks)
             .f32_reference(f32_reference)
+            .threads(threads)
             .generate(&out)
             .unwrap_or_else(|e| fail(format!("{}: {e}", model.display())));
         let cost = g.compiled.topk_input().unwrap_or_else(|| fail(format!("{file} has no TopK")));

@@ -55,6 +55,17 @@ impl Builder {
         self
     }
 
+    /// The most threads the kernel is meant to run with (default 1; at most
+    /// `rt::parallel::MAX_TASKS`): each streamed convolution pair then gets
+    /// work memory for that many bands of output rows computed at once, so
+    /// that it hands its work to the threads once instead of twice per row.
+    /// The arena grows by the extra bands' work rows (see `inspect
+    /// --threads`); the output is the same for any thread count.
+    pub fn threads(mut self, n: usize) -> Self {
+        self.options.threads = n;
+        self
+    }
+
     /// Fold BatchNorm into convolutions (default on; off runs them as Mul + Add).
     pub fn fold_batchnorm(mut self, on: bool) -> Self {
         self.options.passes.fold_batchnorm = on;

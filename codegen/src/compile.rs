@@ -55,6 +55,11 @@ pub struct Options {
     /// Compute a tensor made from the input images alone a second time for
     /// its last reader where that lowers the peak ([`plan::recompute`]).
     pub recompute: bool,
+    /// The most threads (tasks) the kernel is meant to run with (default 1):
+    /// each streamed convolution pair gets work memory for that many bands
+    /// of rows computed at once, which costs arena bytes and saves a
+    /// hand-over to the threads per row. Any thread count gives the same output.
+    pub threads: usize,
 }
 
 impl Options {
@@ -73,6 +78,7 @@ impl Options {
             calibrate: 0,
             schedule: true,
             recompute: true,
+            threads: 1,
         }
     }
 }
@@ -139,6 +145,13 @@ pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
     if options.io == GraphIo::Stereo {
         check_resolution(options.height, options.width)?;
     }
+    if options.threads == 0 || options.threads > cgi_stereo_runtime::parallel::MAX_TASKS {
+        return Err(Error::Config(format!(
+            "threads {} is not supported: give 1 to {} (the runtime's most tasks per kernel)",
+            options.threads,
+            cgi_stereo_runtime::parallel::MAX_TASKS
+        )));
+    }
     if options.calibrate > 0 && options.io == GraphIo::Stereo && !options.f32_reference {
         // Calibrate on the all-f32 build, then build again keeping unsafe tensors in f32.
         let once = Options { calibrate: 0, ..options.clone() };
@@ -157,7 +170,7 @@ pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
     let generic = options.io != GraphIo::Stereo;
     let storage = precision::run(&graph, &options.keep_f32, options.f32_reference, generic)?;
     let weight_format = if options.f32_reference { Format::F32 } else { Format::F16 };
-    let program = lower::lower(&graph, &storage, options.normalisation, weight_format, generic)?;
+    let program = lower::lower(&graph, &storage, options.normalisation, weight_format, generic, options.threads)?;
     let broken = program.weights.non_finite();
     if !broken.is_empty() {
         return Err(Error::Model(

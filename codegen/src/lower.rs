@@ -219,12 +219,15 @@ impl Default for Normalisation {
 /// Lower `g` (after the passes) with the given storage types.
 /// `weight_format` is the storage of convolution weights (fp16, or f32 for the reference build).
 /// `generic` lowers a generic graph (tensor inputs, every output in the arena).
+/// `threads` is the most tasks the kernel is meant to run with: each streamed
+/// pair gets work memory for that many bands of rows at once.
 pub fn lower(
     g: &Graph,
     storage: &[Option<Storage>],
     norm: Normalisation,
     weight_format: Format,
     generic: bool,
+    threads: usize,
 ) -> Result<Program> {
     let mut diags = Diagnostics::default();
     let roots = g.alias_roots();
@@ -261,7 +264,8 @@ pub fn lower(
     }
     let disparity = (!generic).then(|| g.outputs.first().map(|o| roots[*o])).flatten();
     let in_place = in_place_concat(g, &roots, storage, disparity);
-    let mut ctx = Ctx { g, roots: &roots, weights: &mut weights, weight_format, storage, scratch: Vec::new() };
+    let mut ctx =
+        Ctx { g, roots: &roots, weights: &mut weights, weight_format, storage, bands: threads, scratch: Vec::new() };
     for node in &g.nodes {
         if node.op.is_view() {
             continue;
@@ -308,6 +312,8 @@ struct Ctx<'a> {
     weights: &'a mut Weights,
     weight_format: Format,
     storage: &'a [Option<Storage>],
+    /// Bands of rows a streamed pair computes at once (see [`lower`]'s `threads`).
+    bands: usize,
     /// Work buffers of kernels, numbered after the graph's tensors.
     scratch: Vec<TensorInfo>,
 }
@@ -561,7 +567,7 @@ impl Ctx<'_> {
                 let a = Self::conv_params(node, &c[0], &x_shape(0), &x_shape(1), false)?;
                 let mid = [1, a.c_out, a.output[1], a.output[2]];
                 let b = Self::conv_params(node, &c[1], &mid, &x_shape(3), *transposed)?;
-                let p = rt::pair::ConvPair { a, b, transposed: *transposed };
+                let p = rt::pair::ConvPair { a, b, transposed: *transposed, bands: self.bands };
                 let out = node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
                 let act_storage = self.fused_storage(node, &[0])?;
                 let inputs = vec![

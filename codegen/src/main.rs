@@ -1,7 +1,7 @@
 //! `cgi-stereo-codegen`: inspect a model's plan or generate its module.
 //!
 //! ```text
-//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--calibrate N]
+//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--calibrate N] [--threads N]
 //! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [same options]
 //! ```
 
@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use cgi_stereo_codegen::{report, Builder};
 
 const USAGE: &str = "usage:
-  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--calibrate N]
-  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--calibrate N]";
+  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--calibrate N] [--threads N]
+  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--calibrate N] [--threads N]";
 
 struct Args {
     command: String,
@@ -31,6 +31,7 @@ struct Args {
     schedule: bool,
     recompute: bool,
     calibrate: usize,
+    threads: usize,
 }
 
 fn parse_resolution(s: &str) -> Result<(usize, usize), String> {
@@ -69,6 +70,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
         schedule: true,
         recompute: true,
         calibrate: 0,
+        threads: 1,
     };
     let mut resolution = None;
     while let Some(arg) = it.next() {
@@ -90,6 +92,10 @@ fn parse(args: &[String]) -> Result<Args, String> {
             "--calibrate" => {
                 let v = value("--calibrate")?;
                 a.calibrate = v.parse().map_err(|_| format!("--calibrate '{v}' is not a number of pairs"))?;
+            }
+            "--threads" => {
+                let v = value("--threads")?;
+                a.threads = v.parse().map_err(|_| format!("--threads '{v}' is not a number of threads"))?;
             }
             s if s.starts_with("--") => return Err(format!("unknown option '{s}'")),
             s if a.model.is_empty() => a.model = s.to_string(),
@@ -128,7 +134,8 @@ fn main() -> ExitCode {
         .fuse_topk_regression(args.fuse_topk)
         .schedule_for_memory(args.schedule)
         .recompute_for_memory(args.recompute)
-        .calibrate(args.calibrate);
+        .calibrate(args.calibrate)
+        .threads(args.threads);
     let result = match args.command.as_str() {
         "inspect" => builder.compile().map(|c| {
             print!("{}", report::table(&c));

@@ -1,6 +1,7 @@
 //! Generates the demo's kernel at build time from `STEREO_DEMO_MODEL`
 //! (default: the trained model if present, else the random one) at
-//! `STEREO_DEMO_RESOLUTION=HxW` (default 256x512). Relative model paths are
+//! `STEREO_DEMO_RESOLUTION=HxW` (default 256x512), with work memory for
+//! `STEREO_DEMO_THREADS` threads (default 4). Relative model paths are
 //! resolved against the workspace root.
 
 use std::path::PathBuf;
@@ -18,6 +19,7 @@ fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     println!("cargo:rerun-if-env-changed=STEREO_DEMO_MODEL");
     println!("cargo:rerun-if-env-changed=STEREO_DEMO_RESOLUTION");
+    println!("cargo:rerun-if-env-changed=STEREO_DEMO_THREADS");
     println!("cargo:rerun-if-changed={}", root.join("models").display());
     let model = match std::env::var("STEREO_DEMO_MODEL") {
         Ok(p) if PathBuf::from(&p).is_absolute() => PathBuf::from(p),
@@ -37,8 +39,16 @@ fn main() {
         .split_once('x')
         .and_then(|(h, w)| Some((h.trim().parse::<usize>().ok()?, w.trim().parse::<usize>().ok()?)))
         .unwrap_or_else(|| fail(format!("STEREO_DEMO_RESOLUTION '{res}' is not HxW")));
+    // Work memory for this many bands of each streamed pair at once (`bench
+    // --threads` above it still splits the other kernels that far).
+    let threads_env = std::env::var("STEREO_DEMO_THREADS").unwrap_or_else(|_| "4".into());
+    let threads = threads_env
+        .trim()
+        .parse::<usize>()
+        .unwrap_or_else(|_| fail(format!("STEREO_DEMO_THREADS '{threads_env}' is not a number of threads")));
     let generated = cgi_stereo_codegen::Builder::new(&model)
         .resolution(h, w)
+        .threads(threads)
         .module_name("model")
         .generate(&out)
         .unwrap_or_else(|e| fail(format!("generating the kernel from {}: {e}", model.display())));

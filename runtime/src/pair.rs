@@ -9,12 +9,20 @@
 //! computed from a window of its own input rows. Both convolutions run through
 //! [`conv_par`] on those windows, so every output element is accumulated in
 //! the same order as by the unfused pair and the result is bit-identical.
+//!
+//! With more than one task and [`ConvPair::bands`] above 1, the output rows
+//! are cut into bands that run as whole streams at once, each on its own part
+//! of the work memory and starting with the rows of `a` it reads (the rows it
+//! shares with the band before it are computed twice): one hand-over to the
+//! tasks per pair instead of two per output row, which for the pairs of the
+//! feature network cost more than the row's work.
 
 use core::num::NonZeroUsize;
+use core::ops::Range;
 
 use crate::conv::{conv_par, conv_transpose_par, Conv};
 use crate::error::ensure;
-use crate::parallel::Parallel;
+use crate::parallel::{bands, run_each, Parallel, Planes, Rows, Sequential, MAX_TASKS};
 use crate::{Element, Error};
 
 /// The pair: `y = b(a(x))`, both 2D (`input[0] == output[0] == kernel[0] == 1`).
@@ -27,6 +35,9 @@ pub struct ConvPair {
     /// `b` is a transposed convolution (an upsampling reader, as CGI-Stereo's
     /// superpixel head: 4x4, stride 2).
     pub transposed: bool,
+    /// Bands of output rows that may be computed at once (at least 1), each
+    /// with its own work memory: the work is [`Self::band_work_len`] times this.
+    pub bands: usize,
 }
 
 /// A 2D convolution of one image.
@@ -47,10 +58,15 @@ const fn one_row(c: &Conv) -> Conv {
 }
 
 impl ConvPair {
-    /// Work elements: `a`'s input window and output row, `b`'s input window and output row.
-    /// For a transposed `b`: `a`'s input window, a ring of `a`'s output rows,
-    /// `b`'s window of them and its output row.
+    /// Work elements for [`Self::bands`] bands at once.
     pub const fn work_len(&self) -> usize {
+        self.band_work_len() * if self.bands > 1 { self.bands } else { 1 }
+    }
+
+    /// Work elements of one band: `a`'s input window and output row, `b`'s
+    /// input window and output row. For a transposed `b`: `a`'s input window,
+    /// a ring of `a`'s output rows, `b`'s window of them and its output row.
+    pub const fn band_work_len(&self) -> usize {
         let (a, b) = (&self.a, &self.b);
         if self.transposed {
             let ring = transposed_rows(b) * a.c_out * a.output[2];
@@ -129,12 +145,13 @@ fn gather_window<E: Element>(
     }
 }
 
-/// Copy one output row `row` (`[c, w]`) into row `at` of `y` (planes of `plane` elements).
-fn put_output_row<E: Copy>(row: &[E], w: NonZeroUsize, at: usize, plane: NonZeroUsize, y: &mut [E]) {
-    for (c, yc) in y.chunks_exact_mut(plane.get()).enumerate() {
-        let src = row.get(c * w.get()..(c + 1) * w.get()).unwrap_or_default();
-        for (d, s) in yc.get_mut(at * w.get()..).unwrap_or_default().iter_mut().zip(src) {
-            *d = *s;
+/// Copy one output row `row` (`[c, w]`, `c` planes) into row `at` of `y`.
+fn put_output_row<E: Copy>(row: &[E], w: NonZeroUsize, c: usize, at: usize, y: &mut impl Rows<E>) {
+    for (plane, src) in row.chunks_exact(w.get()).take(c).enumerate() {
+        if let Some(dst) = y.row_mut(plane, at) {
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d = *s;
+            }
         }
     }
 }
@@ -203,7 +220,8 @@ fn transposed_pair<Q: Parallel + ?Sized, E: Element, W: Element>(
     x: &[E],
     a_wb: (&[W], &[f32]),
     b_wb: (&[W], &[f32]),
-    y: &mut [E],
+    y: &mut impl Rows<E>,
+    band: Range<usize>,
     work: &mut [E],
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "conv_pair" };
@@ -221,10 +239,10 @@ fn transposed_pair<Q: Parallel + ?Sized, E: Element, W: Element>(
     let (chunk, rest) = rest.split_at_mut_checked(a.c_out * COLS.min(a.output[2])).ok_or(bad)?;
     let (ring, rest) = rest.split_at_mut_checked(ring_rows.get() * row_len.get()).ok_or(bad)?;
     let (bwin, brow) = rest.split_at_mut_checked(ring_rows.get() * row_len.get()).ok_or(bad)?;
-    let out_plane = NonZeroUsize::new(b.output[1] * bw.get()).ok_or(bad)?;
-    let mut next = 0; // a's next row to compute
+    // a's next row to compute: the first one the band reads.
+    let mut next = transposed_window(b, band.start, sb).0;
     let mut window = None; // the rows in `bwin`
-    for oy in 0..b.output[1] {
+    for oy in band {
         let (lo, hi, pad) = transposed_window(b, oy, sb);
         while next <= hi {
             let slot = (next % ring_rows) * row_len.get();
@@ -274,13 +292,16 @@ fn transposed_pair<Q: Parallel + ?Sized, E: Element, W: Element>(
         let win = bwin.get(..row.x_len()).ok_or(bad)?;
         let out = brow.get_mut(..row.y_len()).ok_or(bad)?;
         conv_transpose_par(par, &row, win, b_wb.0, Some(b_wb.1), out)?;
-        put_output_row(out, bw, oy, out_plane, y);
+        put_output_row(out, bw, b.c_out, oy, y);
     }
     Ok(())
 }
 
-/// `y = b(a(x))` streamed over `b`'s output rows; the convolutions split their
-/// output channels over `par`'s tasks.
+/// `y = b(a(x))` streamed over `b`'s output rows. With `par` offering more
+/// than one task, the rows are cut into up to [`ConvPair::bands`] bands run at
+/// once (each sequential inside); with one band, the convolutions split their
+/// output channels over `par`'s tasks. Either way every element is computed by
+/// the same loop, so the output is the same for any number of tasks.
 pub fn conv_pair_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     par: &Q,
     p: &ConvPair,
@@ -292,8 +313,46 @@ pub fn conv_pair_par<Q: Parallel + ?Sized, E: Element, W: Element>(
 ) -> Result<(), Error> {
     let ok = p.check(x.len(), a_wb.0.len(), a_wb.1.len(), b_wb.0.len(), b_wb.1.len(), y.len(), work.len());
     ensure(ok, "conv_pair")?;
+    let bad = Error::Shape { kernel: "conv_pair" };
+    let b = &p.b;
+    let (planes, rows, width) = (b.c_out, b.output[1], b.output[2]);
+    let n = par.tasks().min(p.bands).min(rows).min(MAX_TASKS);
+    let band_len = NonZeroUsize::new(p.band_work_len()).ok_or(bad)?;
+    if n <= 1 {
+        let work = work.get_mut(..band_len.get()).ok_or(bad)?;
+        return stream(par, p, x, a_wb, b_wb, &mut Planes::new(y, 0, rows, width), 0..rows, work);
+    }
+    let mut parts = bands(y, planes, rows, width, n).ok_or(bad)?;
+    let mut results = [Ok(()); MAX_TASKS];
+    {
+        let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
+        let works = work.chunks_exact_mut(band_len.get());
+        for ((part, result), work) in parts.iter_mut().zip(results.iter_mut()).zip(works) {
+            let range = part.range();
+            let job = move || *result = stream(&Sequential, p, x, a_wb, b_wb, part, range.clone(), work);
+            if jobs.push(job).is_err() {
+                return Err(bad);
+            }
+        }
+        run_each(par, &mut jobs);
+    }
+    results.iter().try_for_each(|r| *r)
+}
+
+/// Output rows `band` of the pair into `y`, on one band's work memory.
+#[allow(clippy::too_many_arguments)]
+fn stream<Q: Parallel + ?Sized, E: Element, W: Element>(
+    par: &Q,
+    p: &ConvPair,
+    x: &[E],
+    a_wb: (&[W], &[f32]),
+    b_wb: (&[W], &[f32]),
+    y: &mut impl Rows<E>,
+    band: Range<usize>,
+    work: &mut [E],
+) -> Result<(), Error> {
     if p.transposed {
-        return transposed_pair(par, p, x, a_wb, b_wb, y, work);
+        return transposed_pair(par, p, x, a_wb, b_wb, y, band, work);
     }
     let bad = Error::Shape { kernel: "conv_pair" };
     let (a, b) = (&p.a, &p.b);
@@ -308,13 +367,13 @@ pub fn conv_pair_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     let (arow, rest) = rest.split_at_mut_checked(ar.y_len()).ok_or(bad)?;
     let (bwin, brow) = rest.split_at_mut_checked(br.x_len()).ok_or(bad)?;
     let (sb, db) = (b.stride[1], b.dilation[1]);
-    let out_plane = NonZeroUsize::new(b.output[1] * bw.get()).ok_or(bad)?;
-    for yo in 0..b.output[1] {
+    let first_row = band.start;
+    for yo in band {
         for j in 0..kb {
             // Row `j` of b's window: a's output row `yo * sb - pad + j * db`.
             let r = (yo * sb + j * db) as isize - b.pad[1] as isize;
             // With unit dilation, windows of consecutive rows overlap by `kb - sb` rows.
-            if yo > 0 && db == 1 && j + sb < kb {
+            if yo > first_row && db == 1 && j + sb < kb {
                 let Some(chan) = NonZeroUsize::new(kb * aw.get()) else { return Err(bad) };
                 for wc in bwin.chunks_exact_mut(chan.get()) {
                     let (lo, hi) = wc.split_at_mut_checked((j + 1) * aw.get()).ok_or(bad)?;
@@ -341,7 +400,7 @@ pub fn conv_pair_par<Q: Parallel + ?Sized, E: Element, W: Element>(
             }
         }
         conv_par(par, &br, bwin, b_wb.0, Some(b_wb.1), brow)?;
-        put_output_row(brow, bw, yo, out_plane, y);
+        put_output_row(brow, bw, b.c_out, yo, y);
     }
     Ok(())
 }
@@ -398,7 +457,6 @@ mod tests {
         for (i, (a, groups, kb, sb, pb, db)) in cases.into_iter().enumerate() {
             let mut b = conv2d(a.c_out, a.c_out, groups, [a.output[1], a.output[2]], kb, sb, pb, db);
             b.act = Activation::None;
-            let p = ConvPair { a, b, transposed: false };
             let x = to_f16(&values(1 + i as u64, a.x_len()));
             let wa = to_f16(&values(2, a.w_len()));
             let wb = to_f16(&values(3, b.w_len()));
@@ -407,12 +465,24 @@ mod tests {
             let mut want = vec![f16::ZERO; b.y_len()];
             conv(&a, &x, &wa, Some(&ba), &mut mid).unwrap();
             conv(&b, &mid, &wb, Some(&bb), &mut want).unwrap();
-            let mut got = vec![f16::ZERO; b.y_len()];
-            let mut work = vec![f16::ZERO; p.work_len()];
-            conv_pair_par(&crate::Sequential, &p, &x, (&wa, &ba), (&wb, &bb), &mut got, &mut work).unwrap();
-            let (g, w): (Vec<u16>, Vec<u16>) =
-                (got.iter().map(|v| v.to_bits()).collect(), want.iter().map(|v| v.to_bits()).collect());
-            assert_eq!(g, w, "case {i}");
+            every_split(ConvPair { a, b, transposed: false, bands: 1 }, &x, (&wa, &ba), (&wb, &bb), &want, i);
+        }
+    }
+
+    /// Run the pair sequentially and with 2 to 4 tasks (run last to first)
+    /// for every band count up to 5, and compare each output bit for bit with
+    /// `want`.
+    fn every_split(p: ConvPair, x: &[f16], a_wb: (&[f16], &[f32]), b_wb: (&[f16], &[f32]), want: &[f16], case: usize) {
+        let want: Vec<u16> = want.iter().map(|v| v.to_bits()).collect();
+        for bands in 1..=5 {
+            let p = ConvPair { bands, ..p };
+            for tasks in 1..=4 {
+                let mut got = vec![f16::ZERO; p.b.y_len()];
+                let mut work = vec![f16::ZERO; p.work_len()];
+                conv_pair_par(&crate::testutil::Backwards(tasks), &p, x, a_wb, b_wb, &mut got, &mut work).unwrap();
+                let got: Vec<u16> = got.iter().map(|v| v.to_bits()).collect();
+                assert_eq!(got, want, "case {case}, {bands} bands, {tasks} tasks");
+            }
         }
     }
 
@@ -444,7 +514,6 @@ mod tests {
             [(a, 4, 2, 1), (a, 3, 2, 1), (a, 2, 2, 0), (strided, 5, 3, 2), (wide, 4, 2, 1), (wide_strided, 3, 2, 1)];
         for (i, (a, k, s, pad)) in cases.into_iter().enumerate() {
             let b = transposed(a.c_out, 5, [a.output[1], a.output[2]], k, s, pad);
-            let p = ConvPair { a, b, transposed: true };
             let x = to_f16(&values(7 + i as u64, a.x_len()));
             let wa = to_f16(&values(8, a.w_len()));
             let wb = to_f16(&values(9, b.w_len()));
@@ -453,12 +522,7 @@ mod tests {
             let mut want = vec![f16::ZERO; b.y_len()];
             conv(&a, &x, &wa, Some(&ba), &mut mid).unwrap();
             crate::conv::conv_transpose(&b, &mid, &wb, Some(&bb), &mut want).unwrap();
-            let mut got = vec![f16::ZERO; b.y_len()];
-            let mut work = vec![f16::ZERO; p.work_len()];
-            conv_pair_par(&crate::Sequential, &p, &x, (&wa, &ba), (&wb, &bb), &mut got, &mut work).unwrap();
-            let (g, w): (Vec<u16>, Vec<u16>) =
-                (got.iter().map(|v| v.to_bits()).collect(), want.iter().map(|v| v.to_bits()).collect());
-            assert_eq!(g, w, "case {i}");
+            every_split(ConvPair { a, b, transposed: true, bands: 1 }, &x, (&wa, &ba), (&wb, &bb), &want, i);
         }
     }
 
@@ -466,7 +530,7 @@ mod tests {
     fn wrong_lengths_are_refused() {
         let a = conv2d(4, 24, 1, [9, 13], 1, 1, 0, 1);
         let b = conv2d(24, 24, 24, [9, 13], 3, 2, 1, 1);
-        let p = ConvPair { a, b, transposed: false };
+        let p = ConvPair { a, b, transposed: false, bands: 2 };
         let v = vec![0f32; 10_000];
         let mut y = vec![0f32; b.y_len()];
         let mut work = vec![0f32; p.work_len() + 1];

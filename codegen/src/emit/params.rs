@@ -79,8 +79,8 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
         Kernel::Input { .. } | Kernel::Tensor { .. } => return None,
         Kernel::Conv(p) | Kernel::ConvTranspose(p) => ("rt::conv::Conv", conv(p)),
         Kernel::ConvPair(p) => {
-            let (a, b, t) = (conv(&p.a), conv(&p.b), p.transposed);
-            ("rt::pair::ConvPair", format!("rt::pair::ConvPair {{ a: {a}, b: {b}, transposed: {t} }}"))
+            let (a, b, t, n) = (conv(&p.a), conv(&p.b), p.transposed, p.bands);
+            ("rt::pair::ConvPair", format!("rt::pair::ConvPair {{ a: {a}, b: {b}, transposed: {t}, bands: {n} }}"))
         }
         Kernel::Afv(p) => (
             "rt::afv::Afv",
