@@ -217,14 +217,65 @@ mod x86 {
     pub(super) fn fma8(a: __m256, x: __m256, w: f32) -> __m256 {
         _mm256_fmadd_ps(x, _mm256_set1_ps(w), a)
     }
-    /// One tap on 8-lane vectors, fused.
+    /// One tap on 8-lane vectors, fused: for each vector, each weight is
+    /// broadcast from memory and multiplied-added into its channel's
+    /// accumulator in place (`vfmadd231ps`, the rounding of
+    /// `_mm256_fmadd_ps(x, w, r)`). Written out because LLVM, given the
+    /// intrinsics, added into the broadcast's register and then copied the
+    /// sum back: a register move per multiply-add.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn tap8<const V: usize>(r: &mut [[__m256; V]; OC_BLOCK], x: &[__m256; V], ws: &[f32; OC_BLOCK]) {
-        for (r, &w) in r.iter_mut().zip(ws) {
-            let w = _mm256_set1_ps(w);
-            for (r, x) in r.iter_mut().zip(x) {
-                *r = _mm256_fmadd_ps(*x, w, *r);
+        const { assert!(OC_BLOCK == 8) };
+        let [r0, r1, r2, r3, r4, r5, r6, r7] = r;
+        for (v, &x) in x.iter().enumerate() {
+            let (Some(a0), Some(a1), Some(a2), Some(a3), Some(a4), Some(a5), Some(a6), Some(a7)) = (
+                r0.get_mut(v),
+                r1.get_mut(v),
+                r2.get_mut(v),
+                r3.get_mut(v),
+                r4.get_mut(v),
+                r5.get_mut(v),
+                r6.get_mut(v),
+                r7.get_mut(v),
+            ) else {
+                return;
+            };
+            // SAFETY: the eight broadcasts read `ws[0..8]`, inside the
+            // array (asserted above); the instructions are AVX2 / FMA, which
+            // this function's target features require; no stack, no flags.
+            unsafe {
+                core::arch::asm!(
+                    "vbroadcastss {t0}, dword ptr [{w}]",
+                    "vfmadd231ps {a0}, {x}, {t0}",
+                    "vbroadcastss {t1}, dword ptr [{w} + 4]",
+                    "vfmadd231ps {a1}, {x}, {t1}",
+                    "vbroadcastss {t0}, dword ptr [{w} + 8]",
+                    "vfmadd231ps {a2}, {x}, {t0}",
+                    "vbroadcastss {t1}, dword ptr [{w} + 12]",
+                    "vfmadd231ps {a3}, {x}, {t1}",
+                    "vbroadcastss {t0}, dword ptr [{w} + 16]",
+                    "vfmadd231ps {a4}, {x}, {t0}",
+                    "vbroadcastss {t1}, dword ptr [{w} + 20]",
+                    "vfmadd231ps {a5}, {x}, {t1}",
+                    "vbroadcastss {t0}, dword ptr [{w} + 24]",
+                    "vfmadd231ps {a6}, {x}, {t0}",
+                    "vbroadcastss {t1}, dword ptr [{w} + 28]",
+                    "vfmadd231ps {a7}, {x}, {t1}",
+                    w = in(reg) ws.as_ptr(),
+                    x = in(ymm_reg) x,
+                    t0 = out(ymm_reg) _,
+                    t1 = out(ymm_reg) _,
+                    a0 = inout(ymm_reg) *a0,
+                    a1 = inout(ymm_reg) *a1,
+                    a2 = inout(ymm_reg) *a2,
+                    a3 = inout(ymm_reg) *a3,
+                    a4 = inout(ymm_reg) *a4,
+                    a5 = inout(ymm_reg) *a5,
+                    a6 = inout(ymm_reg) *a6,
+                    a7 = inout(ymm_reg) *a7,
+                    options(pure, readonly, nostack, preserves_flags),
+                );
             }
         }
     }
