@@ -46,6 +46,20 @@ fn resolution_must_be_a_multiple_of_32() {
 }
 
 #[test]
+fn threads_must_be_one_to_the_runtimes_most_tasks() {
+    let src = cgi_stereo_codegen::parse::decode(&minimal().bytes(), std::path::Path::new("test.onnx")).expect("decode");
+    for threads in [0, 17] {
+        let options = cgi_stereo_codegen::Options { threads, ..cgi_stereo_codegen::Options::new(64, 128) };
+        let e = cgi_stereo_codegen::compile::compile_source(&src, &options).unwrap_err();
+        assert!(matches!(e, Error::Config(ref m) if m.contains("threads") && m.contains("1 to 16")), "{threads}: {e}");
+    }
+    for threads in [1, 16] {
+        let options = cgi_stereo_codegen::Options { threads, ..cgi_stereo_codegen::Options::new(64, 128) };
+        assert!(cgi_stereo_codegen::compile::compile_source(&src, &options).is_ok(), "{threads} threads refused");
+    }
+}
+
+#[test]
 fn truncated_and_garbage_files_are_errors() {
     let bytes = minimal().bytes();
     for n in [0, 1, 7, bytes.len() / 2, bytes.len() - 1] {

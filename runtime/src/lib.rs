@@ -14,8 +14,11 @@
 //! Arena views are cast with `bytemuck` and split with `split_at_mut` (see
 //! [`arena`]). The only `unsafe` is in SIMD code (calling the AVX2 / AVX-512
 //! variants of the convolution after the CPU has reported the feature, the
-//! NEON kernels and fp16 conversions of aarch64) and, with the `std` feature,
-//! handing borrowed tasks to the long-lived workers of [`parallel::Threads`].
+//! AVX2 tap's inline assembly, the NEON kernels and fp16 conversions of
+//! aarch64, the Cortex-M `vfma.f32`), the row bands through which tasks write
+//! disjoint rows of one tensor ([`parallel::Band`]) and, with the `std`
+//! feature, handing borrowed tasks to the long-lived workers of
+//! [`parallel::Threads`].
 //!
 //! Features: `std` (off by default) adds run-time SIMD detection on x86_64
 //! and the [`parallel::Threads`] worker pool; the results are bit-identical
