@@ -26,13 +26,6 @@ pub struct Request {
     pub last: usize,
 }
 
-impl Request {
-    /// True when the two buffers are live at a common step.
-    pub fn overlaps_in_time(&self, other: &Request) -> bool {
-        self.first <= other.last && other.first <= self.last
-    }
-}
-
 /// A placed plan: byte offset of each request and the arena size.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Plan {
@@ -46,9 +39,35 @@ pub struct Plan {
 /// the lowest aligned offset that does not collide with an already placed
 /// buffer whose lifetime overlaps.
 pub fn greedy_by_size(reqs: &[Request]) -> Plan {
+    by_size(reqs, &overlaps(reqs))
+}
+
+/// [`greedy_by_size`] given the [`overlaps`].
+fn by_size(reqs: &[Request], overlaps: &[Vec<usize>]) -> Plan {
     let mut order: Vec<usize> = (0..reqs.len()).collect();
     order.sort_by(|a, b| reqs[*b].size.cmp(&reqs[*a].size).then(reqs[*a].first.cmp(&reqs[*b].first)));
-    greedy(reqs, &order, Fit::Lowest)
+    greedy(reqs, overlaps, &order, Fit::Lowest)
+}
+
+/// For each request, the others live at a common step with it: computed once
+/// for all the orders a search places.
+fn overlaps(reqs: &[Request]) -> Vec<Vec<usize>> {
+    let mut by_first: Vec<usize> = (0..reqs.len()).collect();
+    by_first.sort_by_key(|&i| reqs[i].first);
+    let mut out = vec![Vec::new(); reqs.len()];
+    for (k, &i) in by_first.iter().enumerate() {
+        // Later-starting requests overlap `i` while they start by its end.
+        for &j in by_first.get(k + 1..).unwrap_or_default() {
+            if reqs[j].first > reqs[i].last {
+                break;
+            }
+            if reqs[i].first <= reqs[j].last {
+                out[i].push(j);
+                out[j].push(i);
+            }
+        }
+    }
+    out
 }
 
 /// Where a buffer goes among the free gaps.
@@ -62,37 +81,47 @@ enum Fit {
 
 /// Place the requests in `order`, each into a gap left by the already placed
 /// buffers whose lifetimes overlap it.
-fn greedy(reqs: &[Request], order: &[usize], fit: Fit) -> Plan {
+fn greedy(reqs: &[Request], overlaps: &[Vec<usize>], order: &[usize], fit: Fit) -> Plan {
     let mut offsets = vec![0usize; reqs.len()];
-    let mut placed: Vec<usize> = Vec::new();
+    let mut placed = vec![false; reqs.len()];
+    let mut busy: Vec<(usize, usize)> = Vec::with_capacity(reqs.len());
     let mut arena_bytes = 0;
     for &i in order {
         let r = reqs[i];
-        let mut busy: Vec<(usize, usize)> = placed
-            .iter()
-            .filter(|j| reqs[**j].overlaps_in_time(&r))
-            .map(|j| (offsets[*j], offsets[*j] + reqs[*j].size.next_multiple_of(ALIGN)))
-            .collect();
+        busy.clear();
+        let others = overlaps.get(i).map_or(&[][..], |v| &v[..]);
+        busy.extend(
+            others
+                .iter()
+                .filter(|&&j| placed[j])
+                .map(|&j| (offsets[j], offsets[j] + reqs[j].size.next_multiple_of(ALIGN))),
+        );
         busy.sort_unstable();
         let size = r.size.next_multiple_of(ALIGN);
-        // Gaps (start, length) between busy ranges; the last one is unbounded.
-        let mut gaps = Vec::new();
+        // Walk the gaps between busy ranges in order of start; the one after
+        // the last busy range is unbounded.
+        let mut chosen: Option<(usize, usize)> = None;
         let mut at = 0;
-        for (lo, hi) in busy {
-            if lo > at {
-                gaps.push((at, lo - at));
+        for &(lo, hi) in busy.iter().chain(std::iter::once(&(usize::MAX, usize::MAX))) {
+            let len = if lo == usize::MAX { usize::MAX } else { lo.saturating_sub(at) };
+            if len >= size && (lo == usize::MAX || lo > at) {
+                let better = match (fit, chosen) {
+                    (_, None) => true,
+                    (Fit::Lowest, Some(_)) => false,
+                    (Fit::Best, Some((_, best_len))) => len < best_len,
+                };
+                if better {
+                    chosen = Some((at, len));
+                }
+                if fit == Fit::Lowest {
+                    break;
+                }
             }
             at = at.max(hi);
         }
-        gaps.push((at, usize::MAX));
-        let fits = gaps.into_iter().filter(|(_, len)| *len >= size);
-        let chosen = match fit {
-            Fit::Lowest => fits.min_by_key(|(start, _)| *start),
-            Fit::Best => fits.min_by_key(|(start, len)| (*len, *start)),
-        };
         offsets[i] = chosen.map_or(at, |(start, _)| start);
         arena_bytes = arena_bytes.max(offsets[i] + size);
-        placed.push(i);
+        placed[i] = true;
     }
     Plan { offsets, arena_bytes }
 }
@@ -105,6 +134,11 @@ const RANDOM_TRIES: usize = 400;
 /// use, each placed at the lowest and at the best-fitting gap. Every one is a
 /// valid plan, so the minimum is too; ties keep the earlier heuristic.
 pub fn smallest_greedy(reqs: &[Request]) -> Plan {
+    smallest(reqs, &overlaps(reqs))
+}
+
+/// [`smallest_greedy`] given the [`overlaps`].
+fn smallest(reqs: &[Request], overlaps: &[Vec<usize>]) -> Plan {
     fn span(r: &Request) -> usize {
         r.last - r.first + 1
     }
@@ -115,7 +149,7 @@ pub fn smallest_greedy(reqs: &[Request]) -> Plan {
         |r| (usize::MAX - r.size.saturating_mul(span(r)), r.first),
         |r| (r.first, usize::MAX - r.size),
     ];
-    let mut best = greedy_by_size(reqs);
+    let mut best = by_size(reqs, overlaps);
     for (k, key) in keys.into_iter().enumerate() {
         let mut order: Vec<usize> = (0..reqs.len()).collect();
         order.sort_by_key(|i| key(&reqs[*i]));
@@ -123,7 +157,7 @@ pub fn smallest_greedy(reqs: &[Request]) -> Plan {
             if k == 0 && fit == Fit::Lowest {
                 continue; // greedy by size itself
             }
-            let plan = greedy(reqs, &order, fit);
+            let plan = greedy(reqs, overlaps, &order, fit);
             if plan.arena_bytes < best.arena_bytes {
                 best = plan;
             }
@@ -137,7 +171,8 @@ pub fn smallest_greedy(reqs: &[Request]) -> Plan {
 /// fixed seed so builds are reproducible): each size is scaled by a factor in
 /// [0.5, 1.5) before sorting. This is the plan the generator uses.
 pub fn searched_greedy(reqs: &[Request]) -> Plan {
-    let mut best = smallest_greedy(reqs);
+    let overlaps = overlaps(reqs);
+    let mut best = smallest(reqs, &overlaps);
     let lb = lower_bound(reqs);
     let mut state = 0x9e37_79b9_7f4a_7c15u64;
     for _ in 0..RANDOM_TRIES {
@@ -153,7 +188,7 @@ pub fn searched_greedy(reqs: &[Request]) -> Plan {
             .collect();
         keyed.sort_by(|a, b| b.cmp(a));
         let order: Vec<usize> = keyed.into_iter().map(|(_, i)| i).collect();
-        let plan = greedy(reqs, &order, Fit::Lowest);
+        let plan = greedy(reqs, &overlaps, &order, Fit::Lowest);
         if plan.arena_bytes < best.arena_bytes {
             best = plan;
         }

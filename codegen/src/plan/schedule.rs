@@ -59,67 +59,204 @@ impl Uses {
         Uses { reads, writes, bytes, kept }
     }
 
-    /// `(peak, area)` of live bytes when the steps run in `order`.
-    fn cost(&self, order: &[usize], scratch: &mut Scratch) -> (usize, u64) {
-        let Scratch { first, last, delta, .. } = scratch;
-        first.fill(usize::MAX);
-        last.fill(0);
-        for (pos, &s) in order.iter().enumerate() {
-            for &t in &self.writes[s] {
-                first[t] = first[t].min(pos);
-                last[t] = last[t].max(pos);
-            }
-            for &t in &self.reads[s] {
-                last[t] = last[t].max(pos);
-            }
+    /// Steps writing and steps reading each tensor.
+    fn users(&self) -> (Vec<Vec<usize>>, Vec<Vec<usize>>) {
+        let mut writers = vec![Vec::new(); self.bytes.len()];
+        let mut readers = vec![Vec::new(); self.bytes.len()];
+        for (s, (w, r)) in self.writes.iter().zip(&self.reads).enumerate() {
+            w.iter().for_each(|&t| writers[t].push(s));
+            r.iter().for_each(|&t| readers[t].push(s));
         }
-        for &t in &self.kept {
-            last[t] = order.len().saturating_sub(1);
-        }
-        delta.fill(0);
-        for t in 0..self.bytes.len() {
-            if first[t] != usize::MAX && self.bytes[t] > 0 {
-                delta[first[t]] += self.bytes[t] as i64;
-                delta[last[t].max(first[t]) + 1] -= self.bytes[t] as i64;
-            }
-        }
-        let (mut live, mut peak, mut area) = (0i64, 0usize, 0u64);
-        for d in &delta[..order.len()] {
-            live += d;
-            peak = peak.max(live as usize);
-            area += live as u64;
-        }
-        (peak, area)
+        (writers, readers)
     }
 }
 
-/// Buffers [`Uses::cost`] and [`best_move`] reuse between calls.
-struct Scratch {
+/// Live bytes of one order of the steps, kept so that a trial move is costed
+/// from the positions it changes ([`Current::cost_of_move`]), not the whole
+/// order: the search tries every position of every run of steps.
+struct Current {
+    /// Per tensor, the first position writing it (`usize::MAX`: never
+    /// written) and the last position reading or writing it.
     first: Vec<usize>,
     last: Vec<usize>,
-    delta: Vec<i64>,
-    trial: Vec<usize>,
+    /// Live bytes at each position.
+    live: Vec<i64>,
+    /// `prefix_max[i]`: the largest of `live[..i]` (0 if none); `suffix_max[i]`
+    /// of `live[i..]`; `prefix_sum[i]` the sum of `live[..i]`.
+    prefix_max: Vec<i64>,
+    suffix_max: Vec<i64>,
+    prefix_sum: Vec<i64>,
+}
+
+impl Current {
+    /// Lifetimes and live bytes when the steps run in `order`.
+    fn of(uses: &Uses, order: &[usize]) -> Current {
+        let n = order.len();
+        let mut first = vec![usize::MAX; uses.bytes.len()];
+        let mut last = vec![0; uses.bytes.len()];
+        for (pos, &s) in order.iter().enumerate() {
+            for &t in &uses.writes[s] {
+                first[t] = first[t].min(pos);
+                last[t] = last[t].max(pos);
+            }
+            for &t in &uses.reads[s] {
+                last[t] = last[t].max(pos);
+            }
+        }
+        for &t in &uses.kept {
+            last[t] = n.saturating_sub(1);
+        }
+        let mut delta = vec![0i64; n + 1];
+        for t in 0..uses.bytes.len() {
+            if first[t] != usize::MAX && uses.bytes[t] > 0 {
+                delta[first[t]] += uses.bytes[t] as i64;
+                delta[last[t].max(first[t]) + 1] -= uses.bytes[t] as i64;
+            }
+        }
+        let mut live = Vec::with_capacity(n);
+        let mut running = 0i64;
+        for d in &delta[..n] {
+            running += d;
+            live.push(running);
+        }
+        let (mut prefix_max, mut prefix_sum) = (vec![0i64; n + 1], vec![0i64; n + 1]);
+        for (i, &l) in live.iter().enumerate() {
+            prefix_max[i + 1] = prefix_max[i].max(l);
+            prefix_sum[i + 1] = prefix_sum[i] + l;
+        }
+        let mut suffix_max = vec![0i64; n + 1];
+        for i in (0..n).rev() {
+            suffix_max[i] = suffix_max[i + 1].max(live[i]);
+        }
+        Current { first, last, live, prefix_max, suffix_max, prefix_sum }
+    }
+
+    /// `(peak, area)` of live bytes: the largest sum of live bytes at any
+    /// position, and the sum over all positions.
+    fn cost(&self) -> (usize, u64) {
+        let n = self.live.len();
+        (self.prefix_max[n] as usize, self.prefix_sum[n] as u64)
+    }
+
+    /// [`Self::cost`] of the order with the `len` steps at `order[at..]`
+    /// moved to `to` (an index into the order without them).
+    ///
+    /// Only the positions `lo..hi` between the old and the new place change,
+    /// and only the tensors those steps read or write change lifetime; each of
+    /// the others either covers all of `lo..hi` or none of it, so its share
+    /// of the live bytes there is the same before and after. Outside `lo..hi`
+    /// nothing changes: a lifetime that ends inside it ends inside it in both
+    /// orders.
+    #[allow(clippy::too_many_arguments)]
+    fn cost_of_move(
+        &self,
+        uses: &Uses,
+        (writers, readers): (&[Vec<usize>], &[Vec<usize>]),
+        order: &[usize],
+        pos: &[usize],
+        (at, len, to): (usize, usize, usize),
+        scratch: &mut Scratch,
+    ) -> (usize, u64) {
+        let n = order.len();
+        let (lo, hi) = (at.min(to), at.max(to) + len);
+        scratch.epoch += 1;
+        let epoch = scratch.epoch;
+        // New positions of the steps in `lo..hi`.
+        let block = order.get(at..at + len).unwrap_or_default();
+        let shifted = if to < at { order.get(to..at) } else { order.get(at + len..to + len) }.unwrap_or_default();
+        let (block_at, shifted_at) = if to < at { (to, to + len) } else { (to, at) };
+        for (i, &s) in block.iter().enumerate() {
+            (scratch.new_pos[s], scratch.moved[s]) = (block_at + i, epoch);
+        }
+        for (i, &s) in shifted.iter().enumerate() {
+            (scratch.new_pos[s], scratch.moved[s]) = (shifted_at + i, epoch);
+        }
+        let place = |s: usize, scratch: &Scratch| if scratch.moved[s] == epoch { scratch.new_pos[s] } else { pos[s] };
+        // The live bytes at `lo` of the tensors whose lifetimes do not change,
+        // and the new lifetimes of the others, clipped to `lo..hi`.
+        let mut base = self.live.get(lo).copied().unwrap_or(0);
+        let width = hi - lo;
+        scratch.window[..=width].fill(0);
+        for &s in block.iter().chain(shifted) {
+            for &t in uses.writes[s].iter().chain(&uses.reads[s]) {
+                if scratch.seen[t] == epoch {
+                    continue;
+                }
+                scratch.seen[t] = epoch;
+                let bytes = uses.bytes[t] as i64;
+                if bytes == 0 || self.first[t] == usize::MAX {
+                    continue;
+                }
+                if (self.first[t]..=self.last[t].max(self.first[t])).contains(&lo) {
+                    base -= bytes;
+                }
+                let first = writers[t].iter().map(|&w| place(w, scratch)).min().unwrap_or(usize::MAX);
+                let mut last = writers[t].iter().chain(&readers[t]).map(|&u| place(u, scratch)).max().unwrap_or(0);
+                if uses.kept.contains(&t) {
+                    last = n.saturating_sub(1);
+                }
+                let (a, b) = (first.max(lo), last.max(first).min(hi - 1));
+                if a <= b {
+                    scratch.window[a - lo] += bytes;
+                    scratch.window[b - lo + 1] -= bytes;
+                }
+            }
+        }
+        let (mut live, mut peak, mut area) = (base, 0i64, 0i64);
+        for d in &scratch.window[..width] {
+            live += d;
+            peak = peak.max(live);
+            area += live;
+        }
+        let peak = peak.max(self.prefix_max[lo]).max(self.suffix_max[hi]);
+        let area = self.prefix_sum[n] - (self.prefix_sum[hi] - self.prefix_sum[lo]) + area;
+        (peak as usize, area as u64)
+    }
+}
+
+/// Buffers [`Current::cost_of_move`] reuses between calls.
+struct Scratch {
+    /// Per step: its position in the trial order, valid where `moved` holds
+    /// the current epoch.
+    new_pos: Vec<usize>,
+    moved: Vec<u64>,
+    /// Per tensor: the epoch of the trial that last looked at it.
+    seen: Vec<u64>,
+    /// Changes of live bytes over the trial's window of positions.
+    window: Vec<i64>,
+    epoch: u64,
 }
 
 impl Scratch {
     fn new(tensors: usize, steps: usize) -> Scratch {
-        Scratch { first: vec![0; tensors], last: vec![0; tensors], delta: vec![0; steps + 1], trial: Vec::new() }
+        Scratch {
+            new_pos: vec![0; steps],
+            moved: vec![0; steps],
+            seen: vec![0; tensors],
+            window: vec![0; steps + 1],
+            epoch: 0,
+        }
     }
+}
+
+/// What [`best_move`] reads of the search's state.
+struct Search<'a> {
+    uses: &'a Uses,
+    users: (&'a [Vec<usize>], &'a [Vec<usize>]),
+    current: &'a Current,
+    preds: &'a [Vec<usize>],
+    succs: &'a [Vec<usize>],
 }
 
 /// The best position to move the `len` steps at `order[at..]` to (an index
 /// into the order without them), if one lowers `best`; updates `best`. The
 /// block may go anywhere after the steps its members depend on and before the
 /// steps that depend on them.
-#[allow(clippy::too_many_arguments)]
 fn best_move(
-    uses: &Uses,
+    search: &Search,
     order: &[usize],
     pos: &[usize],
-    preds: &[Vec<usize>],
-    succs: &[Vec<usize>],
-    at: usize,
-    len: usize,
+    (at, len): (usize, usize),
     best: &mut (usize, u64),
     scratch: &mut Scratch,
 ) -> Option<usize> {
@@ -127,8 +264,8 @@ fn best_move(
     // Positions in the order without the block.
     let without = |q: usize| if pos[q] < at { pos[q] } else { pos[q] - len };
     let block = &order[at..at + len];
-    let ext_preds = block.iter().flat_map(|&s| preds[s].iter().copied()).filter(|&q| !inside(q));
-    let ext_succs = block.iter().flat_map(|&s| succs[s].iter().copied()).filter(|&q| !inside(q));
+    let ext_preds = block.iter().flat_map(|&s| search.preds[s].iter().copied()).filter(|&q| !inside(q));
+    let ext_succs = block.iter().flat_map(|&s| search.succs[s].iter().copied()).filter(|&q| !inside(q));
     let lo = ext_preds.map(|q| without(q) + 1).max().unwrap_or(0);
     let hi = ext_succs.map(without).min().unwrap_or(order.len() - len);
     let mut pick = None;
@@ -136,12 +273,7 @@ fn best_move(
         if to == at {
             continue;
         }
-        let mut trial = std::mem::take(&mut scratch.trial);
-        trial.clear();
-        trial.extend(order[..at].iter().chain(&order[at + len..]));
-        trial.splice(to..to, block.iter().copied());
-        let c = uses.cost(&trial, scratch);
-        scratch.trial = trial;
+        let c = search.current.cost_of_move(search.uses, search.users, order, pos, (at, len, to), scratch);
         if c < *best {
             *best = c;
             pick = Some(to);
@@ -156,12 +288,7 @@ fn best_move(
 pub fn lower_peak(p: &mut Program) -> usize {
     let n = p.steps.len();
     let uses = Uses::of(p);
-    let mut writers: Vec<Vec<usize>> = vec![Vec::new(); p.tensors.len()];
-    for (s, w) in uses.writes.iter().enumerate() {
-        for &t in w {
-            writers[t].push(s);
-        }
-    }
+    let (writers, readers) = uses.users();
     // Predecessors: the writers of what a step reads.
     let mut preds: Vec<Vec<usize>> = vec![Vec::new(); n];
     for (s, r) in uses.reads.iter().enumerate() {
@@ -185,13 +312,21 @@ pub fn lower_peak(p: &mut Program) -> usize {
     let mut order: Vec<usize> = (0..n).collect();
     let mut pos: Vec<usize> = (0..n).collect();
     let mut scratch = Scratch::new(p.tensors.len(), n);
-    let mut best = uses.cost(&order, &mut scratch);
+    let mut current = Current::of(&uses, &order);
+    let mut best = current.cost();
     let mut moves = 0;
     for _ in 0..SWEEPS {
         let before = moves;
         for len in 1..=BLOCK {
             for at in 0..n.saturating_sub(len - 1) {
-                let Some(to) = best_move(&uses, &order, &pos, &preds, &succs, at, len, &mut best, &mut scratch) else {
+                let search = Search {
+                    uses: &uses,
+                    users: (&writers, &readers),
+                    current: &current,
+                    preds: &preds,
+                    succs: &succs,
+                };
+                let Some(to) = best_move(&search, &order, &pos, (at, len), &mut best, &mut scratch) else {
                     continue;
                 };
                 let block: Vec<usize> = order.drain(at..at + len).collect();
@@ -199,6 +334,7 @@ pub fn lower_peak(p: &mut Program) -> usize {
                 for (i, &q) in order.iter().enumerate() {
                     pos[q] = i;
                 }
+                current = Current::of(&uses, &order);
                 moves += 1;
             }
         }
@@ -209,4 +345,62 @@ pub fn lower_peak(p: &mut Program) -> usize {
     let mut steps: Vec<Option<crate::lower::Step>> = std::mem::take(&mut p.steps).into_iter().map(Some).collect();
     p.steps = order.iter().filter_map(|&s| steps[s].take()).collect();
     moves
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A made-up program: each step reads up to three earlier tensors and
+    /// writes one or two new ones of varied sizes; some tensors are kept.
+    fn uses(steps: usize, seed: u64) -> Uses {
+        let mut state = seed;
+        let mut next = |m: usize| {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 33) as usize % m.max(1)
+        };
+        let (mut reads, mut writes, mut bytes) = (Vec::new(), Vec::new(), Vec::new());
+        for s in 0..steps {
+            let r: Vec<usize> = if s == 0 { Vec::new() } else { (0..1 + next(3)).map(|_| next(bytes.len())).collect() };
+            let w: Vec<usize> = (0..1 + next(2)).map(|k| bytes.len() + k).collect();
+            for _ in &w {
+                bytes.push([0, 64, 640, 6400][next(4)]);
+            }
+            reads.push(r);
+            writes.push(w);
+        }
+        let kept = vec![next(bytes.len()), next(bytes.len())];
+        Uses { reads, writes, bytes, kept }
+    }
+
+    #[test]
+    fn every_trial_move_costs_what_the_whole_order_does() {
+        for seed in 1..6 {
+            let u = uses(24, seed);
+            let n = u.reads.len();
+            let (writers, readers) = u.users();
+            // Some order other than the identity, to start from.
+            let mut order: Vec<usize> = (0..n).collect();
+            order.swap(3, 5);
+            order.swap(10, 17);
+            let mut pos = vec![0; n];
+            for (i, &s) in order.iter().enumerate() {
+                pos[s] = i;
+            }
+            let current = Current::of(&u, &order);
+            let mut scratch = Scratch::new(u.bytes.len(), n);
+            for len in 1..=BLOCK {
+                for at in 0..=n - len {
+                    for to in 0..=n - len {
+                        let mut trial: Vec<usize> = order[..at].iter().chain(&order[at + len..]).copied().collect();
+                        trial.splice(to..to, order[at..at + len].iter().copied());
+                        let want = Current::of(&u, &trial).cost();
+                        let got =
+                            current.cost_of_move(&u, (&writers, &readers), &order, &pos, (at, len, to), &mut scratch);
+                        assert_eq!(got, want, "seed {seed}: {len} steps from {at} to {to}");
+                    }
+                }
+            }
+        }
+    }
 }
