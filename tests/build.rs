@@ -37,6 +37,24 @@ fn main() {
         ("synth_256x512_blocks_unfused", "cgi_stereo_synth.onnx", 256, 512, true, false, false),
         ("synth_384x1248_blocks_unfused", "cgi_stereo_synth.onnx", 384, 1248, true, false, false),
     ]);
+    // CGI_STEREO_TESTS_RESOLUTIONS=HxW[,HxW..]: only the kernels at these
+    // resolutions. `.ci/run` sets it for the emulated aarch64 run, which skips
+    // the larger comparisons (many minutes each under emulation) and so need
+    // not compile their kernels either; a test asking for a kernel left out
+    // fails with "no generated kernel".
+    println!("cargo:rerun-if-env-changed=CGI_STEREO_TESTS_RESOLUTIONS");
+    if let Ok(list) = std::env::var("CGI_STEREO_TESTS_RESOLUTIONS") {
+        let wanted: Vec<(usize, usize)> = list
+            .split(',')
+            .map(|r| {
+                r.trim()
+                    .split_once('x')
+                    .and_then(|(h, w)| Some((h.parse().ok()?, w.parse().ok()?)))
+                    .unwrap_or_else(|| fail(format!("CGI_STEREO_TESTS_RESOLUTIONS: '{r}' is not HxW")))
+            })
+            .collect();
+        variants.retain(|v| wanted.contains(&(v.2, v.3)));
+    }
     for (name, file, h, w, fold, blocks, f32_reference) in variants {
         let model = root.join("models").join(file);
         // Work memory for 4 bands of each streamed pair (the benches' and the
