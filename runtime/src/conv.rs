@@ -1121,6 +1121,8 @@ struct Panel {
     n_rows: usize,
     /// The taps of each set of accumulators.
     lists: [Taps; SETS],
+    /// The most taps any one list holds (what [`Panel::fits`] checks).
+    most_taps: usize,
     /// The widened weights of one channel block for each tap of a list
     /// (filled by [`flush_block`]; kept here so that no flush zeroes its own).
     weights: [[f32; OC_BLOCK]; PANEL_TAPS],
@@ -1215,6 +1217,7 @@ impl Panel {
             rows: [[0.0; ROW]; PANEL_ROWS],
             n_rows: 0,
             lists: core::array::from_fn(|_| Taps::new(ksize)),
+            most_taps: 0,
             weights: [[0.0; OC_BLOCK]; PANEL_TAPS],
         }
     }
@@ -1222,7 +1225,7 @@ impl Panel {
     /// Room for one more row read by `taps` taps of any one set.
     #[inline(always)]
     fn fits(&self, taps: usize) -> bool {
-        self.n_rows < PANEL_ROWS && self.lists.iter().all(|l| l.n_taps + taps <= PANEL_TAPS)
+        self.n_rows < PANEL_ROWS && self.most_taps + taps <= PANEL_TAPS
     }
 
     /// The next free row, to be gathered into.
@@ -1240,6 +1243,7 @@ impl Panel {
         let at = (self.n_rows - 1) * ROW + offset;
         if let Some(list) = self.lists.get_mut(q) {
             list.push(at, tap);
+            self.most_taps = self.most_taps.max(list.n_taps);
         }
     }
 
@@ -1251,6 +1255,7 @@ impl Panel {
         let at = (self.n_rows - 1) * ROW;
         if let Some(list) = self.lists.get_mut(q) {
             list.push_run(at, step, (ci, tap), count);
+            self.most_taps = self.most_taps.max(list.n_taps);
         }
     }
 
@@ -1258,6 +1263,7 @@ impl Panel {
     #[inline(always)]
     fn clear(&mut self) {
         self.n_rows = 0;
+        self.most_taps = 0;
         for l in &mut self.lists {
             l.n_taps = 0;
             l.n_runs = 0;
