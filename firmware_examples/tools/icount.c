@@ -7,24 +7,14 @@
  *   gcc -O2 -shared -fPIC -o libicount.so icount.c
  *   qemu-system-... -plugin ./libicount.so,begin=0x...,end=0x... -d plugin ...
  *
- * Declares the few API entry points it uses itself, so no QEMU headers are needed.
+ * The API entry points it uses are declared in qemu_plugin_api.h (no QEMU headers needed).
  */
 #include <inttypes.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
-typedef uint64_t qemu_plugin_id_t;
-typedef struct qemu_info_t qemu_info_t;
-struct qemu_plugin_tb;
-enum qemu_plugin_cb_flags { QEMU_PLUGIN_CB_NO_REGS };
-
-extern void qemu_plugin_register_vcpu_tb_trans_cb(qemu_plugin_id_t, void (*)(qemu_plugin_id_t, struct qemu_plugin_tb *));
-extern void qemu_plugin_register_vcpu_tb_exec_cb(struct qemu_plugin_tb *, void (*)(unsigned int, void *), enum qemu_plugin_cb_flags, void *);
-extern size_t qemu_plugin_tb_n_insns(const struct qemu_plugin_tb *);
-extern uint64_t qemu_plugin_tb_vaddr(const struct qemu_plugin_tb *);
-extern void qemu_plugin_register_atexit_cb(qemu_plugin_id_t, void (*)(qemu_plugin_id_t, void *), void *);
-extern void qemu_plugin_outs(const char *);
+#include "qemu_plugin_api.h"
 
 __attribute__((visibility("default"))) int qemu_plugin_version = 4;
 
@@ -75,11 +65,7 @@ static void on_atexit(qemu_plugin_id_t id, void *p) {
 
 __attribute__((visibility("default"))) int qemu_plugin_install(qemu_plugin_id_t id, const qemu_info_t *info, int argc, char **argv) {
     (void)info;
-    for (int i = 0; i < argc; i++) {
-        if (strncmp(argv[i], "begin=", 6) == 0) begin_pc = strtoull(argv[i] + 6, NULL, 0);
-        if (strncmp(argv[i], "end=", 4) == 0) end_pc = strtoull(argv[i] + 4, NULL, 0);
-    }
-    if (!begin_pc || !end_pc) {
+    if (marker_args(argc, argv, &begin_pc, &end_pc)) {
         fprintf(stderr, "icount: give begin=ADDR,end=ADDR\n");
         return -1;
     }

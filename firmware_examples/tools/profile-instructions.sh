@@ -16,18 +16,13 @@ here=$(cd "$(dirname "$0")" && pwd)
 elf=$1
 top=$2
 shift 2
-bin="$(rustc --print sysroot)/lib/rustlib/$(rustc -vV | sed -n 's/^host: //p')/bin"
 a2l=$(command -v llvm-addr2line || command -v aarch64-linux-gnu-addr2line || true)
 [ -n "$a2l" ] || { echo "no llvm-addr2line or aarch64-linux-gnu-addr2line" >&2; exit 2; }
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 gcc -O2 -shared -fPIC -o "$work/libtbprof.so" "$here/tbprof.c"
-addr() { "$bin/llvm-nm" "$elf" | awk -v s="$1" '$3 == s { print "0x" $1 }'; }
-begin=$(addr inference_begin)
-end=$(addr inference_end)
-[ -n "$begin" ] && [ -n "$end" ] || { echo "no inference_begin/inference_end markers in $elf" >&2; exit 2; }
-begin=$(printf '0x%x' $(( begin & ~1 )))
-end=$(printf '0x%x' $(( end & ~1 )))
+. "$here/markers.sh"
+markers "$elf"
 "$@" -plugin "$work/libtbprof.so,begin=$begin,end=$end,out=$work/blocks.txt" -d plugin -kernel "$elf" >/dev/null
 awk '{ print "0x" $1 }' "$work/blocks.txt" | "$a2l" -e "$elf" -f -i -C -a > "$work/lines.txt"
 python3 - "$top" "$work/blocks.txt" "$work/lines.txt" <<'PY'
