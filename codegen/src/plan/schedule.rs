@@ -147,7 +147,6 @@ impl Current {
     /// of the live bytes there is the same before and after. Outside `lo..hi`
     /// nothing changes: a lifetime that ends inside it ends inside it in both
     /// orders.
-    #[allow(clippy::too_many_arguments)]
     fn cost_of_move(
         &self,
         uses: &Uses,
