@@ -84,7 +84,9 @@ enum Fit {
 fn greedy(reqs: &[Request], overlaps: &[Vec<usize>], order: &[usize], fit: Fit) -> Plan {
     let mut offsets = vec![0usize; reqs.len()];
     let mut placed = vec![false; reqs.len()];
-    let mut busy: Vec<(usize, usize)> = Vec::with_capacity(reqs.len());
+    // Busy ranges (start, end) and free gaps (start, length), reused per request.
+    let mut busy: Vec<(usize, usize)> = Vec::new();
+    let mut gaps: Vec<(usize, usize)> = Vec::new();
     let mut arena_bytes = 0;
     for &i in order {
         let r = reqs[i];
@@ -98,28 +100,22 @@ fn greedy(reqs: &[Request], overlaps: &[Vec<usize>], order: &[usize], fit: Fit) 
         );
         busy.sort_unstable();
         let size = r.size.next_multiple_of(ALIGN);
-        // Walk the gaps between busy ranges in order of start; the one after
-        // the last busy range is unbounded.
-        let mut chosen: Option<(usize, usize)> = None;
+        // Gaps (start, length) between busy ranges; the last one is unbounded.
+        gaps.clear();
         let mut at = 0;
-        for &(lo, hi) in busy.iter().chain(std::iter::once(&(usize::MAX, usize::MAX))) {
-            let len = if lo == usize::MAX { usize::MAX } else { lo.saturating_sub(at) };
-            if len >= size && (lo == usize::MAX || lo > at) {
-                let better = match (fit, chosen) {
-                    (_, None) => true,
-                    (Fit::Lowest, Some(_)) => false,
-                    (Fit::Best, Some((_, best_len))) => len < best_len,
-                };
-                if better {
-                    chosen = Some((at, len));
-                }
-                if fit == Fit::Lowest {
-                    break;
-                }
+        for &(lo, hi) in &busy {
+            if lo > at {
+                gaps.push((at, lo - at));
             }
             at = at.max(hi);
         }
-        offsets[i] = chosen.map_or(at, |(start, _)| start);
+        gaps.push((at, usize::MAX));
+        let fits = gaps.iter().filter(|(_, len)| *len >= size);
+        let chosen = match fit {
+            Fit::Lowest => fits.min_by_key(|(start, _)| *start),
+            Fit::Best => fits.min_by_key(|(start, len)| (*len, *start)),
+        };
+        offsets[i] = chosen.map_or(at, |(start, _)| *start);
         arena_bytes = arena_bytes.max(offsets[i] + size);
         placed[i] = true;
     }
