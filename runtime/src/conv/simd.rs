@@ -217,65 +217,148 @@ mod x86 {
     pub(super) fn fma8(a: __m256, x: __m256, w: f32) -> __m256 {
         _mm256_fmadd_ps(x, _mm256_set1_ps(w), a)
     }
-    /// One tap on 8-lane vectors, fused: for each vector, each weight is
-    /// broadcast from memory and multiplied-added into its channel's
-    /// accumulator in place (`vfmadd231ps`, the rounding of
-    /// `_mm256_fmadd_ps(x, w, r)`). Written out because LLVM, given the
+    /// Lanes `c..c + V * 8` of the four channels from `ch` of a block over
+    /// all taps, fused: per tap the `V` input vectors are loaded once, and
+    /// each weight is broadcast from memory once and multiplied-added into
+    /// its channel's `V` accumulators in place (`vfmadd231ps`, the rounding
+    /// of `_mm256_fmadd_ps(x, w, r)`). Written out because LLVM, given the
     /// intrinsics, added into the broadcast's register and then copied the
-    /// sum back: a register move per multiply-add.
+    /// sum back: a register move per multiply-add. With `V = 3` the 12
+    /// accumulators, 3 inputs and the broadcast fill the 16 ymm registers.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    pub(super) fn tap8<const V: usize>(r: &mut [[__m256; V]; OC_BLOCK], x: &[__m256; V], ws: &[f32; OC_BLOCK]) {
-        const { assert!(OC_BLOCK == 8) };
-        let [r0, r1, r2, r3, r4, r5, r6, r7] = r;
-        for (v, &x) in x.iter().enumerate() {
-            let (Some(a0), Some(a1), Some(a2), Some(a3), Some(a4), Some(a5), Some(a6), Some(a7)) = (
-                r0.get_mut(v),
-                r1.get_mut(v),
-                r2.get_mut(v),
-                r3.get_mut(v),
-                r4.get_mut(v),
-                r5.get_mut(v),
-                r6.get_mut(v),
-                r7.get_mut(v),
-            ) else {
-                return;
-            };
-            // SAFETY: the eight broadcasts read `ws[0..8]`, inside the
-            // array (asserted above); the instructions are AVX2 / FMA, which
-            // this function's target features require; no stack, no flags.
+    pub(super) fn half_block<const V: usize>(
+        acc: &mut [[f32; super::TILE]; OC_BLOCK / 2],
+        flat: &[f32],
+        offsets: &[usize],
+        weights: &[[f32; OC_BLOCK]],
+        ch: usize,
+        c: usize,
+    ) {
+        const { assert!(V >= 1 && V <= 3) };
+        let mut r = [[_mm256_setzero_ps(); 3]; OC_BLOCK / 2];
+        for (r, a) in r.iter_mut().zip(acc.iter()) {
+            let Some(a) = a.get(c..c + V * 8) else { return };
+            for (r, a) in r.iter_mut().zip(a.chunks_exact(8)) {
+                if let Ok(a) = <&[f32; 8]>::try_from(a) {
+                    *r = load8(a);
+                }
+            }
+        }
+        let [[a0, b0, d0], [a1, b1, d1], [a2, b2, d2], [a3, b3, d3]] = &mut r;
+        for (&off, ws) in offsets.iter().zip(weights) {
+            let (Some(v), Some(w)) = (flat.get(off + c..off + c + V * 8), ws.get(ch..ch + 4)) else { continue };
+            // SAFETY: `v` holds V * 8 f32 and `w` 4 f32: the loads and
+            // broadcasts stay inside them; the instructions are AVX2 / FMA,
+            // which this function's target features require; no stack, no
+            // flags.
             unsafe {
-                core::arch::asm!(
-                    "vbroadcastss {t0}, dword ptr [{w}]",
-                    "vfmadd231ps {a0}, {x}, {t0}",
-                    "vbroadcastss {t1}, dword ptr [{w} + 4]",
-                    "vfmadd231ps {a1}, {x}, {t1}",
-                    "vbroadcastss {t0}, dword ptr [{w} + 8]",
-                    "vfmadd231ps {a2}, {x}, {t0}",
-                    "vbroadcastss {t1}, dword ptr [{w} + 12]",
-                    "vfmadd231ps {a3}, {x}, {t1}",
-                    "vbroadcastss {t0}, dword ptr [{w} + 16]",
-                    "vfmadd231ps {a4}, {x}, {t0}",
-                    "vbroadcastss {t1}, dword ptr [{w} + 20]",
-                    "vfmadd231ps {a5}, {x}, {t1}",
-                    "vbroadcastss {t0}, dword ptr [{w} + 24]",
-                    "vfmadd231ps {a6}, {x}, {t0}",
-                    "vbroadcastss {t1}, dword ptr [{w} + 28]",
-                    "vfmadd231ps {a7}, {x}, {t1}",
-                    w = in(reg) ws.as_ptr(),
-                    x = in(ymm_reg) x,
-                    t0 = out(ymm_reg) _,
-                    t1 = out(ymm_reg) _,
-                    a0 = inout(ymm_reg) *a0,
-                    a1 = inout(ymm_reg) *a1,
-                    a2 = inout(ymm_reg) *a2,
-                    a3 = inout(ymm_reg) *a3,
-                    a4 = inout(ymm_reg) *a4,
-                    a5 = inout(ymm_reg) *a5,
-                    a6 = inout(ymm_reg) *a6,
-                    a7 = inout(ymm_reg) *a7,
-                    options(pure, readonly, nostack, preserves_flags),
-                );
+                match V {
+                    3 => {
+                        core::arch::asm!(
+                            "vmovups {x0}, ymmword ptr [{v}]",
+                            "vmovups {x1}, ymmword ptr [{v} + 32]",
+                            "vmovups {x2}, ymmword ptr [{v} + 64]",
+                            "vbroadcastss {t}, dword ptr [{w}]",
+                            "vfmadd231ps {a0}, {x0}, {t}",
+                            "vfmadd231ps {b0}, {x1}, {t}",
+                            "vfmadd231ps {d0}, {x2}, {t}",
+                            "vbroadcastss {t}, dword ptr [{w} + 4]",
+                            "vfmadd231ps {a1}, {x0}, {t}",
+                            "vfmadd231ps {b1}, {x1}, {t}",
+                            "vfmadd231ps {d1}, {x2}, {t}",
+                            "vbroadcastss {t}, dword ptr [{w} + 8]",
+                            "vfmadd231ps {a2}, {x0}, {t}",
+                            "vfmadd231ps {b2}, {x1}, {t}",
+                            "vfmadd231ps {d2}, {x2}, {t}",
+                            "vbroadcastss {t}, dword ptr [{w} + 12]",
+                            "vfmadd231ps {a3}, {x0}, {t}",
+                            "vfmadd231ps {b3}, {x1}, {t}",
+                            "vfmadd231ps {d3}, {x2}, {t}",
+                            v = in(reg) v.as_ptr(),
+                            w = in(reg) w.as_ptr(),
+                            x0 = out(ymm_reg) _,
+                            x1 = out(ymm_reg) _,
+                            x2 = out(ymm_reg) _,
+                            t = out(ymm_reg) _,
+                            a0 = inout(ymm_reg) *a0,
+                            a1 = inout(ymm_reg) *a1,
+                            a2 = inout(ymm_reg) *a2,
+                            a3 = inout(ymm_reg) *a3,
+                            b0 = inout(ymm_reg) *b0,
+                            b1 = inout(ymm_reg) *b1,
+                            b2 = inout(ymm_reg) *b2,
+                            b3 = inout(ymm_reg) *b3,
+                            d0 = inout(ymm_reg) *d0,
+                            d1 = inout(ymm_reg) *d1,
+                            d2 = inout(ymm_reg) *d2,
+                            d3 = inout(ymm_reg) *d3,
+                            options(pure, readonly, nostack, preserves_flags),
+                        );
+                    }
+                    2 => {
+                        core::arch::asm!(
+                            "vmovups {x0}, ymmword ptr [{v}]",
+                            "vmovups {x1}, ymmword ptr [{v} + 32]",
+                            "vbroadcastss {t}, dword ptr [{w}]",
+                            "vfmadd231ps {a0}, {x0}, {t}",
+                            "vfmadd231ps {b0}, {x1}, {t}",
+                            "vbroadcastss {t}, dword ptr [{w} + 4]",
+                            "vfmadd231ps {a1}, {x0}, {t}",
+                            "vfmadd231ps {b1}, {x1}, {t}",
+                            "vbroadcastss {t}, dword ptr [{w} + 8]",
+                            "vfmadd231ps {a2}, {x0}, {t}",
+                            "vfmadd231ps {b2}, {x1}, {t}",
+                            "vbroadcastss {t}, dword ptr [{w} + 12]",
+                            "vfmadd231ps {a3}, {x0}, {t}",
+                            "vfmadd231ps {b3}, {x1}, {t}",
+                            v = in(reg) v.as_ptr(),
+                            w = in(reg) w.as_ptr(),
+                            x0 = out(ymm_reg) _,
+                            x1 = out(ymm_reg) _,
+                            t = out(ymm_reg) _,
+                            a0 = inout(ymm_reg) *a0,
+                            a1 = inout(ymm_reg) *a1,
+                            a2 = inout(ymm_reg) *a2,
+                            a3 = inout(ymm_reg) *a3,
+                            b0 = inout(ymm_reg) *b0,
+                            b1 = inout(ymm_reg) *b1,
+                            b2 = inout(ymm_reg) *b2,
+                            b3 = inout(ymm_reg) *b3,
+                            options(pure, readonly, nostack, preserves_flags),
+                        );
+                    }
+                    _ => {
+                        core::arch::asm!(
+                            "vmovups {x0}, ymmword ptr [{v}]",
+                            "vbroadcastss {t}, dword ptr [{w}]",
+                            "vfmadd231ps {a0}, {x0}, {t}",
+                            "vbroadcastss {t}, dword ptr [{w} + 4]",
+                            "vfmadd231ps {a1}, {x0}, {t}",
+                            "vbroadcastss {t}, dword ptr [{w} + 8]",
+                            "vfmadd231ps {a2}, {x0}, {t}",
+                            "vbroadcastss {t}, dword ptr [{w} + 12]",
+                            "vfmadd231ps {a3}, {x0}, {t}",
+                            v = in(reg) v.as_ptr(),
+                            w = in(reg) w.as_ptr(),
+                            x0 = out(ymm_reg) _,
+                            t = out(ymm_reg) _,
+                            a0 = inout(ymm_reg) *a0,
+                            a1 = inout(ymm_reg) *a1,
+                            a2 = inout(ymm_reg) *a2,
+                            a3 = inout(ymm_reg) *a3,
+                            options(pure, readonly, nostack, preserves_flags),
+                        );
+                    }
+                }
+            }
+        }
+        for (r, a) in r.iter().zip(acc.iter_mut()) {
+            let Some(a) = a.get_mut(c..c + V * 8) else { return };
+            for (r, a) in r.iter().zip(a.chunks_exact_mut(8)) {
+                if let Ok(a) = <&mut [f32; 8]>::try_from(a) {
+                    store8(a, *r);
+                }
             }
         }
     }
@@ -288,12 +371,37 @@ block_kernel!(
     zero = core::arch::x86_64::_mm512_setzero_ps(), load = x86::load16, store = x86::store16, tap = x86::tap16
 );
 
-block_kernel!(
-    /// AVX2 + FMA: 8 lanes x 8 channels in 8 of the 16 ymm registers.
-    #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    block_avx2, "avx2,fma", core::arch::x86_64::__m256, lanes = 8, vecs = 1,
-    zero = core::arch::x86_64::_mm256_setzero_ps(), load = x86::load8, store = x86::store8, tap = x86::tap8
-);
+/// AVX2 + FMA: each half of the block's channels over 3 x 8 lanes at a time
+/// (12 accumulators), then the 2 or 1 vectors left, so each broadcast weight
+/// serves up to three multiply-adds and each input vector four. With all 8
+/// channels over one vector (a broadcast per multiply-add), a 3x3 64->64
+/// convolution at 128x256 on an AVX2-only AMD EPYC took 95 ms; this way, 81.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn block_avx2(
+    acc: &mut [[f32; TILE]; OC_BLOCK],
+    flat: &[f32],
+    offsets: &[usize],
+    weights: &[[f32; OC_BLOCK]],
+    n: usize,
+) {
+    const HALF: usize = OC_BLOCK / 2;
+    let lanes = n.min(TILE).div_ceil(8) * 8;
+    let (lo, hi) = acc.split_at_mut(HALF);
+    for (h, a) in [lo, hi].into_iter().enumerate() {
+        let Ok(a) = <&mut [[f32; TILE]; HALF]>::try_from(a) else { return };
+        let mut c = 0;
+        while c + 24 <= lanes {
+            x86::half_block::<3>(a, flat, offsets, weights, h * HALF, c);
+            c += 24;
+        }
+        match lanes - c {
+            16 => x86::half_block::<2>(a, flat, offsets, weights, h * HALF, c),
+            8 => x86::half_block::<1>(a, flat, offsets, weights, h * HALF, c),
+            _ => {}
+        }
+    }
+}
 
 #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
 mod arm {
