@@ -381,7 +381,7 @@ impl Ctx<'_> {
         Ok(Operand::Weight(self.weights.tensor(self.g, t, format)))
     }
 
-    /// A convolution's weights (input `i`) in the layout `p` names.
+    /// A convolution's weights (input `i`) in the blocked layout `p` names.
     fn conv_weight(
         &mut self,
         node: &Node,
@@ -389,9 +389,6 @@ impl Ctx<'_> {
         p: &rt::conv::Conv,
         transposed: bool,
     ) -> std::result::Result<Operand, Diagnostic> {
-        if p.layout == rt::conv::WeightLayout::Onnx {
-            return self.weight(node, i, self.weight_format);
-        }
         let t = node.input(i).ok_or_else(|| Self::err(node, format!("input {i} (weights) is missing")))?;
         if self.g.value(t).is_none() {
             return Err(Self::err(node, format!("input {i} ('{}') must be a constant weight", self.g.tensor(t).name)));
@@ -407,8 +404,8 @@ impl Ctx<'_> {
     }
 
     /// Runtime parameters of a (transposed) convolution with input shape `x`
-    /// and weight shape `w`: blocked weights where whole channel blocks fill
-    /// every group (the fast path), so that no weight is padded.
+    /// and weight shape `w`, its weights in the blocked layout (each tap's
+    /// weights of a channel block contiguous, none padded).
     fn conv_params(
         node: &Node,
         a: &crate::ir::ConvAttrs,
@@ -423,7 +420,7 @@ impl Ctx<'_> {
             o[3 - n..].copy_from_slice(v);
             o
         };
-        let p = rt::conv::Conv {
+        Ok(rt::conv::Conv {
             batch: geom.batch,
             c_in: geom.c_in,
             c_out: geom.c_out,
@@ -435,13 +432,7 @@ impl Ctx<'_> {
             dilation: lead(&geom.dilations, 1),
             pad: lead(&geom.pad_begin, 0),
             act: a.act,
-            layout: rt::conv::WeightLayout::Onnx,
-        };
-        let cout_g = p.c_out / p.groups.max(1);
-        Ok(if cout_g > 0 && cout_g.is_multiple_of(rt::conv::OC_BLOCK) {
-            rt::conv::Conv { layout: rt::conv::WeightLayout::Blocked, ..p }
-        } else {
-            p
+            layout: rt::conv::WeightLayout::Blocked,
         })
     }
 

@@ -132,8 +132,6 @@ impl Weights {
         }
         let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
         let ConvBlocking { groups, cin_g, cout_g, ksize, transposed } = b;
-        let block = rt::conv::OC_BLOCK;
-        let per_group = cout_g.div_ceil(block);
         let mut values = vec![0.0; rt::conv::blocked_len(groups, cin_g, cout_g, ksize)];
         for gi in 0..groups {
             for oc in 0..cout_g {
@@ -144,8 +142,8 @@ impl Weights {
                         } else {
                             ((gi * cout_g + oc) * cin_g + ci) * ksize + tap
                         };
-                        let blk = gi * per_group + oc / block;
-                        let dst = ((blk * cin_g + ci) * ksize + tap) * block + oc % block;
+                        let (start, nb) = rt::conv::blocked_start(gi, oc, cin_g, cout_g, ksize);
+                        let dst = start + (ci * ksize + tap) * nb + oc % rt::conv::OC_BLOCK;
                         if let (Some(d), Some(v)) = (values.get_mut(dst), onnx.get(src)) {
                             *d = *v;
                         }

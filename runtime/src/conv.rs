@@ -130,16 +130,25 @@ pub struct Conv {
 pub enum WeightLayout {
     /// As in ONNX (see [`Conv`]).
     Onnx,
-    /// `[groups, ceil(c_out_per_group / OC_BLOCK), c_in_per_group, kd, kh, kw,
-    /// OC_BLOCK]`, zero past each group's output channels: the weights one tap
-    /// applies to a channel block are contiguous. The generator lays weights
-    /// out so; both layouts give the same bits.
+    /// Each group's output channels in blocks of [`OC_BLOCK`] (the last one
+    /// holds the rest, `nb` channels), each block `[c_in_per_group, kd, kh,
+    /// kw, nb]`: the weights one tap applies to a channel block are
+    /// contiguous, and nothing is padded (as many elements as ONNX). The
+    /// generator lays weights out so; both layouts give the same bits.
     Blocked,
 }
 
 /// Elements of a weight tensor in the [`WeightLayout::Blocked`] order.
 pub const fn blocked_len(groups: usize, cin_g: usize, cout_g: usize, ksize: usize) -> usize {
-    groups * cout_g.div_ceil(OC_BLOCK) * OC_BLOCK * cin_g * ksize
+    groups * cout_g * cin_g * ksize
+}
+
+/// Where the block of channel `oc` of group `g` starts in the
+/// [`WeightLayout::Blocked`] order, and its channels (`nb`).
+pub const fn blocked_start(g: usize, oc: usize, cin_g: usize, cout_g: usize, ksize: usize) -> (usize, usize) {
+    let first = oc / OC_BLOCK * OC_BLOCK;
+    let nb = if cout_g - first < OC_BLOCK { cout_g - first } else { OC_BLOCK };
+    ((g * cout_g + first) * cin_g * ksize, nb)
 }
 
 const fn prod3(a: [usize; 3]) -> usize {
@@ -1012,45 +1021,35 @@ struct Layout {
 }
 
 impl Layout {
-    /// The weights of the block at channel `ob` of group `g` (its first `nb`
-    /// channels; 0 past them) for input channel `ci` of the group and kernel
-    /// position `tap`, widened.
+    /// In the ONNX layout: the weights of the block at channel `ob` of group
+    /// `g` (its first `nb` channels; 0 past them) for input channel `ci` of
+    /// the group and kernel position `tap`, widened. They are strided there:
+    /// collected, then widened together (one vector conversion, not one per
+    /// value).
     #[inline(always)]
-    fn widen<W: Element, const ISA: u8>(
+    fn widen_onnx<W: Element, const ISA: u8>(
         &self,
         w: &[W],
-        g: usize,
-        ob: usize,
-        nb: usize,
+        (g, ob, nb): (usize, usize, usize),
         ci: usize,
         tap: usize,
     ) -> [f32; OC_BLOCK] {
         let mut out = [0f32; OC_BLOCK];
-        match self.layout {
-            WeightLayout::Blocked => {
-                let start = ((self.block(g, ob) * self.cin_g + ci) * self.ksize + tap) * OC_BLOCK;
-                if let Some(src) = w.get(start..start + OC_BLOCK) {
-                    load::<W, ISA>(src, &mut out);
-                }
-            }
-            WeightLayout::Onnx => {
-                // The block's weights are strided here: collected, then
-                // widened together (one vector conversion, not one per value).
-                let mut vals = [W::default(); OC_BLOCK];
-                for (o, v) in vals.iter_mut().enumerate().take(nb) {
-                    *v = w.get(self.index(g, ob + o, ci, tap)).copied().unwrap_or_default();
-                }
-                load::<W, ISA>(&vals, &mut out);
-            }
+        let mut vals = [W::default(); OC_BLOCK];
+        for (o, v) in vals.iter_mut().enumerate().take(nb) {
+            *v = w.get(self.index(g, ob + o, ci, tap)).copied().unwrap_or_default();
         }
+        load::<W, ISA>(&vals, &mut out);
         out
     }
 
-    /// [`Layout::widen`] for each tap of `runs` into `out`. In the blocked
+    /// The weights of the block at channel `ob` of group `g` (its first `nb`
+    /// channels) for each tap of `runs`, widened into `out`. In the blocked
     /// layout the weights of taps that follow each other in `(ci, tap)` order
     /// are contiguous (a panel's taps mostly are): each of the panel's `runs`
     /// of such taps is widened in one call, with vector conversions, instead
-    /// of eight values at a time.
+    /// of one tap at a time (for a block of fewer than [`OC_BLOCK`] channels,
+    /// then spread to one tap per entry).
     #[inline(always)]
     fn widen_taps<W: Element, const ISA: u8>(
         &self,
@@ -1059,36 +1058,54 @@ impl Layout {
         runs: &[Run],
         out: &mut [[f32; OC_BLOCK]],
     ) {
-        if self.layout != WeightLayout::Blocked {
-            let Some(ksize) = NonZeroUsize::new(self.ksize) else { return };
-            for run in runs {
-                // The run's taps are `(ci, tap)` from `linear = ci * ksize + tap` on.
-                let (mut ci, mut tap) = (run.linear / ksize, run.linear % ksize);
-                for o in out.get_mut(run.first..run.first + run.len).unwrap_or_default() {
-                    *o = self.widen::<W, ISA>(w, g, ob, nb, ci, tap);
-                    tap += 1;
-                    if tap == ksize.get() {
-                        (ci, tap) = (ci + 1, 0);
+        let (base, per_tap) = self.block(g, ob);
+        match self.layout {
+            WeightLayout::Blocked if per_tap == OC_BLOCK => {
+                for run in runs {
+                    let start = base + run.linear * OC_BLOCK;
+                    let dst = out.get_mut(run.first..run.first + run.len).unwrap_or_default().as_flattened_mut();
+                    match w.get(start..start + dst.len()) {
+                        Some(src) => load::<W, ISA>(src, dst),
+                        None => dst.fill(0.0),
                     }
                 }
             }
-            return;
-        }
-        let base = self.block(g, ob) * self.cin_g * self.ksize;
-        for run in runs {
-            let start = (base + run.linear) * OC_BLOCK;
-            let dst = out.get_mut(run.first..run.first + run.len).unwrap_or_default().as_flattened_mut();
-            match w.get(start..start + dst.len()) {
-                Some(src) => load::<W, ISA>(src, dst),
-                None => dst.fill(0.0),
+            WeightLayout::Blocked => {
+                let mut wide = [0f32; PANEL_TAPS * (OC_BLOCK - 1)];
+                for run in runs {
+                    let (start, len) = (base + run.linear * per_tap, run.len * per_tap);
+                    let (Some(src), Some(dst)) = (w.get(start..start + len), wide.get_mut(..len)) else { continue };
+                    load::<W, ISA>(src, dst);
+                    let taps = out.get_mut(run.first..run.first + run.len).unwrap_or_default();
+                    for (o, v) in taps.iter_mut().zip(dst.chunks_exact(per_tap)) {
+                        for (o, v) in o.iter_mut().zip(v).take(nb) {
+                            *o = *v;
+                        }
+                    }
+                }
+            }
+            WeightLayout::Onnx => {
+                let Some(ksize) = NonZeroUsize::new(self.ksize) else { return };
+                for run in runs {
+                    // The run's taps are `(ci, tap)` from `linear = ci * ksize + tap` on.
+                    let (mut ci, mut tap) = (run.linear / ksize, run.linear % ksize);
+                    for o in out.get_mut(run.first..run.first + run.len).unwrap_or_default() {
+                        *o = self.widen_onnx::<W, ISA>(w, (g, ob, nb), ci, tap);
+                        tap += 1;
+                        if tap == ksize.get() {
+                            (ci, tap) = (ci + 1, 0);
+                        }
+                    }
+                }
             }
         }
     }
 
-    /// The channel block (in the blocked layout) of channel `ob` of group `g`.
+    /// Where the block of channel `ob` of group `g` starts in the blocked
+    /// layout, and its channels.
     #[inline(always)]
-    fn block(&self, g: usize, ob: usize) -> usize {
-        g * self.cout_g.div_ceil(OC_BLOCK) + ob / OC_BLOCK
+    fn block(&self, g: usize, ob: usize) -> (usize, usize) {
+        blocked_start(g, ob, self.cin_g, self.cout_g, self.ksize)
     }
 
     /// The weight of channel `ob` of group `g` for input channel `ci` of the
@@ -1103,7 +1120,8 @@ impl Layout {
     fn index(&self, g: usize, ob: usize, ci: usize, tap: usize) -> usize {
         match self.layout {
             WeightLayout::Blocked => {
-                ((self.block(g, ob) * self.cin_g + ci) * self.ksize + tap) * OC_BLOCK + ob % OC_BLOCK
+                let (base, nb) = self.block(g, ob);
+                base + (ci * self.ksize + tap) * nb + ob % OC_BLOCK
             }
             WeightLayout::Onnx if self.transposed => ((g * self.cin_g + ci) * self.cout_g + ob) * self.ksize + tap,
             WeightLayout::Onnx => ((g * self.cout_g + ob) * self.cin_g + ci) * self.ksize + tap,

@@ -198,8 +198,8 @@ fn case(
 fn to_blocked(p: &Conv, w: &[f16], transposed: bool) -> Vec<f16> {
     let (cin_g, cout_g) = (p.c_in / p.groups, p.c_out / p.groups);
     let ksize: usize = p.kernel.iter().product();
-    let per_group = cout_g.div_ceil(OC_BLOCK);
     let mut out = vec![f16::ZERO; blocked_len(p.groups, cin_g, cout_g, ksize)];
+    assert_eq!(out.len(), w.len(), "the blocked layout pads nothing");
     for g in 0..p.groups {
         for oc in 0..cout_g {
             for ci in 0..cin_g {
@@ -209,8 +209,11 @@ fn to_blocked(p: &Conv, w: &[f16], transposed: bool) -> Vec<f16> {
                     } else {
                         ((g * cout_g + oc) * cin_g + ci) * ksize + tap
                     };
-                    let blk = g * per_group + oc / OC_BLOCK;
-                    out[((blk * cin_g + ci) * ksize + tap) * OC_BLOCK + oc % OC_BLOCK] = w[src];
+                    // Block `oc / OC_BLOCK` of the group follows its full
+                    // blocks; the last holds the channels left.
+                    let first = oc / OC_BLOCK * OC_BLOCK;
+                    let nb = OC_BLOCK.min(cout_g - first);
+                    out[(g * cout_g + first) * cin_g * ksize + (ci * ksize + tap) * nb + oc % OC_BLOCK] = w[src];
                 }
             }
         }
@@ -408,6 +411,15 @@ fn conv_transpose_odd_strides_groups_dilation() {
 #[test]
 fn conv_transpose_spans_channel_blocks_and_tiles() {
     case(15, 3, 19, 1, [1, 3, 40], [1, 4, 4], [1, 2, 2], [1, 1, 1], [0, 1, 1], [0, 1, 1], true, true);
+}
+
+#[test]
+fn a_full_block_and_a_partial_one_through_their_kernels() {
+    // The superpixel head (to 9 channels: a block of 8 and one of 1) and the
+    // 3D transposed convolution to the cost volume (one channel).
+    case(16, 16, 9, 1, [1, 6, 70], [1, 4, 4], [1, 2, 2], [1, 1, 1], [0, 1, 1], [0, 1, 1], true, true);
+    case(17, 8, 1, 1, [3, 4, 5], [4, 4, 4], [2, 2, 2], [1, 1, 1], [1, 1, 1], [1, 1, 1], true, false);
+    case(18, 12, 9, 1, [1, 9, 75], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, true);
 }
 
 #[test]
