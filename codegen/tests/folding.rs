@@ -66,22 +66,25 @@ fn batchnorm_and_activation_fold_into_the_convolution() {
         c.program.steps.iter().filter_map(|s| if let Kernel::Conv(p) = &s.kernel { Some(p) } else { None }).collect();
     assert_eq!(convs.len(), 2, "BatchNorm and LeakyRelu leave no step of their own");
     assert_eq!(convs[0].act, cgi_stereo_runtime::conv::Activation::LeakyRelu(0.1));
+    // Blocked order, one block of 2 channels: (oc, ci, tap) at (ci * 9 + tap) * 2 + oc.
+    let at = |oc: usize, ci: usize, tap: usize| (ci * 9 + tap) * 2 + oc;
     // Folded weight of output channel 1: w * gamma / sqrt(var) = w * 0.5 / 0.5.
     let w = c.program.weights.entries.iter().find(|e| e.name.starts_with("w+bn")).expect("folded weight");
-    assert!((w.values[27] - 0.27).abs() < 1e-6, "{}", w.values[27]);
-    assert!((w.values[0] - 0.0).abs() < 1e-9 && (w.values[1] - 0.01 * 0.75).abs() < 1e-6);
+    assert!((w.values[at(1, 0, 0)] - 0.27).abs() < 1e-6, "{}", w.values[at(1, 0, 0)]);
+    // Of output channel 0: w * 1.5 / 2.
+    assert!((w.values[at(0, 0, 0)] - 0.0).abs() < 1e-9 && (w.values[at(0, 0, 1)] - 0.01 * 0.75).abs() < 1e-6);
     let b = c.program.weights.entries.iter().find(|e| e.name.contains("bias+bn")).expect("folded bias");
     // beta - mean * gamma / sqrt(var)
     assert!((b.values[0] - (0.1 - 0.3 * 0.75)).abs() < 1e-6 && (b.values[1] - (-0.2 - 0.4)).abs() < 1e-6);
 }
 
 #[test]
-fn convolution_weights_are_blocked_when_channels_fill_blocks() {
-    // 16 output channels (two blocks of 8), 3 input channels, 3x3.
+fn convolution_weights_are_blocked_without_padding() {
+    // 10 output channels (a block of 8 and one of 2), 3 input channels, 3x3.
     let mut m = Model::new();
     images(&mut m)
-        .init_f32("w", &[16, 3, 3, 3], (0..432).map(|i| i as f32).collect())
-        .init_f32("wd", &[1, 16, 1, 1], vec![1.0; 16])
+        .init_f32("w", &[10, 3, 3, 3], (0..270).map(|i| i as f32).collect())
+        .init_f32("wd", &[1, 10, 1, 1], (0..10).map(|i| i as f32).collect())
         .init_i64("axes", &[1], vec![1])
         .node("conv", "Conv", &["left", "w"], &["c"], vec![("pads", A::Ints(vec![1, 1, 1, 1]))])
         .node("head", "Conv", &["c", "wd"], &["d"], vec![])
@@ -95,12 +98,17 @@ fn convolution_weights_are_blocked_when_channels_fill_blocks() {
         .filter_map(|s| if let Kernel::Conv(p) = &s.kernel { Some(p.layout) } else { None })
         .collect();
     use cgi_stereo_runtime::conv::WeightLayout;
-    assert_eq!(layouts, [WeightLayout::Blocked, WeightLayout::Onnx], "the 1-channel head keeps the ONNX order");
+    assert_eq!(layouts, [WeightLayout::Blocked, WeightLayout::Blocked]);
     let w = c.program.weights.entries.iter().find(|e| e.name == "w").expect("weight");
-    assert_eq!((w.values.len(), w.params), (432, 432), "no padding");
-    // [block][c_in][tap][8]: ONNX element (oc, ci, tap) = oc * 27 + ci * 9 + tap.
-    for (oc, ci, tap) in [(0, 0, 0), (1, 0, 0), (7, 2, 8), (8, 0, 0), (15, 1, 4)] {
-        let blocked = (((oc / 8) * 3 + ci) * 9 + tap) * 8 + oc % 8;
+    assert_eq!((w.values.len(), w.params), (270, 270), "no padding");
+    // Per block [c_in][tap][channels of the block], the block of 2 after the
+    // block of 8: ONNX element (oc, ci, tap) = oc * 27 + ci * 9 + tap.
+    for (oc, ci, tap) in [(0, 0, 0), (1, 0, 0), (7, 2, 8), (8, 0, 0), (9, 0, 0), (8, 1, 4), (9, 2, 8)] {
+        let (start, nb) = if oc < 8 { (0, 8) } else { (8 * 27, 2) };
+        let blocked = start + (ci * 9 + tap) * nb + oc % 8;
         assert_eq!(w.values[blocked], (oc * 27 + ci * 9 + tap) as f64, "({oc}, {ci}, {tap})");
     }
+    // The one-channel head: a single block of 1, the ONNX order.
+    let wd = c.program.weights.entries.iter().find(|e| e.name == "wd").expect("head weight");
+    assert_eq!(wd.values, (0..10).map(f64::from).collect::<Vec<_>>());
 }
