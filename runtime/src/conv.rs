@@ -1077,7 +1077,9 @@ impl Layout {
                     let (Some(src), Some(dst)) = (w.get(start..start + len), wide.get_mut(..len)) else { continue };
                     load::<W, ISA>(src, dst);
                     let taps = out.get_mut(run.first..run.first + run.len).unwrap_or_default();
-                    for (o, v) in taps.iter_mut().zip(dst.chunks_exact(per_tap)) {
+                    // Indexed, not `chunks_exact(per_tap)`: that panics on 0.
+                    for (t, o) in taps.iter_mut().enumerate() {
+                        let v = dst.get(t * per_tap..(t + 1) * per_tap).unwrap_or_default();
                         for (o, v) in o.iter_mut().zip(v).take(nb) {
                             *o = *v;
                         }
