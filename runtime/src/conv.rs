@@ -1037,7 +1037,7 @@ impl Layout {
         let mut out = [0f32; OC_BLOCK];
         let mut vals = [W::default(); OC_BLOCK];
         for (o, v) in vals.iter_mut().enumerate().take(nb) {
-            *v = w.get(self.index(g, ob + o, ci, tap)).copied().unwrap_or_default();
+            *v = w.get(self.onnx_index(g, ob + o, ci, tap)).copied().unwrap_or_default();
         }
         load::<W, ISA>(&vals, &mut out);
         out
@@ -1071,17 +1071,23 @@ impl Layout {
                 }
             }
             WeightLayout::Blocked => {
-                let mut wide = [0f32; PANEL_TAPS * (OC_BLOCK - 1)];
                 for run in runs {
                     let (start, len) = (base + run.linear * per_tap, run.len * per_tap);
-                    let (Some(src), Some(dst)) = (w.get(start..start + len), wide.get_mut(..len)) else { continue };
+                    let taps = out.get_mut(run.first..run.first + run.len).unwrap_or_default().as_flattened_mut();
+                    let (Some(src), Some(dst)) = (w.get(start..start + len), taps.get_mut(..len)) else { continue };
                     load::<W, ISA>(src, dst);
-                    let taps = out.get_mut(run.first..run.first + run.len).unwrap_or_default();
-                    // Indexed, not `chunks_exact(per_tap)`: that panics on 0.
-                    for (t, o) in taps.iter_mut().enumerate() {
-                        let v = dst.get(t * per_tap..(t + 1) * per_tap).unwrap_or_default();
-                        for (o, v) in o.iter_mut().zip(v).take(nb) {
-                            *o = *v;
+                    // Spread from `per_tap` values per tap to `OC_BLOCK`, in
+                    // place, last first: each value moves up (from `t *
+                    // per_tap + k` to `t * OC_BLOCK + k`), past every value
+                    // not yet moved. Lanes from `nb` on are left as they are
+                    // (the kernels of partial blocks read only `nb`).
+                    for t in (0..run.len).rev() {
+                        for k in (0..nb).rev() {
+                            if let Some(&v) = taps.get(t * per_tap + k) {
+                                if let Some(o) = taps.get_mut(t * OC_BLOCK + k) {
+                                    *o = v;
+                                }
+                            }
                         }
                     }
                 }
@@ -1110,23 +1116,14 @@ impl Layout {
         blocked_start(g, ob, self.cin_g, self.cout_g, self.ksize)
     }
 
-    /// The weight of channel `ob` of group `g` for input channel `ci` of the
-    /// group and kernel position `tap`, widened.
+    /// Where the weight of channel `ob` of group `g` for input channel `ci`
+    /// of the group and kernel position `tap` is in the ONNX layout.
     #[inline(always)]
-    fn weight<W: Element>(&self, w: &[W], g: usize, ob: usize, ci: usize, tap: usize) -> f32 {
-        w.get(self.index(g, ob, ci, tap)).map_or(0.0, |v| v.to_f32())
-    }
-
-    /// Where [`Layout::weight`]'s weight is in `w`.
-    #[inline(always)]
-    fn index(&self, g: usize, ob: usize, ci: usize, tap: usize) -> usize {
-        match self.layout {
-            WeightLayout::Blocked => {
-                let (base, nb) = self.block(g, ob);
-                base + (ci * self.ksize + tap) * nb + ob % OC_BLOCK
-            }
-            WeightLayout::Onnx if self.transposed => ((g * self.cin_g + ci) * self.cout_g + ob) * self.ksize + tap,
-            WeightLayout::Onnx => ((g * self.cout_g + ob) * self.cin_g + ci) * self.ksize + tap,
+    fn onnx_index(&self, g: usize, ob: usize, ci: usize, tap: usize) -> usize {
+        if self.transposed {
+            ((g * self.cin_g + ci) * self.cout_g + ob) * self.ksize + tap
+        } else {
+            ((g * self.cout_g + ob) * self.cin_g + ci) * self.ksize + tap
         }
     }
 }

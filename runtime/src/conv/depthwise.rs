@@ -7,7 +7,7 @@
 
 use core::num::NonZeroUsize;
 
-use super::{fma_row, gather, in_coord, store, Conv, Layout, Part, Span, HALO, ROW, TILE};
+use super::{fma_row, gather, in_coord, store, Conv, Part, Span, HALO, ROW, TILE};
 use crate::parallel::Rows;
 use crate::{Element, Error};
 
@@ -36,7 +36,7 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     let in_plane = id * ih * iw;
     let dx = p.dilation[2];
     let reuse = sx.get() == 1 && kw > 0 && (kw - 1) * dx <= HALO;
-    let lay = Layout { layout: p.layout, transposed: false, cin_g: 1, cout_g: 1, ksize: kd * kh * kw };
+    let ksize = kd * kh * kw;
     // Stride 2 with a kernel extent inside the halo: columns split by parity.
     let phases = !reuse && sx.get() == 2 && kw > 0 && (kw - 1) * dx <= HALO;
     let mut span = Span::new();
@@ -45,6 +45,10 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     let (mut acc, mut out) = ([0f32; TILE], [0f32; TILE]);
     for c in part.channels.clone() {
         let bias = b.and_then(|b| b.get(c)).copied().unwrap_or(0.0);
+        // With one channel per group both weight layouts are `[c, kd, kh,
+        // kw]`: the channel's taps are one slice.
+        let taps = w.get(c * ksize..(c + 1) * ksize).ok_or(bad)?;
+        let weight = |tap: usize| taps.get(tap).map_or(0.0, |v| v.to_f32());
         for zy in part.rows.clone() {
             let (oz, oy) = (zy / oh_nz, zy % oh_nz);
             for t0 in (0..ow).step_by(TILE) {
@@ -63,7 +67,7 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                             gather::<I, ISA>(row, start, &mut buf, from, 1, n + (kw - 1) * dx, &mut span);
                             for kx in 0..kw {
                                 let v = buf.get(kx * dx..kx * dx + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
-                                fma_row::<I, W>(&mut acc, v.ok_or(bad)?, lay.weight(w, c, 0, 0, tap0 + kx), n);
+                                fma_row::<I, W>(&mut acc, v.ok_or(bad)?, weight(tap0 + kx), n);
                             }
                         } else if phases {
                             // Stride 2: one converted stretch, split into its even and
@@ -88,14 +92,14 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                 let (half, parity) = (kx * dx / 2, kx * dx % 2);
                                 let split = if parity == 0 { &even } else { &odd };
                                 let v = split.get(half..half + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
-                                fma_row::<I, W>(&mut acc, v.ok_or(bad)?, lay.weight(w, c, 0, 0, tap0 + kx), n);
+                                fma_row::<I, W>(&mut acc, v.ok_or(bad)?, weight(tap0 + kx), n);
                             }
                         } else {
                             for kx in 0..kw {
                                 let from = (t0 * sx.get() + kx * dx) as isize - p.pad[2] as isize;
                                 let v = buf.first_chunk_mut::<TILE>().ok_or(bad)?;
                                 gather::<I, ISA>(row, start, v, from, sx.get(), n, &mut span);
-                                fma_row::<I, W>(&mut acc, v, lay.weight(w, c, 0, 0, tap0 + kx), n);
+                                fma_row::<I, W>(&mut acc, v, weight(tap0 + kx), n);
                             }
                         }
                     }
