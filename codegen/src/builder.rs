@@ -66,6 +66,14 @@ impl Builder {
         self
     }
 
+    /// Compute 2D 3x3 convolutions of stride 1 by Winograd's F(2x2, 3x3)
+    /// (default on; off computes them directly: fewer weight bytes, no work
+    /// buffer, more multiply-adds).
+    pub fn winograd(mut self, on: bool) -> Self {
+        self.options.winograd = on;
+        self
+    }
+
     /// Fold BatchNorm into convolutions (default on; off runs them as Mul + Add).
     pub fn fold_batchnorm(mut self, on: bool) -> Self {
         self.options.passes.fold_batchnorm = on;

@@ -60,6 +60,11 @@ pub struct Options {
     /// of rows computed at once, which costs arena bytes and saves a
     /// hand-over to the threads per row. Any thread count gives the same output.
     pub threads: usize,
+    /// Compute 2D 3x3 convolutions of stride 1 by Winograd's F(2x2, 3x3)
+    /// ([`cgi_stereo_runtime::conv::winograd`]; default on): 4/9 of the
+    /// multiply-adds, weights 16/9 the size, an f32 work buffer per band.
+    /// Off computes them directly.
+    pub winograd: bool,
 }
 
 impl Options {
@@ -79,6 +84,7 @@ impl Options {
             schedule: true,
             recompute: true,
             threads: 1,
+            winograd: true,
         }
     }
 }
@@ -170,7 +176,14 @@ pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
     let generic = options.io != GraphIo::Stereo;
     let storage = precision::run(&graph, &options.keep_f32, options.f32_reference, generic)?;
     let weight_format = if options.f32_reference { Format::F32 } else { Format::F16 };
-    let program = lower::lower(&graph, &storage, options.normalisation, weight_format, generic, options.threads)?;
+    let program = lower::lower(
+        &graph,
+        &storage,
+        options.normalisation,
+        weight_format,
+        generic,
+        (options.threads, options.winograd),
+    )?;
     let broken = program.weights.non_finite();
     if !broken.is_empty() {
         return Err(Error::Model(

@@ -224,19 +224,25 @@ fn dispatch(
             let p = rt::elementwise::Unary { op: rt::elementwise::UnaryOp::Cast, len: *len };
             float_xy!(rt::elementwise::unary, &p, View::F32(x), y)
         }
-        Kernel::Conv(p) | Kernel::ConvTranspose(p) => {
-            let t = matches!(k, Kernel::ConvTranspose(_));
+        Kernel::Conv(_) | Kernel::ConvTranspose(_) | Kernel::Winograd(_) => {
             let b = match ins.get(2) {
                 Some(View::F32(b)) => Some(*b),
                 None => None,
                 _ => return Err(bad),
             };
+            let mut work = match rest.first_mut() {
+                Some(ViewMut::F32(w)) => Some(w),
+                _ => None,
+            };
             macro_rules! go {
                 ($x:expr, $w:expr, $y:expr) => {
-                    if t {
-                        rt::conv::conv_transpose(p, $x, $w, b, $y)
-                    } else {
-                        rt::conv::conv(p, $x, $w, b, $y)
+                    match (k, work.as_deref_mut()) {
+                        (Kernel::ConvTranspose(p), _) => rt::conv::conv_transpose(p, $x, $w, b, $y),
+                        (Kernel::Conv(p), _) => rt::conv::conv(p, $x, $w, b, $y),
+                        (Kernel::Winograd(p), Some(work)) => {
+                            rt::conv::winograd::winograd_par(&rt::Sequential, p, $x, $w, b, $y, work)
+                        }
+                        _ => Err(bad),
                     }
                 };
             }

@@ -81,6 +81,9 @@ pub enum Kernel {
     /// Two 2D convolutions streamed over rows (outputs: the second's output,
     /// then the work buffer).
     ConvPair(Box<rt::pair::ConvPair>),
+    /// A 2D 3x3 convolution of stride 1 by F(2x2, 3x3) (outputs: the
+    /// convolution's, then the f32 work buffer).
+    Winograd(rt::conv::winograd::Winograd),
 }
 
 impl Kernel {
@@ -106,6 +109,7 @@ impl Kernel {
             Kernel::Select(_) => "select",
             Kernel::Afv(_) => "afv",
             Kernel::ConvPair(_) => "conv_pair",
+            Kernel::Winograd(_) => "winograd",
         }
     }
 
@@ -116,6 +120,7 @@ impl Kernel {
             Kernel::ConvTranspose(p) => p.macs(true) as u64,
             Kernel::Afv(p) => p.macs() as u64,
             Kernel::ConvPair(p) => p.macs() as u64,
+            Kernel::Winograd(p) => p.macs() as u64,
             Kernel::Cgf(p) => p.macs() as u64,
             _ => 0,
         }
@@ -220,14 +225,15 @@ impl Default for Normalisation {
 /// `weight_format` is the storage of convolution weights (fp16, or f32 for the reference build).
 /// `generic` lowers a generic graph (tensor inputs, every output in the arena).
 /// `threads` is the most tasks the kernel is meant to run with: each streamed
-/// pair gets work memory for that many bands of rows at once.
+/// pair and Winograd convolution gets work memory for that many bands of rows
+/// at once; `winograd` computes the convolutions it applies to that way.
 pub fn lower(
     g: &Graph,
     storage: &[Option<Storage>],
     norm: Normalisation,
     weight_format: Format,
     generic: bool,
-    threads: usize,
+    (threads, winograd): (usize, bool),
 ) -> Result<Program> {
     let mut diags = Diagnostics::default();
     let roots = g.alias_roots();
@@ -264,8 +270,16 @@ pub fn lower(
     }
     let disparity = (!generic).then(|| g.outputs.first().map(|o| roots[*o])).flatten();
     let in_place = in_place_concat(g, &roots, storage, disparity);
-    let mut ctx =
-        Ctx { g, roots: &roots, weights: &mut weights, weight_format, storage, bands: threads, scratch: Vec::new() };
+    let mut ctx = Ctx {
+        g,
+        roots: &roots,
+        weights: &mut weights,
+        weight_format,
+        storage,
+        bands: threads,
+        winograd,
+        scratch: Vec::new(),
+    };
     for node in &g.nodes {
         if node.op.is_view() {
             continue;
@@ -314,6 +328,8 @@ struct Ctx<'a> {
     storage: &'a [Option<Storage>],
     /// Bands of rows a streamed pair computes at once (see [`lower`]'s `threads`).
     bands: usize,
+    /// Compute the convolutions [`rt::conv::winograd::Winograd`] applies to that way.
+    winograd: bool,
     /// Work buffers of kernels, numbered after the graph's tensors.
     scratch: Vec<TensorInfo>,
 }
@@ -399,8 +415,24 @@ impl Ctx<'_> {
             cout_g: p.c_out / p.groups.max(1),
             ksize: p.kernel.iter().product(),
             transposed,
+            winograd: false,
         };
         Ok(Operand::Weight(self.weights.conv_blocked(self.g, t, self.weight_format, b)))
+    }
+
+    /// The weights `i` of a 3x3 convolution transformed for F(2x2, 3x3), in
+    /// the layout [`rt::conv::winograd`] reads.
+    fn winograd_weight(
+        &mut self,
+        node: &Node,
+        i: usize,
+        p: &rt::conv::Conv,
+    ) -> std::result::Result<Operand, Diagnostic> {
+        let t = node.input(i).ok_or_else(|| Self::err(node, format!("input {i} (weights) is missing")))?;
+        if self.g.value(t).is_none() {
+            return Err(Self::err(node, format!("input {i} ('{}') must be a constant weight", self.g.tensor(t).name)));
+        }
+        Ok(Operand::Weight(self.weights.conv_winograd(self.g, t, self.weight_format, p.c_in, p.c_out)))
     }
 
     /// Runtime parameters of a (transposed) convolution with input shape `x`
@@ -485,13 +517,30 @@ impl Ctx<'_> {
             Op::Conv(a) | Op::ConvTranspose(a) => {
                 let transposed = matches!(node.op, Op::ConvTranspose(_));
                 let p = Self::conv_params(node, a, &x_shape(0), &x_shape(1), transposed)?;
-                let w = self.conv_weight(node, 1, &p, transposed)?;
+                let wino = (self.winograd && !transposed && rt::conv::winograd::Winograd::applies(&p))
+                    .then_some(rt::conv::winograd::Winograd { conv: p, bands: self.bands });
+                let w = match wino {
+                    Some(_) => self.winograd_weight(node, 1, &p)?,
+                    None => self.conv_weight(node, 1, &p, transposed)?,
+                };
                 let mut inputs = vec![self.runtime(node, 0)?, w];
                 if node.input(2).is_some() {
                     inputs.push(self.weight(node, 2, Format::F32)?);
                 }
-                let k = if transposed { Kernel::ConvTranspose(p) } else { Kernel::Conv(p) };
-                vec![self.step(node, k, inputs)]
+                match wino {
+                    Some(k) => {
+                        let out =
+                            node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
+                        let work = self.scratch(node, "winograd_work", k.work_len(), Storage::F32);
+                        let mut s = self.step(node, Kernel::Winograd(k), inputs);
+                        s.outputs = vec![out, work];
+                        vec![s]
+                    }
+                    None => {
+                        let k = if transposed { Kernel::ConvTranspose(p) } else { Kernel::Conv(p) };
+                        vec![self.step(node, k, inputs)]
+                    }
+                }
             }
             Op::Afv(a) => {
                 let l = x_shape(0);

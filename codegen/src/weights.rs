@@ -105,6 +105,8 @@ pub struct ConvBlocking {
     pub ksize: usize,
     /// ONNX ConvTranspose layout (`[c_in, c_out / groups, k..]`).
     pub transposed: bool,
+    /// Transformed for F(2x2, 3x3) ([`Weights::conv_winograd`]).
+    pub winograd: bool,
 }
 
 /// Blob alignment of every entry (bytes).
@@ -131,7 +133,7 @@ impl Weights {
             return *i;
         }
         let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
-        let ConvBlocking { groups, cin_g, cout_g, ksize, transposed } = b;
+        let ConvBlocking { groups, cin_g, cout_g, ksize, transposed, .. } = b;
         let mut values = vec![0.0; rt::conv::blocked_len(groups, cin_g, cout_g, ksize)];
         for gi in 0..groups {
             for oc in 0..cout_g {
@@ -151,7 +153,43 @@ impl Weights {
                 }
             }
         }
-        let i = self.push(g.tensor(t).name.clone(), format, values, false, onnx.len());
+        let params = if self.index.keys().any(|k| k.0 == t) { 0 } else { onnx.len() };
+        let i = self.push(g.tensor(t).name.clone(), format, values, false, params);
+        self.index.insert((t, format, Some(b)), i);
+        i
+    }
+
+    /// The entry for the 3x3 weights `t` (`[c_out, c_in, 3, 3]`) of a
+    /// convolution computed by F(2x2, 3x3), added on first use: each kernel
+    /// `g` transformed to `G g G^T` (in f64, rounded once to `format`), laid
+    /// out as [`cgi_stereo_runtime::conv::winograd`] reads it: the blocked
+    /// layout with the 16 transformed positions as kernel positions, position
+    /// major (`[16][c_in][nb]` per block of `nb` output channels).
+    pub fn conv_winograd(&mut self, g: &Graph, t: TensorId, format: Format, c_in: usize, c_out: usize) -> usize {
+        let b = ConvBlocking { groups: 1, cin_g: c_in, cout_g: c_out, ksize: 16, transposed: false, winograd: true };
+        if let Some(i) = self.index.get(&(t, format, Some(b))) {
+            return *i;
+        }
+        /// `G` of F(2x2, 3x3).
+        const G: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+        let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
+        let mut values = vec![0.0; rt::conv::winograd::POSITIONS * c_in * c_out];
+        for oc in 0..c_out {
+            let (start, nb) = rt::conv::blocked_start(0, oc, c_in, c_out, rt::conv::winograd::POSITIONS);
+            for ci in 0..c_in {
+                let k = onnx.get((oc * c_in + ci) * 9..(oc * c_in + ci + 1) * 9).unwrap_or_default();
+                for (e, (gi, gj)) in G.iter().flat_map(|gi| G.iter().map(move |gj| (gi, gj))).enumerate() {
+                    let u: f64 = k.iter().enumerate().map(|(kl, v)| gi[kl / 3] * v * gj[kl % 3]).sum();
+                    let dst = start + (e * c_in + ci) * nb + oc % rt::conv::OC_BLOCK;
+                    if let Some(d) = values.get_mut(dst) {
+                        *d = u;
+                    }
+                }
+            }
+        }
+        // A tensor also stored in another layout counts its parameters once.
+        let params = if self.index.keys().any(|k| k.0 == t) { 0 } else { onnx.len() };
+        let i = self.push(g.tensor(t).name.clone(), format, values, false, params);
         self.index.insert((t, format, Some(b)), i);
         i
     }

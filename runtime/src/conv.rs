@@ -1288,7 +1288,7 @@ impl Panel {
 /// accumulators (rounded up to a whole vector): the block of `nb` channels
 /// at channel `ob` of group `g`, from inputs of type `I` in `rows`.
 #[inline(always)]
-#[allow(unsafe_code, clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments)]
 fn flush_block<I: Element, W: Element, const ISA: u8>(
     rows: &[[f32; ROW]; PANEL_ROWS],
     list: &Taps,
@@ -1304,7 +1304,25 @@ fn flush_block<I: Element, W: Element, const ISA: u8>(
     let offsets = &list.offsets[..n_taps];
     let runs = list.runs.get(..list.n_runs).unwrap_or_default();
     lay.widen_taps::<W, ISA>(w, (g, ob, nb), runs, &mut weights[..n_taps]);
-    let ws = &weights[..n_taps];
+    apply_taps::<I, W, ISA>(acc, flat, offsets, &weights[..n_taps], nb, n);
+}
+
+/// Add `ws[t][o] * flat[offsets[t] + lane]` to `acc[o][lane]` for each tap
+/// `t` in order, the first `nb` channels and lanes `..n` (rounded up to a
+/// whole vector: `flat` holds that many values after each offset, or the tap
+/// is skipped), on `ISA`'s register kernel for a full block or one channel,
+/// else on the portable loop. `I` is the type the values of `flat` were
+/// widened from (see [`fma_row`]).
+#[inline(always)]
+#[allow(unsafe_code)]
+fn apply_taps<I: Element, W: Element, const ISA: u8>(
+    acc: &mut [[f32; TILE]; OC_BLOCK],
+    flat: &[f32],
+    offsets: &[usize],
+    ws: &[[f32; OC_BLOCK]],
+    nb: usize,
+    n: usize,
+) {
     match ISA {
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
         // SAFETY: ISA is AVX512 only inside `run_image_avx512`, entered after
@@ -1342,6 +1360,7 @@ fn flush_block<I: Element, W: Element, const ISA: u8>(
 mod depthwise;
 #[cfg(any(all(feature = "std", target_arch = "x86_64"), all(target_arch = "aarch64", target_feature = "neon")))]
 mod simd;
+pub mod winograd;
 
 #[cfg(test)]
 mod tests;

@@ -204,14 +204,19 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
         (k, Some((ty, lit))) => {
             lines.push(format!("const P: {ty} = {lit};"));
             let (check, args) = match k {
-                Kernel::Conv(_) | Kernel::ConvTranspose(_) => {
+                Kernel::Conv(_) | Kernel::ConvTranspose(_) | Kernel::Winograd(_) => {
                     let (b_len, b_expr) = match in_exprs.get(2) {
                         Some(e) => (in_lens[2], format!("Some({e})")),
                         None => (0, "None".into()),
                     };
+                    // A Winograd convolution also takes its work buffer.
+                    let (work_len, work) = match out_lens.get(1) {
+                        Some(n) => (format!(", {n}"), ", y1"),
+                        None => (String::new(), ""),
+                    };
                     (
-                        format!("P.check({}, {}, {b_len}, {})", in_lens[0], in_lens[1], out_lens[0]),
-                        format!("par, &P, {}, {}, {b_expr}, y0", in_exprs[0], in_exprs[1]),
+                        format!("P.check({}, {}, {b_len}, {}{work_len})", in_lens[0], in_lens[1], out_lens[0]),
+                        format!("par, &P, {}, {}, {b_expr}, y0{work}", in_exprs[0], in_exprs[1]),
                     )
                 }
                 Kernel::Binary(_) | Kernel::ContextUpsample(_) => (

@@ -78,6 +78,10 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
     Some(match k {
         Kernel::Input { .. } | Kernel::Tensor { .. } => return None,
         Kernel::Conv(p) | Kernel::ConvTranspose(p) => ("rt::conv::Conv", conv(p)),
+        Kernel::Winograd(p) => (
+            "rt::conv::winograd::Winograd",
+            format!("rt::conv::winograd::Winograd {{ conv: {}, bands: {} }}", conv(&p.conv), p.bands),
+        ),
         Kernel::ConvPair(p) => {
             let (a, b, t, n) = (conv(&p.a), conv(&p.b), p.transposed, p.bands);
             ("rt::pair::ConvPair", format!("rt::pair::ConvPair {{ a: {a}, b: {b}, transposed: {t}, bands: {n} }}"))
@@ -238,5 +242,6 @@ pub fn function(k: &Kernel) -> &'static str {
         Kernel::Select(_) => "rt::elementwise::select",
         Kernel::Afv(_) => "rt::afv::afv_par",
         Kernel::ConvPair(_) => "rt::pair::conv_pair_par",
+        Kernel::Winograd(_) => "rt::conv::winograd::winograd_par",
     }
 }

@@ -1,0 +1,378 @@
+//! 2D 3x3 convolutions of stride 1 by Winograd's minimal filtering,
+//! F(2x2, 3x3): each 2x2 block of output pixels (a tile) is
+//! `A^T [(G g G^T) . (B^T d B)] A` for its 4x4 input patch `d`, 16
+//! multiply-adds per input channel instead of the direct form's 36.
+//!
+//! The generator transforms the kernels (`U = G g G^T`, 16 values per output
+//! and input channel) at build time; the kernel transforms the input patches
+//! of [`TILES`] tiles of one tile row into a work buffer (`V = B^T d B`, only
+//! additions), multiplies them with the transformed kernels on the same
+//! register kernels as the direct convolution (one product per transformed
+//! position, the input channels as its taps), and adds each product into the
+//! 2x2 outputs it reaches (`A^T M A`: additions). Bias and activation follow,
+//! then the one rounding to the output type.
+//!
+//! The additions are plain f32 operations in a fixed order and the products
+//! fused multiply-adds in input-channel order on every path, so every SIMD
+//! path gives the portable path's bits, and a tile's bits do not depend on the
+//! band of rows it is computed in: tiles start at even rows and columns of the
+//! whole output. The results differ from the direct form's in rounding only.
+//!
+//! Weights: the blocked layout ([`super::blocked_start`]) with 16 kernel
+//! positions, the transformed position `e = 4 * i + j` major: a block of `nb`
+//! output channels holds `[16][c_in][nb]`.
+
+use core::ops::Range;
+
+use super::{apply_taps, load, store, Conv, Layout, Run, WeightLayout, BASE_ISA, OC_BLOCK, PANEL_TAPS, TILE};
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+use super::{AVX2, AVX512};
+use crate::parallel::{bands, run_each, Parallel, Planes, Rows, MAX_TASKS};
+use crate::{Element, Error};
+
+/// Tiles of one tile row transformed and multiplied together (the lanes of
+/// the products: three AVX2 vectors, six NEON ones).
+pub const TILES: usize = 24;
+/// Positions of the transformed 4x4 tile.
+pub const POSITIONS: usize = 16;
+/// Input columns the tiles read.
+const COLS: usize = 2 * TILES + 2;
+/// `A^T` by column: the weight of transformed row (or column) `i` in output
+/// row (or column) 0 and 1.
+const A: [[f32; 2]; 4] = [[1.0, 0.0], [1.0, 1.0], [1.0, -1.0], [0.0, -1.0]];
+
+/// A convolution [`Winograd::applies`] to, and the bands of output rows that
+/// may be computed at once (each with its own work memory).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Winograd {
+    /// The convolution (its weights transformed, see the module doc).
+    pub conv: Conv,
+    /// Bands of rows at once (at least 1): the work is
+    /// [`Self::band_work_len`] times this.
+    pub bands: usize,
+}
+
+impl Winograd {
+    /// Whether the kernel computes `c`: 2D, 3x3, stride and dilation 1, one
+    /// group, padding at most 2 on each side, blocked weights.
+    pub const fn applies(c: &Conv) -> bool {
+        c.input[0] == 1
+            && c.output[0] == 1
+            && c.kernel[0] == 1
+            && c.kernel[1] == 3
+            && c.kernel[2] == 3
+            && c.stride[1] == 1
+            && c.stride[2] == 1
+            && c.dilation[1] == 1
+            && c.dilation[2] == 1
+            && c.groups == 1
+            && c.pad[1] <= 2
+            && c.pad[2] <= 2
+            && c.c_in > 0
+            && c.c_out > 0
+            && matches!(c.layout, WeightLayout::Blocked)
+    }
+
+    /// Weight elements: 16 per output and input channel.
+    pub const fn w_len(&self) -> usize {
+        POSITIONS * self.conv.c_in * self.conv.c_out
+    }
+
+    /// f32 work elements of one band: the transformed input of [`TILES`]
+    /// tiles, plus the tail the register kernels may read past the last row.
+    pub const fn band_work_len(&self) -> usize {
+        POSITIONS * self.conv.c_in * TILES + TILE
+    }
+
+    /// f32 work elements for [`Self::bands`] bands.
+    pub const fn work_len(&self) -> usize {
+        self.band_work_len() * if self.bands > 1 { self.bands } else { 1 }
+    }
+
+    /// Multiply-accumulates of the direct form (the figure `totals:` and the
+    /// benchmarks count; the kernel performs 4/9 of them).
+    pub const fn macs(&self) -> usize {
+        self.conv.macs(false)
+    }
+
+    /// True when the kernel applies and the slice lengths match.
+    pub const fn check(&self, x_len: usize, w_len: usize, b_len: usize, y_len: usize, work_len: usize) -> bool {
+        Self::applies(&self.conv)
+            && self.conv.check(x_len, self.conv.w_len(), b_len, y_len)
+            && w_len == self.w_len()
+            && work_len == self.work_len()
+    }
+}
+
+/// `y = act(conv(x, w) + b)` by F(2x2, 3x3), its output rows split over up to
+/// [`Winograd::bands`] of `par`'s tasks; the bits are the same for any split.
+pub fn winograd_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
+    par: &Q,
+    p: &Winograd,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut [O],
+    work: &mut [f32],
+) -> Result<(), Error> {
+    let ok = p.check(x.len(), w.len(), b.map_or(0, <[f32]>::len), y.len(), work.len());
+    crate::error::ensure(ok, "winograd")?;
+    let bad = Error::Shape { kernel: "winograd" };
+    let c = &p.conv;
+    let (xn, yn) = (c.x_len() / c.batch.max(1), c.y_len() / c.batch.max(1));
+    let (rows, width) = (c.output[1], c.output[2]);
+    let band_len = p.band_work_len();
+    let tasks = par.tasks().clamp(1, MAX_TASKS).min(p.bands.max(1)).min(rows.div_ceil(2));
+    for n in 0..c.batch {
+        let xs = x.get(n * xn..(n + 1) * xn).ok_or(bad)?;
+        let ys = y.get_mut(n * yn..(n + 1) * yn).ok_or(bad)?;
+        if tasks <= 1 {
+            let mine = work.get_mut(..band_len).ok_or(bad)?;
+            band(c, xs, w, b, &mut Planes::new(ys, 0, rows, width), 0..rows, mine)?;
+            continue;
+        }
+        let mut results = [Ok(()); MAX_TASKS];
+        {
+            let mut parts = bands(ys, c.c_out, rows, width, tasks).ok_or(bad)?;
+            let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
+            let mut rest = &mut work[..];
+            for (part, result) in parts.iter_mut().zip(results.iter_mut()) {
+                let (mine, tail) = rest.split_at_mut_checked(band_len).ok_or(bad)?;
+                rest = tail;
+                let range = part.range();
+                let job = move || *result = band(c, xs, w, b, part, range.clone(), mine);
+                if jobs.push(job).is_err() {
+                    return Err(bad);
+                }
+            }
+            run_each(par, &mut jobs);
+        }
+        results.iter().try_for_each(|r| *r)?;
+    }
+    Ok(())
+}
+
+/// Output rows `rows` of one image, on the widest SIMD the CPU has (chosen as
+/// for the direct convolution).
+#[allow(unsafe_code)]
+fn band<I: Element, W: Element, O: Element, R: Rows<O>>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut R,
+    rows: Range<usize>,
+    work: &mut [f32],
+) -> Result<(), Error> {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    {
+        let f16c = std::is_x86_feature_detected!("f16c");
+        if f16c && std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU reports AVX-512F and F16C, the features the function enables.
+            return unsafe { band_avx512(p, x, w, b, y, rows, work) };
+        }
+        if f16c && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU reports AVX2, FMA and F16C, the features the function enables.
+            return unsafe { band_avx2(p, x, w, b, y, rows, work) };
+        }
+    }
+    band_body::<I, W, O, R, BASE_ISA>(p, x, w, b, y, rows, work)
+}
+
+/// [`band_body`] compiled for AVX-512F.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx512f,f16c")]
+fn band_avx512<I: Element, W: Element, O: Element, R: Rows<O>>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut R,
+    rows: Range<usize>,
+    work: &mut [f32],
+) -> Result<(), Error> {
+    band_body::<I, W, O, R, AVX512>(p, x, w, b, y, rows, work)
+}
+
+/// [`band_body`] compiled for AVX2.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2,fma,f16c")]
+fn band_avx2<I: Element, W: Element, O: Element, R: Rows<O>>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut R,
+    rows: Range<usize>,
+    work: &mut [f32],
+) -> Result<(), Error> {
+    band_body::<I, W, O, R, AVX2>(p, x, w, b, y, rows, work)
+}
+
+/// The tile rows that cover output rows `rows`, [`TILES`] tiles at a time:
+/// transform the input, then per block of output channels multiply, gather
+/// the outputs and store the rows inside `rows`.
+#[inline(always)]
+pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut R,
+    rows: Range<usize>,
+    work: &mut [f32],
+) -> Result<(), Error> {
+    let tiles_x = p.output[2].div_ceil(2);
+    let lay =
+        Layout { layout: WeightLayout::Blocked, transposed: false, cin_g: p.c_in, cout_g: p.c_out, ksize: POSITIONS };
+    let mut ws = [[0f32; OC_BLOCK]; PANEL_TAPS];
+    // Input channel `ci0 + k` of a position's product is row `k` from the panel's first.
+    let mut offsets = [0usize; PANEL_TAPS];
+    for (k, o) in offsets.iter_mut().enumerate() {
+        *o = k * TILES;
+    }
+    let mut acc = [[0f32; TILE]; OC_BLOCK];
+    for ty in rows.start / 2..rows.end.div_ceil(2) {
+        for tx0 in (0..tiles_x).step_by(TILES) {
+            let n = TILES.min(tiles_x - tx0);
+            transform_input::<I, ISA>(p, x, (ty, tx0, n), work)?;
+            for ob in (0..p.c_out).step_by(OC_BLOCK) {
+                let nb = OC_BLOCK.min(p.c_out - ob);
+                // Output `[channel][2 * r + c][tile]` of the block's tiles.
+                let mut out = [[[0f32; TILES]; 4]; OC_BLOCK];
+                for e in 0..POSITIONS {
+                    for a in acc.iter_mut().take(nb) {
+                        a.iter_mut().take(TILES).for_each(|v| *v = 0.0);
+                    }
+                    for ci0 in (0..p.c_in).step_by(PANEL_TAPS) {
+                        let len = PANEL_TAPS.min(p.c_in - ci0);
+                        let run = Run { first: 0, len, linear: e * p.c_in + ci0 };
+                        lay.widen_taps::<W, ISA>(w, (0, ob, nb), &[run], &mut ws[..len]);
+                        let panel = work.get((e * p.c_in + ci0) * TILES..).unwrap_or_default();
+                        apply_taps::<f32, W, ISA>(&mut acc, panel, &offsets[..len], &ws[..len], nb, n);
+                    }
+                    gather_outputs(&acc, &mut out, e, nb, n);
+                }
+                store_tiles::<O, R, ISA>(p, &out, b, y, (ob, nb), (ty, tx0, n), &rows)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `V = B^T d B` of every input channel for tiles `tx0..tx0 + n` of tile row
+/// `ty`, into `v[(e * c_in + ci) * TILES + t]`; input outside the image is 0.
+#[inline(always)]
+fn transform_input<I: Element, const ISA: u8>(
+    p: &Conv,
+    x: &[I],
+    (ty, tx0, n): (usize, usize, usize),
+    v: &mut [f32],
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "winograd" };
+    let (ih, iw) = (p.input[1], p.input[2]);
+    let cols = 2 * n + 2;
+    let c0 = (2 * tx0) as isize - p.pad[2] as isize;
+    // The input columns inside the image, and where they go in a row of `d`.
+    let lo = c0.max(0) as usize;
+    let hi = ((c0 + cols as isize).max(0) as usize).min(iw);
+    let at = (lo as isize - c0) as usize;
+    let mut d = [[0f32; COLS]; 4];
+    let mut s = [[0f32; COLS]; 4];
+    for ci in 0..p.c_in {
+        for (k, row) in d.iter_mut().enumerate() {
+            row.fill(0.0);
+            let iy = (2 * ty + k) as isize - p.pad[1] as isize;
+            if iy < 0 || iy as usize >= ih || lo >= hi {
+                continue;
+            }
+            let start = (ci * ih + iy as usize) * iw;
+            let src = x.get(start + lo..start + hi).ok_or(bad)?;
+            load::<I, ISA>(src, row.get_mut(at..at + (hi - lo)).ok_or(bad)?);
+        }
+        // B^T d: rows d0 - d2, d1 + d2, d2 - d1, d1 - d3.
+        let [d0, d1, d2, d3] = &d;
+        let [s0, s1, s2, s3] = &mut s;
+        let rows = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
+        for ((((a, b2), c2), e), (((x0, x1), x2), x3)) in rows.zip(d0.iter().zip(d1).zip(d2).zip(d3)) {
+            *a = x0 - x2;
+            *b2 = x1 + x2;
+            *c2 = x2 - x1;
+            *e = x1 - x3;
+        }
+        // Then B: of tile t, columns 2t..2t + 4 of each row (column pairs t and t + 1).
+        let m = n.min(TILES);
+        for (i, si) in s.iter().enumerate() {
+            let (pairs, _) = si.as_chunks::<2>();
+            let quads = || pairs.iter().zip(pairs.iter().skip(1)).take(m).map(|(a, b)| (a[0], a[1], b[0], b[1]));
+            let row = |j: usize| ((4 * i + j) * p.c_in + ci) * TILES;
+            let dst = v.get_mut(row(0)..row(0) + m).ok_or(bad)?;
+            dst.iter_mut().zip(quads()).for_each(|(o, (a0, _, a2, _))| *o = a0 - a2);
+            let dst = v.get_mut(row(1)..row(1) + m).ok_or(bad)?;
+            dst.iter_mut().zip(quads()).for_each(|(o, (_, a1, a2, _))| *o = a1 + a2);
+            let dst = v.get_mut(row(2)..row(2) + m).ok_or(bad)?;
+            dst.iter_mut().zip(quads()).for_each(|(o, (_, a1, a2, _))| *o = a2 - a1);
+            let dst = v.get_mut(row(3)..row(3) + m).ok_or(bad)?;
+            dst.iter_mut().zip(quads()).for_each(|(o, (_, a1, _, a3))| *o = a1 - a3);
+        }
+    }
+    Ok(())
+}
+
+/// Add the product `m` of transformed position `e = 4 * i + j` into the
+/// outputs it reaches: output `(r, c)` gets `A^T[r][i] * A^T[c][j] * m`
+/// (each 1, -1 or 0), in position order.
+#[inline(always)]
+fn gather_outputs(m: &[[f32; TILE]; OC_BLOCK], out: &mut [[[f32; TILES]; 4]; OC_BLOCK], e: usize, nb: usize, n: usize) {
+    let (ai, aj) = (A[(e / 4) % 4], A[e % 4]);
+    for (mo, oo) in m.iter().zip(out.iter_mut()).take(nb) {
+        for (rc, o) in oo.iter_mut().enumerate() {
+            let k = ai[rc / 2] * aj[rc % 2];
+            if k > 0.0 {
+                o.iter_mut().zip(mo).take(n).for_each(|(o, v)| *o += v);
+            } else if k < 0.0 {
+                o.iter_mut().zip(mo).take(n).for_each(|(o, v)| *o -= v);
+            }
+        }
+    }
+}
+
+/// Bias, activation and store of one channel block's tiles: output rows
+/// `2 * ty + r` inside `rows` and the image, columns from `2 * tx0`.
+#[inline(always)]
+fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
+    p: &Conv,
+    out: &[[[f32; TILES]; 4]; OC_BLOCK],
+    b: Option<&[f32]>,
+    y: &mut R,
+    (ob, nb): (usize, usize),
+    (ty, tx0, n): (usize, usize, usize),
+    rows: &Range<usize>,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "winograd" };
+    let x0 = 2 * tx0;
+    let cols = (2 * n).min(p.output[2].saturating_sub(x0));
+    let mut line = [0f32; TILE];
+    let mut acted = [0f32; TILE];
+    for (o, oo) in out.iter().enumerate().take(nb) {
+        let bias = b.and_then(|b| b.get(ob + o)).copied().unwrap_or(0.0);
+        for r in 0..2 {
+            let oy = 2 * ty + r;
+            if !rows.contains(&oy) || oy >= p.output[1] {
+                continue;
+            }
+            for (c, part) in [&oo[2 * r], &oo[2 * r + 1]].into_iter().enumerate() {
+                for (dst, v) in line.iter_mut().skip(c).step_by(2).zip(part).take(n) {
+                    *dst = v + bias;
+                }
+            }
+            p.act.apply_all(&line, &mut acted, cols);
+            let dst = y.row_mut(ob + o, oy).ok_or(bad)?.get_mut(x0..x0 + cols).ok_or(bad)?;
+            store::<O, ISA>(acted.get(..cols).ok_or(bad)?, dst);
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests;

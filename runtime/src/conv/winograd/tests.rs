@@ -1,0 +1,205 @@
+extern crate std;
+use std::vec;
+use std::vec::Vec;
+
+use super::super::{Activation, PORTABLE};
+use super::*;
+use crate::testutil::{f16_to_f64, to_f16, values, Backwards};
+use half::f16;
+
+/// `G` of F(2x2, 3x3).
+const G: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+/// `B^T` of F(2x2, 3x3).
+const BT: [[f64; 4]; 4] = [[1.0, 0.0, -1.0, 0.0], [0.0, 1.0, 1.0, 0.0], [0.0, -1.0, 1.0, 0.0], [0.0, 1.0, 0.0, -1.0]];
+
+/// `G g G^T` of one 3x3 kernel, position `4 * i + j`.
+fn transform_kernel(g: &[f64]) -> [f64; 16] {
+    let mut u = [0.0; 16];
+    for i in 0..4 {
+        for j in 0..4 {
+            for k in 0..3 {
+                for l in 0..3 {
+                    u[4 * i + j] += G[i][k] * g[3 * k + l] * G[j][l];
+                }
+            }
+        }
+    }
+    u
+}
+
+/// ONNX-order weights `[c_out, c_in, 3, 3]` transformed and laid out as the
+/// kernel reads them (this test's own copy of the layout: blocks of up to 8
+/// output channels, each `[16][c_in][nb]`), and the unrounded transforms.
+fn to_winograd(w: &[f64], c_in: usize, c_out: usize) -> (Vec<f16>, Vec<[f64; 16]>) {
+    let mut out = vec![f16::ZERO; 16 * c_in * c_out];
+    let mut exact = Vec::new();
+    for oc in 0..c_out {
+        for ci in 0..c_in {
+            let u = transform_kernel(&w[(oc * c_in + ci) * 9..][..9]);
+            let (ob, nb) = (oc / 8 * 8, 8.min(c_out - oc / 8 * 8));
+            for (e, v) in u.iter().enumerate() {
+                out[ob * 16 * c_in + (e * c_in + ci) * nb + oc % 8] = f16::from_f64(*v);
+            }
+            exact.push(u);
+        }
+    }
+    (out, exact)
+}
+
+/// For each output: the direct f64 result (bias included), the f64 result of
+/// F(2x2, 3x3) with the fp16 transformed weights the kernel reads, and the
+/// bound of the kernel's error from the latter: its f32 transforms and sums
+/// (a few 2^-24 of the sum of `|A^T U A|.|V|` terms per step) and the
+/// rounding of the output to fp16 (2^-11 of the result). The last element is
+/// that sum of terms, which also bounds the difference between the two
+/// results (each transformed weight is within 2^-11 of its exact value).
+#[allow(clippy::needless_range_loop)] // indices as in the formulas
+fn reference(p: &Conv, x: &[f64], w: &[f64], exact_u: &[[f64; 16]], b: Option<&[f64]>) -> Vec<[f64; 4]> {
+    let ([_, ih, iw], [_, oh, ow]) = (p.input, p.output);
+    let (py, px) = (p.pad[1] as isize, p.pad[2] as isize);
+    let at = |ci: usize, y: isize, xx: isize| {
+        if y < 0 || xx < 0 || y >= ih as isize || xx >= iw as isize {
+            0.0
+        } else {
+            x[(ci * ih + y as usize) * iw + xx as usize]
+        }
+    };
+    let a = [[1.0, 0.0], [1.0, 1.0], [1.0, -1.0], [0.0, -1.0]];
+    let mut out = vec![[0.0; 4]; p.y_len()];
+    for oc in 0..p.c_out {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let bias = b.map_or(0.0, |b| b[oc]);
+                let (mut direct, mut wino, mut terms) = (bias, bias, 0.0);
+                let (ty, tx, r, c) = (oy / 2, ox / 2, oy % 2, ox % 2);
+                for ci in 0..p.c_in {
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            let iy = oy as isize + ky as isize - py;
+                            let ix = ox as isize + kx as isize - px;
+                            direct += w[((oc * p.c_in + ci) * 3 + ky) * 3 + kx] * at(ci, iy, ix);
+                        }
+                    }
+                    let u = &exact_u[oc * p.c_in + ci];
+                    for i in 0..4 {
+                        for j in 0..4 {
+                            let (mut v, mut vabs) = (0.0, 0.0);
+                            for k in 0..4 {
+                                for l in 0..4 {
+                                    let d = at(ci, (2 * ty + k) as isize - py, (2 * tx + l) as isize - px);
+                                    v += BT[i][k] * d * BT[j][l];
+                                    vabs += (BT[i][k] * d * BT[j][l]).abs();
+                                }
+                            }
+                            let coef = a[i][r] * a[j][c];
+                            let rounded = f16::from_f64(u[4 * i + j]).to_f64();
+                            wino += coef * rounded * v;
+                            terms += (coef * u[4 * i + j]).abs() * vabs;
+                        }
+                    }
+                }
+                let steps = (p.c_in + 16) as f64 * 2f64.powi(-24);
+                let tol = wino.abs() * 2f64.powi(-11) + terms * steps + 2f64.powi(-24);
+                out[(oc * oh + oy) * ow + ox] = [direct, wino, tol, terms];
+            }
+        }
+    }
+    out
+}
+
+fn params(c_in: usize, c_out: usize, hw: [usize; 2], pad_b: [usize; 2], pad_e: [usize; 2], act: Activation) -> Conv {
+    Conv {
+        batch: 1,
+        c_in,
+        c_out,
+        groups: 1,
+        input: [1, hw[0], hw[1]],
+        output: [1, hw[0] + pad_b[0] + pad_e[0] - 2, hw[1] + pad_b[1] + pad_e[1] - 2],
+        kernel: [1, 3, 3],
+        stride: [1, 1, 1],
+        dilation: [1, 1, 1],
+        pad: [0, pad_b[0], pad_b[1]],
+        act,
+        layout: WeightLayout::Blocked,
+    }
+}
+
+fn bits(v: &[f16]) -> Vec<u16> {
+    v.iter().map(|h| h.to_bits()).collect()
+}
+
+/// Against the direct definition within the fp16 bound; the portable path's
+/// bits on whatever SIMD path ran; the same bits for any split into bands.
+fn case(seed: u64, p: Conv, bias: bool) {
+    let k = Winograd { conv: p, bands: 3 };
+    let x = to_f16(&values(seed, p.x_len()));
+    let w = to_f16(&values(seed + 1, 9 * p.c_in * p.c_out));
+    let (xf, wf) = (f16_to_f64(&x), f16_to_f64(&w));
+    let (wt, exact_u) = to_winograd(&wf, p.c_in, p.c_out);
+    let b: Vec<f32> = values(seed + 2, p.c_out);
+    let bias_ref: Vec<f64> = b.iter().map(|v| *v as f64).collect();
+    let bb = bias.then_some(&b[..]);
+    let mut y = vec![f16::ZERO; p.y_len()];
+    let mut work = vec![f32::NAN; k.work_len()];
+    winograd_par(&crate::Sequential, &k, &x, &wt, bb, &mut y, &mut work).unwrap();
+    let act = |v: f64| if p.act == Activation::Relu { v.max(0.0) } else { v };
+    for (i, (g, [direct, wino, tol, terms])) in
+        y.iter().zip(reference(&p, &xf, &wf, &exact_u, bias.then_some(&bias_ref[..]))).enumerate()
+    {
+        let (g, want) = (g.to_f64(), act(wino));
+        assert!((g - want).abs() <= tol, "{p:?}\n[{i}]: got {g}, want {want} (tol {tol})");
+        // The transform itself: rounding the weights moves the result by at most 2^-11 of the terms.
+        assert!((wino - direct).abs() <= terms * 2f64.powi(-11) * 1.0001, "[{i}]: {wino} vs direct {direct}");
+    }
+    let mut portable = vec![f16::ZERO; p.y_len()];
+    let rows = p.output[1];
+    let mut out = Planes::new(&mut portable, 0, rows, p.output[2]);
+    band_body::<f16, f16, f16, _, PORTABLE>(&p, &x, &wt, bb, &mut out, 0..rows, &mut work[..k.band_work_len()])
+        .unwrap();
+    assert_eq!(bits(&y), bits(&portable), "SIMD path differs from the portable path");
+    for tasks in [2, 3, 7] {
+        let mut split = vec![f16::ZERO; p.y_len()];
+        winograd_par(&Backwards(tasks), &k, &x, &wt, bb, &mut split, &mut work).unwrap();
+        assert_eq!(bits(&split), bits(&y), "split over {tasks} tasks");
+    }
+}
+
+#[test]
+fn same_padding_full_and_partial_channel_blocks() {
+    case(1, params(16, 16, [8, 12], [1, 1], [1, 1], Activation::None), true);
+    case(2, params(5, 11, [7, 9], [1, 1], [1, 1], Activation::Relu), true);
+    case(3, params(3, 1, [6, 6], [1, 1], [1, 1], Activation::None), false);
+}
+
+#[test]
+fn odd_sizes_and_every_padding() {
+    case(4, params(8, 9, [9, 13], [0, 2], [2, 0], Activation::None), true);
+    case(5, params(7, 8, [5, 5], [0, 0], [0, 0], Activation::None), true);
+    case(6, params(4, 16, [3, 11], [2, 1], [0, 2], Activation::Relu), false);
+}
+
+#[test]
+fn wide_rows_span_tile_chunks_and_many_input_channels_span_panels() {
+    // 150 columns: 75 tiles, four chunks of up to 24; 70 input channels: two panels.
+    case(7, params(70, 12, [4, 150], [1, 1], [1, 1], Activation::None), true);
+    case(8, params(6, 8, [6, 98], [1, 1], [1, 1], Activation::Relu), true);
+}
+
+#[test]
+fn only_what_it_computes_is_accepted() {
+    let p = params(4, 4, [6, 6], [1, 1], [1, 1], Activation::None);
+    assert!(Winograd::applies(&p));
+    assert!(!Winograd::applies(&Conv { stride: [1, 2, 2], ..p }));
+    assert!(!Winograd::applies(&Conv { dilation: [1, 2, 2], ..p }));
+    assert!(!Winograd::applies(&Conv { groups: 2, ..p }));
+    assert!(!Winograd::applies(&Conv { kernel: [1, 5, 5], ..p }));
+    assert!(!Winograd::applies(&Conv { layout: WeightLayout::Onnx, ..p }));
+    let k = Winograd { conv: p, bands: 2 };
+    let (x, w) = (vec![f16::ZERO; p.x_len()], vec![f16::ZERO; k.w_len()]);
+    let mut y = vec![f16::ZERO; p.y_len()];
+    let mut work = vec![0f32; k.work_len()];
+    assert!(winograd_par(&crate::Sequential, &k, &x, &w, None, &mut y, &mut work).is_ok());
+    assert!(winograd_par(&crate::Sequential, &k, &x, &w[1..], None, &mut y, &mut work).is_err());
+    assert!(winograd_par(&crate::Sequential, &k, &x, &w, None, &mut y, &mut work[1..]).is_err());
+    assert!(winograd_par(&crate::Sequential, &k, &x[1..], &w, None, &mut y, &mut work).is_err());
+}
