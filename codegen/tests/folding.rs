@@ -4,7 +4,12 @@
 mod common;
 
 use cgi_stereo_codegen::lower::Kernel;
-use common::{compile, images, Model, A};
+use common::{compile, compile_with, images, Model, A};
+
+/// Options for a direct (not Winograd) convolution at `h x w`.
+fn direct(h: usize, w: usize) -> cgi_stereo_codegen::Options {
+    cgi_stereo_codegen::Options { winograd: false, ..cgi_stereo_codegen::Options::new(h, w) }
+}
 
 /// disparity = Reshape(ReduceMean(left), Concat(Shape(left)[0], Shape(left)[2:4]))
 /// written the way torch.onnx.export writes size-dependent code.
@@ -61,7 +66,7 @@ fn batchnorm_and_activation_fold_into_the_convolution() {
         .node("head", "Conv", &["a", "wd"], &["d"], vec![])
         .node("sq", "Squeeze", &["d", "axes"], &["disparity"], vec![])
         .output("disparity");
-    let c = compile(&m.bytes(), 64, 128).expect("compiles");
+    let c = compile_with(&m.bytes(), &direct(64, 128)).expect("compiles");
     let convs: Vec<&cgi_stereo_runtime::conv::Conv> =
         c.program.steps.iter().filter_map(|s| if let Kernel::Conv(p) = &s.kernel { Some(p) } else { None }).collect();
     assert_eq!(convs.len(), 2, "BatchNorm and LeakyRelu leave no step of their own");
@@ -78,9 +83,10 @@ fn batchnorm_and_activation_fold_into_the_convolution() {
     assert!((b.values[0] - (0.1 - 0.3 * 0.75)).abs() < 1e-6 && (b.values[1] - (-0.2 - 0.4)).abs() < 1e-6);
 }
 
-#[test]
-fn convolution_weights_are_blocked_without_padding() {
-    // 10 output channels (a block of 8 and one of 2), 3 input channels, 3x3.
+/// A 3x3 convolution to 10 channels (a block of 8 and one of 2) from the 3
+/// of the left image, then a 1x1 head: ONNX weight element `(oc, ci, tap)` of
+/// the first is `oc * 27 + ci * 9 + tap`.
+fn ten_channel_model() -> Model {
     let mut m = Model::new();
     images(&mut m)
         .init_f32("w", &[10, 3, 3, 3], (0..270).map(|i| i as f32).collect())
@@ -90,7 +96,12 @@ fn convolution_weights_are_blocked_without_padding() {
         .node("head", "Conv", &["c", "wd"], &["d"], vec![])
         .node("sq", "Squeeze", &["d", "axes"], &["disparity"], vec![])
         .output("disparity");
-    let c = compile(&m.bytes(), 64, 128).expect("compiles");
+    m
+}
+
+#[test]
+fn convolution_weights_are_blocked_without_padding() {
+    let c = compile_with(&ten_channel_model().bytes(), &direct(64, 128)).expect("compiles");
     let layouts: Vec<_> = c
         .program
         .steps
@@ -111,4 +122,30 @@ fn convolution_weights_are_blocked_without_padding() {
     // The one-channel head: a single block of 1, the ONNX order.
     let wd = c.program.weights.entries.iter().find(|e| e.name == "wd").expect("head weight");
     assert_eq!(wd.values, (0..10).map(f64::from).collect::<Vec<_>>());
+}
+
+#[test]
+fn a_3x3_convolution_of_stride_1_gets_the_winograd_kernel_and_transformed_weights() {
+    let c = compile(&ten_channel_model().bytes(), 64, 128).expect("compiles");
+    let kinds: Vec<&str> = c.program.steps.iter().map(|s| s.kernel.name()).collect();
+    assert_eq!(kinds, ["input", "input", "winograd", "conv"], "the 1x1 head stays direct");
+    let w = c.program.weights.entries.iter().find(|e| e.name == "w").expect("weight");
+    assert_eq!((w.values.len(), w.params), (16 * 270 / 9, 270), "16 values per kernel, 9 parameters");
+    // G g G^T of kernel (oc, ci), position e = 4 i + j, at the block's
+    // [16][c_in][nb] place: checked against the formula written out here.
+    let g = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+    for (oc, ci) in [(0, 0), (7, 2), (8, 1), (9, 2)] {
+        let (start, nb) = if oc < 8 { (0, 8) } else { (8 * 48, 2) };
+        for e in 0..16 {
+            let (i, j) = (e / 4, e % 4);
+            let mut u = 0.0;
+            for (k, gi) in g[i].iter().enumerate() {
+                for (l, gj) in g[j].iter().enumerate() {
+                    u += gi * ((oc * 27 + ci * 9 + k * 3 + l) as f64) * gj;
+                }
+            }
+            let at = start + (e * 3 + ci) * nb + oc % 8;
+            assert!((w.values[at] - u).abs() < 1e-9, "({oc}, {ci}, {e}): {} vs {u}", w.values[at]);
+        }
+    }
 }

@@ -6,8 +6,17 @@ pub use cgi_stereo_codegen::onnx::build::{Attr as A, ModelBuilder as Model};
 
 /// Compile ONNX bytes at `h x w`.
 pub fn compile(bytes: &[u8], h: usize, w: usize) -> cgi_stereo_codegen::Result<cgi_stereo_codegen::Compiled> {
+    compile_with(bytes, &cgi_stereo_codegen::Options::new(h, w))
+}
+
+/// Compile `bytes` with `options`.
+#[allow(dead_code)] // not every test file uses it
+pub fn compile_with(
+    bytes: &[u8],
+    options: &cgi_stereo_codegen::Options,
+) -> cgi_stereo_codegen::Result<cgi_stereo_codegen::Compiled> {
     let src = cgi_stereo_codegen::parse::decode(bytes, std::path::Path::new("test.onnx"))?;
-    cgi_stereo_codegen::compile::compile_source(&src, &cgi_stereo_codegen::Options::new(h, w))
+    cgi_stereo_codegen::compile::compile_source(&src, options)
 }
 
 /// The two images, `[1, 3, H, W]` with symbolic H and W.
