@@ -34,42 +34,6 @@ pub fn run_each<Q: Parallel + ?Sized, F: FnMut() + Send>(par: &Q, jobs: &mut [F]
     par.run(&mut dyns);
 }
 
-/// Run `f(first, part)` on `data` cut into up to `par.tasks()` parts of
-/// whole units of `unit` elements (`first`: the part's first unit), as
-/// `par`'s tasks, and give the first error. For work done unit by unit
-/// (element-wise steps over channel planes), whose results so do not depend
-/// on the split.
-pub fn split_units<Q, T, F>(par: &Q, data: &mut [T], unit: usize, f: F) -> Result<(), crate::Error>
-where
-    Q: Parallel + ?Sized,
-    T: Send,
-    F: Fn(usize, &mut [T]) -> Result<(), crate::Error> + Sync,
-{
-    let bad = crate::Error::Shape { kernel: "split_units" };
-    let units = data.len().checked_div(unit).unwrap_or(0);
-    let tasks = par.tasks().clamp(1, MAX_TASKS).min(units.max(1));
-    if tasks <= 1 {
-        return f(0, data);
-    }
-    let mut results = [Ok(()); MAX_TASKS];
-    {
-        let (f, mut rest) = (&f, data);
-        let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
-        for (t, result) in results.iter_mut().enumerate().take(tasks) {
-            let (first, end) = (t * units / tasks, (t + 1) * units / tasks);
-            // The last part also takes any elements past the whole units.
-            let len = if t + 1 == tasks { rest.len() } else { (end - first) * unit };
-            let (mine, tail) = rest.split_at_mut_checked(len).ok_or(bad)?;
-            rest = tail;
-            if jobs.push(move || *result = f(first, mine)).is_err() {
-                return Err(bad);
-            }
-        }
-        run_each(par, &mut jobs);
-    }
-    results.iter().try_for_each(|r| *r)
-}
-
 /// Everything on the calling core, in order.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct Sequential;
@@ -206,30 +170,5 @@ mod tests {
         };
         pool.run(&mut [&mut again, &mut twice]);
         assert_eq!(done.load(Ordering::Relaxed), 3);
-    }
-
-    #[test]
-    fn split_units_covers_every_element_once_and_passes_errors_on() {
-        for tasks in 1..=5 {
-            // 7 whole units of 3 and 2 elements past them.
-            let mut data: std::vec::Vec<usize> = std::vec![0; 23];
-            split_units(&crate::testutil::Backwards(tasks), &mut data, 3, |first, part| {
-                for (k, v) in part.iter_mut().enumerate() {
-                    *v += first * 3 + k + 1;
-                }
-                Ok(())
-            })
-            .unwrap();
-            assert_eq!(data, (1..=23).collect::<std::vec::Vec<_>>(), "{tasks} tasks");
-            let bad = crate::Error::Shape { kernel: "test" };
-            let failed = split_units(&crate::testutil::Backwards(tasks), &mut data, 3, |first, _| {
-                if first > 0 {
-                    Err(bad)
-                } else {
-                    Ok(())
-                }
-            });
-            assert_eq!(failed.is_err(), tasks > 1, "{tasks} tasks");
-        }
     }
 }

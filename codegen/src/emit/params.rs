@@ -159,15 +159,14 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
         Kernel::Cgf(p) => (
             "rt::cgf::Cgf",
             format!(
-                "rt::cgf::Cgf {{ channels: {}, levels: {}, height: {}, width: {}, att: {}, gate: {}, agg: {}, bands: {} }}",
+                "rt::cgf::Cgf {{ channels: {}, levels: {}, height: {}, width: {}, att: {}, gate: {}, agg: {} }}",
                 p.channels,
                 p.levels,
                 p.height,
                 p.width,
                 conv(&p.att),
                 conv(&p.gate),
-                conv(&p.agg),
-                p.bands
+                conv(&p.agg)
             ),
         ),
         Kernel::ContextUpsample(p) => {
