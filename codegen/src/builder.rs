@@ -67,8 +67,8 @@ impl Builder {
     }
 
     /// Compute 2D 3x3 convolutions of stride 1 by Winograd's F(2x2, 3x3)
-    /// (default on; off computes them directly: fewer weight bytes, no work
-    /// buffer, more multiply-adds).
+    /// (default off: on, fewer multiply-adds, but 16/9 of those layers'
+    /// weight bytes and a work buffer; see [`crate::Options::winograd`]).
     pub fn winograd(mut self, on: bool) -> Self {
         self.options.winograd = on;
         self

@@ -61,9 +61,10 @@ pub struct Options {
     /// hand-over to the threads per row. Any thread count gives the same output.
     pub threads: usize,
     /// Compute 2D 3x3 convolutions of stride 1 by Winograd's F(2x2, 3x3)
-    /// ([`cgi_stereo_runtime::conv::winograd`]; default on): 4/9 of the
-    /// multiply-adds, weights 16/9 the size, an f32 work buffer per band.
-    /// Off computes them directly.
+    /// ([`cgi_stereo_runtime::conv::winograd`]): 4/9 of the multiply-adds,
+    /// their weights 16/9 the size, an f32 work buffer per band. Default off:
+    /// at 256x512 the weights grow from 5,844,864 to 7,300,480 bytes, which
+    /// takes arena plus weights over 12 MiB.
     pub winograd: bool,
 }
 
@@ -84,7 +85,7 @@ impl Options {
             schedule: true,
             recompute: true,
             threads: 1,
-            winograd: true,
+            winograd: false,
         }
     }
 }

@@ -1,7 +1,7 @@
 //! `cgi-stereo-codegen`: inspect a model's plan or generate its module.
 //!
 //! ```text
-//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--no-winograd] [--calibrate N] [--threads N]
+//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--winograd] [--calibrate N] [--threads N]
 //! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [same options]
 //! ```
 
@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use cgi_stereo_codegen::{report, Builder};
 
 const USAGE: &str = "usage:
-  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--no-winograd] [--calibrate N] [--threads N]
-  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--no-winograd] [--calibrate N] [--threads N]";
+  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--winograd] [--calibrate N] [--threads N]
+  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--winograd] [--calibrate N] [--threads N]";
 
 struct Args {
     command: String,
@@ -70,7 +70,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
         fuse_topk: true,
         schedule: true,
         recompute: true,
-        winograd: true,
+        winograd: false,
         calibrate: 0,
         threads: 1,
     };
@@ -91,7 +91,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
             "--no-fuse-topk" => a.fuse_topk = false,
             "--no-schedule" => a.schedule = false,
             "--no-recompute" => a.recompute = false,
-            "--no-winograd" => a.winograd = false,
+            "--winograd" => a.winograd = true,
             "--calibrate" => {
                 let v = value("--calibrate")?;
                 a.calibrate = v.parse().map_err(|_| format!("--calibrate '{v}' is not a number of pairs"))?;

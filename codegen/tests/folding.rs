@@ -6,11 +6,6 @@ mod common;
 use cgi_stereo_codegen::lower::Kernel;
 use common::{compile, compile_with, images, Model, A};
 
-/// Options for a direct (not Winograd) convolution at `h x w`.
-fn direct(h: usize, w: usize) -> cgi_stereo_codegen::Options {
-    cgi_stereo_codegen::Options { winograd: false, ..cgi_stereo_codegen::Options::new(h, w) }
-}
-
 /// disparity = Reshape(ReduceMean(left), Concat(Shape(left)[0], Shape(left)[2:4]))
 /// written the way torch.onnx.export writes size-dependent code.
 fn shape_arithmetic_model() -> Model {
@@ -66,7 +61,7 @@ fn batchnorm_and_activation_fold_into_the_convolution() {
         .node("head", "Conv", &["a", "wd"], &["d"], vec![])
         .node("sq", "Squeeze", &["d", "axes"], &["disparity"], vec![])
         .output("disparity");
-    let c = compile_with(&m.bytes(), &direct(64, 128)).expect("compiles");
+    let c = compile(&m.bytes(), 64, 128).expect("compiles");
     let convs: Vec<&cgi_stereo_runtime::conv::Conv> =
         c.program.steps.iter().filter_map(|s| if let Kernel::Conv(p) = &s.kernel { Some(p) } else { None }).collect();
     assert_eq!(convs.len(), 2, "BatchNorm and LeakyRelu leave no step of their own");
@@ -101,7 +96,7 @@ fn ten_channel_model() -> Model {
 
 #[test]
 fn convolution_weights_are_blocked_without_padding() {
-    let c = compile_with(&ten_channel_model().bytes(), &direct(64, 128)).expect("compiles");
+    let c = compile(&ten_channel_model().bytes(), 64, 128).expect("compiles");
     let layouts: Vec<_> = c
         .program
         .steps
@@ -126,7 +121,8 @@ fn convolution_weights_are_blocked_without_padding() {
 
 #[test]
 fn a_3x3_convolution_of_stride_1_gets_the_winograd_kernel_and_transformed_weights() {
-    let c = compile(&ten_channel_model().bytes(), 64, 128).expect("compiles");
+    let on = cgi_stereo_codegen::Options { winograd: true, ..cgi_stereo_codegen::Options::new(64, 128) };
+    let c = compile_with(&ten_channel_model().bytes(), &on).expect("compiles");
     let kinds: Vec<&str> = c.program.steps.iter().map(|s| s.kernel.name()).collect();
     assert_eq!(kinds, ["input", "input", "winograd", "conv"], "the 1x1 head stays direct");
     let w = c.program.weights.entries.iter().find(|e| e.name == "w").expect("weight");

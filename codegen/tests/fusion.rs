@@ -220,8 +220,6 @@ fn a_convolution_pair_with_the_larger_tensor_between_them_streams_bit_identicall
         let src = parse::decode(&stem(mid).bytes(), std::path::Path::new("stem.onnx")).expect("decodes");
         let mut o = Options::new(H, W);
         o.passes.stream_conv_pairs = on;
-        // The pair's convolutions are direct: so are the unfused ones here.
-        o.winograd = false;
         compile_source(&src, &o).expect("compiles")
     };
     let (fused, unfused) = (build(16, true), build(16, false));
@@ -455,8 +453,6 @@ fn the_topk_regression_becomes_one_step_that_is_bit_identical() {
     let build = |on: bool| {
         let mut o = Options::new(H, W);
         o.passes.fuse_topk_regression = on;
-        // Direct 3x3 levels, as in the other tests of this file (Winograd is tested on its own).
-        o.winograd = false;
         compile_source(&src, &o).expect("compiles")
     };
     let (fused, unfused) = (build(true), build(false));

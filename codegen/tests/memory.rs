@@ -28,7 +28,7 @@ fn concatenation_inputs_are_written_in_place() {
     let c = compile(&concat_model().bytes(), 64, 128).expect("compiles");
     let p = &c.program;
     let kinds: Vec<&str> = p.steps.iter().map(|s| s.kernel.name()).collect();
-    assert_eq!(kinds, ["input", "input", "winograd", "winograd", "conv"], "no copy step is left");
+    assert_eq!(kinds, ["input", "input", "conv", "conv", "conv"], "no copy step is left");
     let id = |name: &str| p.tensors.iter().position(|t| t.name == name).expect(name);
     let (fl, fr, f) = (id("fl"), id("fr"), id("f"));
     let plane = 8 * 64 * 128 * 2; // one input: 8 fp16 channels

@@ -49,6 +49,8 @@ fn main() {
     let generated = cgi_stereo_codegen::Builder::new(&model)
         .resolution(h, w)
         .threads(threads)
+        // The host has memory to spare: fewer multiply-adds for more weight bytes.
+        .winograd(true)
         .module_name("model")
         .generate(&out)
         .unwrap_or_else(|e| fail(format!("generating the kernel from {}: {e}", model.display())));
