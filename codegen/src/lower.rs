@@ -405,10 +405,7 @@ impl Ctx<'_> {
         p: &rt::conv::Conv,
         transposed: bool,
     ) -> std::result::Result<Operand, Diagnostic> {
-        let t = node.input(i).ok_or_else(|| Self::err(node, format!("input {i} (weights) is missing")))?;
-        if self.g.value(t).is_none() {
-            return Err(Self::err(node, format!("input {i} ('{}') must be a constant weight", self.g.tensor(t).name)));
-        }
+        let t = self.constant_weight(node, i)?;
         let b = ConvBlocking {
             groups: p.groups,
             cin_g: p.c_in / p.groups.max(1),
@@ -420,6 +417,15 @@ impl Ctx<'_> {
         Ok(Operand::Weight(self.weights.conv_blocked(self.g, t, self.weight_format, b)))
     }
 
+    /// Input `i` of `node`, which must be a constant (a convolution's weights).
+    fn constant_weight(&self, node: &Node, i: usize) -> std::result::Result<TensorId, Diagnostic> {
+        let t = node.input(i).ok_or_else(|| Self::err(node, format!("input {i} (weights) is missing")))?;
+        if self.g.value(t).is_none() {
+            return Err(Self::err(node, format!("input {i} ('{}') must be a constant weight", self.g.tensor(t).name)));
+        }
+        Ok(t)
+    }
+
     /// The weights `i` of a 3x3 convolution transformed for F(2x2, 3x3), in
     /// the layout [`rt::conv::winograd`] reads.
     fn winograd_weight(
@@ -428,10 +434,7 @@ impl Ctx<'_> {
         i: usize,
         p: &rt::conv::Conv,
     ) -> std::result::Result<Operand, Diagnostic> {
-        let t = node.input(i).ok_or_else(|| Self::err(node, format!("input {i} (weights) is missing")))?;
-        if self.g.value(t).is_none() {
-            return Err(Self::err(node, format!("input {i} ('{}') must be a constant weight", self.g.tensor(t).name)));
-        }
+        let t = self.constant_weight(node, i)?;
         Ok(Operand::Weight(self.weights.conv_winograd(self.g, t, self.weight_format, p.c_in, p.c_out)))
     }
 
