@@ -56,9 +56,10 @@ impl Builder {
     }
 
     /// The most threads the kernel is meant to run with (default 1; at most
-    /// `rt::parallel::MAX_TASKS`): each streamed convolution pair then gets
-    /// work memory for that many bands of output rows computed at once, so
-    /// that it hands its work to the threads once instead of twice per row.
+    /// `rt::parallel::MAX_TASKS`): each streamed convolution pair, Winograd
+    /// convolution and CGF block then gets work memory for that many bands
+    /// (of output rows, tile rows or levels) computed at once, so that it
+    /// hands its work to the threads once instead of once or twice per row.
     /// The arena grows by the extra bands' work rows (see `inspect
     /// --threads`); the output is the same for any thread count.
     pub fn threads(mut self, n: usize) -> Self {

@@ -56,9 +56,10 @@ pub struct Options {
     /// its last reader where that lowers the peak ([`plan::recompute`]).
     pub recompute: bool,
     /// The most threads (tasks) the kernel is meant to run with (default 1):
-    /// each streamed convolution pair gets work memory for that many bands
-    /// of rows computed at once, which costs arena bytes and saves a
-    /// hand-over to the threads per row. Any thread count gives the same output.
+    /// each streamed convolution pair, Winograd convolution and CGF block
+    /// gets work memory for that many bands (of rows, tile rows or levels)
+    /// computed at once, which costs arena bytes and saves hand-overs to the
+    /// threads. Any thread count gives the same output.
     pub threads: usize,
     /// Compute 2D 3x3 convolutions of stride 1 by Winograd's F(2x2, 3x3)
     /// ([`cgi_stereo_runtime::conv::winograd`]): 4/9 of the multiply-adds,

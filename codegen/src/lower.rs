@@ -676,7 +676,7 @@ impl Ctx<'_> {
                     Ok(rt::conv::Conv { input: [1, height, width], output: [1, height, width], ..k })
                 };
                 let (att, gate, agg) = (level(&c.att, 2)?, level(&c.gate, 4)?, level(&c.agg, 6)?);
-                let p = rt::cgf::Cgf { channels, levels, height, width, att, gate, agg };
+                let p = rt::cgf::Cgf { channels, levels, height, width, att, gate, agg, bands: self.bands };
                 let out = node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
                 let act_storage = self.fused_storage(node, &[0, 1])?;
                 let inputs = vec![

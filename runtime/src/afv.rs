@@ -20,7 +20,7 @@ use core::num::NonZeroUsize;
 use crate::conv::{conv_par, Conv};
 use crate::element::{narrow_slice, widen_slice};
 use crate::error::ensure;
-use crate::parallel::{run_each, Parallel, MAX_TASKS};
+use crate::parallel::{run_each, split_units, Parallel, MAX_TASKS};
 use crate::{Element, Error};
 
 /// A 3D convolution that consumes the aggregated volume, streamed with it:
@@ -345,16 +345,23 @@ impl<Q: Parallel + ?Sized, E: Element, W: Element> Levels<'_, Q, E, W> {
         // The attention, ATT_CHUNK values at a time through f32 with the
         // slice conversions (vector instructions where there are some):
         // one rounding of the exact product, as value by value, at a
-        // fraction of the scalar conversions' cost.
-        let (mut v32, mut a32) = ([0f32; ATT_CHUNK], [0f32; ATT_CHUNK]);
-        for (v, a) in self.stem_out.chunks_mut(ATT_CHUNK).zip(self.attention.chunks(ATT_CHUNK)) {
-            widen_slice(v, &mut v32);
-            widen_slice(a, &mut a32);
-            for (x, y) in v32.iter_mut().zip(&a32) {
-                *x *= *y;
+        // fraction of the scalar conversions' cost. Channel planes are
+        // split over the tasks.
+        let attention = self.attention;
+        let plane = NonZeroUsize::new(hw).ok_or(Error::Shape { kernel: "afv" })?;
+        split_units(self.par, self.stem_out, plane, |ch0, part| {
+            let (mut v32, mut a32) = ([0f32; ATT_CHUNK], [0f32; ATT_CHUNK]);
+            let att = attention.get(ch0 * hw..).unwrap_or_default();
+            for (v, a) in part.chunks_mut(ATT_CHUNK).zip(att.chunks(ATT_CHUNK)) {
+                widen_slice(v, &mut v32);
+                widen_slice(a, &mut a32);
+                for (x, y) in v32.iter_mut().zip(&a32) {
+                    *x *= *y;
+                }
+                narrow_slice(v32.get(..v.len()).unwrap_or_default(), v);
             }
-            narrow_slice(v32.get(..v.len()).unwrap_or_default(), v);
-        }
+            Ok(())
+        })?;
         conv_par(self.par, &p.agg, self.stem_out, self.agg.0, Some(self.agg.1), self.agg_out)
     }
 }

@@ -20,7 +20,7 @@ use core::num::NonZeroUsize;
 use crate::conv::{conv_par, Conv};
 use crate::element::{narrow_slice, widen_slice};
 use crate::error::ensure;
-use crate::parallel::Parallel;
+use crate::parallel::{bands, run_each, split_units, Parallel, Planes, Rows, Sequential, MAX_TASKS};
 use crate::{Element, Error};
 
 /// Shapes of the block; the three convolutions are given for one level
@@ -41,6 +41,10 @@ pub struct Cgf {
     pub gate: Conv,
     /// The aggregation convolution (activation fused).
     pub agg: Conv,
+    /// Bands of levels that may be computed at once (at least 1), each with
+    /// its own two planes of work memory: the levels are independent, so
+    /// with more than one task each task takes whole levels.
+    pub bands: usize,
 }
 
 impl Cgf {
@@ -54,9 +58,9 @@ impl Cgf {
         (self.att.macs(false) + self.gate.macs(false) + self.agg.macs(false)) * self.levels
     }
 
-    /// Work elements: two planes.
+    /// Work elements: two planes per band.
     pub const fn work_len(&self) -> usize {
-        2 * self.plane()
+        2 * self.plane() * if self.bands > 1 { self.bands } else { 1 }
     }
 
     /// True when the convolutions map one level of `channels` channels onto
@@ -85,9 +89,10 @@ impl Cgf {
     }
 }
 
-/// `y = agg(gate(att(x + c)) * c + x)`, level by level; see the module. The
-/// convolutions split their work over `par`'s tasks. `att`, `gate`, `agg`
-/// are each a weight and a bias.
+/// `y = agg(gate(att(x + c)) * c + x)`, level by level; see the module.
+/// With one task or one band the convolutions split their work over `par`'s
+/// tasks; otherwise the levels are cut into up to [`Cgf::bands`] bands, each
+/// a task. `att`, `gate`, `agg` are each a weight and a bias.
 #[allow(clippy::too_many_arguments)]
 pub fn cgf_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     par: &Q,
@@ -106,31 +111,89 @@ pub fn cgf_par<Q: Parallel + ?Sized, E: Element, W: Element>(
         && agg.1.len() == p.channels;
     ensure(ok, "cgf")?;
     let bad = Error::Shape { kernel: "cgf" };
-    let hw = NonZeroUsize::new(p.height * p.width).ok_or(bad)?;
-    let (a, b) = work.split_at_mut_checked(p.plane()).ok_or(bad)?;
-    for d in 0..p.levels {
-        // Channel `ch` of level `d` is at `(ch * levels + d) * hw` in the volume.
-        let level = |ch: usize| (ch * p.levels + d) * hw.get();
-        for (ch, (ac, cc)) in a.chunks_exact_mut(hw.get()).zip(c.chunks_exact(hw.get())).enumerate() {
-            let xc = x.get(level(ch)..level(ch) + hw.get()).ok_or(bad)?;
-            elementwise(ac, cc, xc, |_, cv, xv| cv + xv);
+    let hw = p.height * p.width;
+    let ws = [att, gate, agg];
+    let tasks = par.tasks().clamp(1, MAX_TASKS).min(p.bands.max(1)).min(p.levels);
+    if tasks <= 1 {
+        let mut out = Planes::new(y, 0, p.levels, hw);
+        return levels(par, p, (x, c), ws, &mut out, 0..p.levels, work);
+    }
+    let mut results = [Ok(()); MAX_TASKS];
+    {
+        let mut parts = bands(y, p.channels, p.levels, hw, tasks).ok_or(bad)?;
+        let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
+        let mut rest = work;
+        for (part, result) in parts.iter_mut().zip(results.iter_mut()) {
+            let (mine, tail) = rest.split_at_mut_checked(2 * p.plane()).ok_or(bad)?;
+            rest = tail;
+            let range = part.range();
+            let job = move || *result = levels(&Sequential, p, (x, c), ws, part, range.clone(), mine);
+            if jobs.push(job).is_err() {
+                return Err(bad);
+            }
         }
+        run_each(par, &mut jobs);
+    }
+    results.iter().try_for_each(|r| *r)
+}
+
+/// Levels `range` into `y` (`[channel][level]` rows of `height * width`),
+/// with two planes of `work`.
+fn levels<Q: Parallel + ?Sized, E: Element, W: Element, R: Rows<E>>(
+    par: &Q,
+    p: &Cgf,
+    (x, c): (&[E], &[E]),
+    [att, gate, agg]: [(&[W], &[f32]); 3],
+    y: &mut R,
+    range: core::ops::Range<usize>,
+    work: &mut [E],
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "cgf" };
+    let hw = NonZeroUsize::new(p.height * p.width).ok_or(bad)?;
+    let (a, rest) = work.split_at_mut_checked(p.plane()).ok_or(bad)?;
+    let b = rest.get_mut(..p.plane()).ok_or(bad)?;
+    for d in range {
+        combine(par, (hw, p.levels, d), a, c, x, |_, cv, xv| cv + xv)?;
         conv_par(par, &p.att, a, att.0, Some(att.1), b)?;
         conv_par(par, &p.gate, b, gate.0, Some(gate.1), a)?;
-        for (ch, (ac, cc)) in a.chunks_exact_mut(hw.get()).zip(c.chunks_exact(hw.get())).enumerate() {
-            let xc = x.get(level(ch)..level(ch) + hw.get()).ok_or(bad)?;
-            // The product is stored (rounded) before the sum reads it, as unfused.
-            elementwise(ac, cc, xc, |s, cv, xv| E::from_f32(s * cv).to_f32() + xv);
-        }
+        // The product is stored (rounded) before the sum reads it, as unfused.
+        combine(par, (hw, p.levels, d), a, c, x, |s, cv, xv| E::from_f32(s * cv).to_f32() + xv)?;
         conv_par(par, &p.agg, a, agg.0, Some(agg.1), b)?;
         for (ch, bc) in b.chunks_exact(hw.get()).enumerate() {
-            let yc = y.get_mut(level(ch)..level(ch) + hw.get()).ok_or(bad)?;
-            for (o, v) in yc.iter_mut().zip(bc) {
+            for (o, v) in y.row_mut(ch, d).ok_or(bad)?.iter_mut().zip(bc) {
                 *o = *v;
             }
         }
     }
     Ok(())
+}
+
+/// `a = f(a, c, x)` for each channel plane of `a` (`c` the same planes, `x`
+/// their level `d` in the volume `[channel][levels][hw]`), the channels
+/// split over `par`'s tasks.
+fn combine<Q: Parallel + ?Sized, E: Element>(
+    par: &Q,
+    (hw, levels, d): (NonZeroUsize, usize, usize),
+    a: &mut [E],
+    c: &[E],
+    x: &[E],
+    f: impl Fn(f32, f32, f32) -> f32 + Sync,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "cgf" };
+    let n = hw.get();
+    split_units(par, a, hw, |ch0, part| {
+        // `hw.get()`, not the captured `n`: only the `NonZeroUsize` tells the
+        // compiler that `chunks_exact_mut` cannot panic (with `n` the
+        // Cortex-M7 image kept a reachable `panic_fmt`).
+        for (k, ac) in part.chunks_exact_mut(hw.get()).enumerate() {
+            let ch = ch0 + k;
+            let cc = c.get(ch * n..(ch + 1) * n).ok_or(bad)?;
+            let at = (ch * levels + d) * n;
+            let xc = x.get(at..at + n).ok_or(bad)?;
+            elementwise(ac, cc, xc, &f);
+        }
+        Ok(())
+    })
 }
 
 /// `o = f(o, c, x)` element by element, converting 64 at a time.
@@ -211,12 +274,28 @@ mod tests {
         binary(&same, &m, &x, &mut sum).unwrap();
         let want = run(&agg, 2, &sum);
         let one = |k: Conv| Conv { input: [1, h, w], output: [1, h, w], ..k };
-        let p = Cgf { channels: ch, levels: d, height: h, width: w, att: one(att), gate: one(gate), agg: one(agg) };
+        let p = Cgf {
+            channels: ch,
+            levels: d,
+            height: h,
+            width: w,
+            att: one(att),
+            gate: one(gate),
+            agg: one(agg),
+            bands: 3,
+        };
         let mut got = vec![f16::ZERO; vol];
         let mut work = vec![f16::ZERO; p.work_len()];
         let (wa, wg, wy) = ((&ws[0][..], &bs[0][..]), (&ws[1][..], &bs[1][..]), (&ws[2][..], &bs[2][..]));
         cgf_par(&crate::Sequential, &p, &x, &c, wa, wg, wy, &mut got, &mut work).unwrap();
         let bits = |v: &[f16]| v.iter().map(|e| e.to_bits()).collect::<Vec<u16>>();
         assert_eq!(bits(&got), bits(&want));
+        // Its steps split over any number of tasks, run in any order: the same bits.
+        for tasks in [2, 3, 7] {
+            let mut split = vec![f16::ZERO; vol];
+            let par = crate::testutil::Backwards(tasks);
+            cgf_par(&par, &p, &x, &c, wa, wg, wy, &mut split, &mut work).unwrap();
+            assert_eq!(bits(&split), bits(&want), "{tasks} tasks");
+        }
     }
 }

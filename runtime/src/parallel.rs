@@ -6,6 +6,8 @@
 //! part is computed by the same code as in a sequential run, so the output is
 //! bit-identical for any number of tasks.
 
+use core::num::NonZeroUsize;
+
 /// The most tasks a kernel splits into.
 pub const MAX_TASKS: usize = 16;
 
@@ -32,6 +34,42 @@ pub fn run_each<Q: Parallel + ?Sized, F: FnMut() + Send>(par: &Q, jobs: &mut [F]
     let mut dyns: heapless::Vec<&mut (dyn FnMut() + Send), MAX_TASKS> =
         jobs.iter_mut().take(MAX_TASKS).map(|j| j as &mut (dyn FnMut() + Send)).collect();
     par.run(&mut dyns);
+}
+
+/// Run `f(first, part)` on `data` cut into up to `par.tasks()` parts of
+/// whole units of `unit` elements (`first`: the part's first unit), as
+/// `par`'s tasks, and give the first error. For work done unit by unit
+/// (element-wise steps over channel planes), whose results so do not depend
+/// on the split. `unit` is non-zero, so no division here can panic.
+pub fn split_units<Q, T, F>(par: &Q, data: &mut [T], unit: NonZeroUsize, f: F) -> Result<(), crate::Error>
+where
+    Q: Parallel + ?Sized,
+    T: Send,
+    F: Fn(usize, &mut [T]) -> Result<(), crate::Error> + Sync,
+{
+    let bad = crate::Error::Shape { kernel: "split_units" };
+    let units = data.len() / unit;
+    let tasks = par.tasks().clamp(1, MAX_TASKS).min(units);
+    let Some(tasks) = NonZeroUsize::new(tasks).filter(|t| t.get() > 1) else {
+        return f(0, data);
+    };
+    let mut results = [Ok(()); MAX_TASKS];
+    {
+        let (f, mut rest) = (&f, data);
+        let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
+        for (t, result) in results.iter_mut().enumerate().take(tasks.get()) {
+            let (first, end) = (t * units / tasks, (t + 1) * units / tasks);
+            // The last part also takes any elements past the whole units.
+            let len = if t + 1 == tasks.get() { rest.len() } else { (end - first) * unit.get() };
+            let (mine, tail) = rest.split_at_mut_checked(len).ok_or(bad)?;
+            rest = tail;
+            if jobs.push(move || *result = f(first, mine)).is_err() {
+                return Err(bad);
+            }
+        }
+        run_each(par, &mut jobs);
+    }
+    results.iter().try_for_each(|r| *r)
 }
 
 /// Everything on the calling core, in order.
@@ -170,5 +208,31 @@ mod tests {
         };
         pool.run(&mut [&mut again, &mut twice]);
         assert_eq!(done.load(Ordering::Relaxed), 3);
+    }
+
+    #[test]
+    fn split_units_covers_every_element_once_and_passes_errors_on() {
+        for tasks in 1..=5 {
+            // 7 whole units of 3 and 2 elements past them.
+            let mut data: std::vec::Vec<usize> = std::vec![0; 23];
+            let three = NonZeroUsize::new(3).unwrap();
+            split_units(&crate::testutil::Backwards(tasks), &mut data, three, |first, part| {
+                for (k, v) in part.iter_mut().enumerate() {
+                    *v += first * 3 + k + 1;
+                }
+                Ok(())
+            })
+            .unwrap();
+            assert_eq!(data, (1..=23).collect::<std::vec::Vec<_>>(), "{tasks} tasks");
+            let bad = crate::Error::Shape { kernel: "test" };
+            let failed = split_units(&crate::testutil::Backwards(tasks), &mut data, three, |first, _| {
+                if first > 0 {
+                    Err(bad)
+                } else {
+                    Ok(())
+                }
+            });
+            assert_eq!(failed.is_err(), tasks > 1, "{tasks} tasks");
+        }
     }
 }

@@ -159,14 +159,15 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
         Kernel::Cgf(p) => (
             "rt::cgf::Cgf",
             format!(
-                "rt::cgf::Cgf {{ channels: {}, levels: {}, height: {}, width: {}, att: {}, gate: {}, agg: {} }}",
+                "rt::cgf::Cgf {{ channels: {}, levels: {}, height: {}, width: {}, att: {}, gate: {}, agg: {}, bands: {} }}",
                 p.channels,
                 p.levels,
                 p.height,
                 p.width,
                 conv(&p.att),
                 conv(&p.gate),
-                conv(&p.agg)
+                conv(&p.agg),
+                p.bands
             ),
         ),
         Kernel::ContextUpsample(p) => {
