@@ -11,6 +11,7 @@ use core::num::NonZeroUsize;
 
 use crate::element::{narrow_slice, widen_slice};
 use crate::error::ensure;
+use crate::parallel::{split_units, Parallel, Sequential};
 use crate::{Element, Error};
 
 /// Most taps one kernel takes (CGI-Stereo: a 3x3 neighbourhood, 9).
@@ -59,7 +60,32 @@ pub fn context_upsample<W: Element, S: Element, O: Element>(
     src: &[S],
     y: &mut [O],
 ) -> Result<(), Error> {
+    context_upsample_par(&Sequential, p, w, src, y)
+}
+
+/// [`context_upsample`] with the output rows split into bands over `par`'s
+/// tasks; every row is computed by the same code for any split.
+pub fn context_upsample_par<Q: Parallel + ?Sized, W: Element, S: Element, O: Element>(
+    par: &Q,
+    p: &ContextUpsample,
+    w: &[W],
+    src: &[S],
+    y: &mut [O],
+) -> Result<(), Error> {
     ensure(p.check(w.len(), src.len(), y.len()), "context_upsample")?;
+    let width = NonZeroUsize::new(p.width).ok_or(Error::Shape { kernel: "context_upsample" })?;
+    split_units(par, y, width, |first, part| rows(p, w, src, first, width, part))
+}
+
+/// Output rows `first..` (as many as `y` holds whole) of a checked `p`.
+fn rows<W: Element, S: Element, O: Element>(
+    p: &ContextUpsample,
+    w: &[W],
+    src: &[S],
+    first: usize,
+    width: NonZeroUsize,
+    y: &mut [O],
+) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "context_upsample" };
     let (fy, fx) = (NonZeroUsize::new(p.factor[0]).ok_or(bad)?, NonZeroUsize::new(p.factor[1]).ok_or(bad)?);
     let plane = p.height * p.width;
@@ -74,7 +100,7 @@ pub fn context_upsample<W: Element, S: Element, O: Element>(
     // rounded with the slice conversions, and the products vectorise; each
     // sum still adds its taps' products in order from zero.
     let (mut acc, mut wv, mut sv) = ([0f32; COLS], [0f32; COLS], [0f32; COLS]);
-    for (yy, row) in y.chunks_exact_mut(p.width.max(1)).enumerate().take(p.height) {
+    for (yy, row) in (first..p.height).zip(y.chunks_exact_mut(width.get())) {
         let sr = (yy / fy) as isize;
         for (c0, out) in (0..).step_by(COLS).zip(row.chunks_mut(COLS)) {
             let m = out.len();
@@ -207,6 +233,13 @@ mod tests {
         let want = by_definition(&p, &w, &src);
         for (i, (y, want)) in y.iter().zip(&want).enumerate() {
             assert_eq!(*y, f16::from_f32(*want), "pixel ({}, {})", i / 150, i % 150);
+        }
+        // Rows split over any number of tasks (7: more tasks than rows), run
+        // in any order: the same bits.
+        for tasks in [2, 4, 7] {
+            let mut split = vec![f16::ZERO; 6 * 150];
+            context_upsample_par(&crate::testutil::Backwards(tasks), &p, &w, &src, &mut split).unwrap();
+            assert!(split.iter().zip(&y).all(|(a, b)| a.to_bits() == b.to_bits()), "{tasks} tasks");
         }
     }
 

@@ -1,6 +1,9 @@
 //! Top-k selection along one axis (ONNX TopK with `sorted = 1`).
 
+use core::num::NonZeroUsize;
+
 use crate::error::ensure;
+use crate::parallel::{split_units, Parallel, Sequential};
 use crate::{Element, Error};
 
 /// Select the `k` largest (or smallest) values along the middle axis of
@@ -117,26 +120,42 @@ impl TopKRegression {
 
 /// See [`TopKRegression`].
 pub fn regression<I: Element, O: Element>(p: &TopKRegression, x: &[I], y: &mut [O]) -> Result<(), Error> {
+    regression_par(&Sequential, p, x, y)
+}
+
+/// [`regression`] with the output positions split into runs over `par`'s
+/// tasks; each position is computed by the same code for any split.
+pub fn regression_par<Q: Parallel + ?Sized, I: Element, O: Element>(
+    par: &Q,
+    p: &TopKRegression,
+    x: &[I],
+    y: &mut [O],
+) -> Result<(), Error> {
     ensure(p.check(x.len(), y.len()), "topk_regression")?;
+    split_units(par, y, NonZeroUsize::MIN, |first, part| positions(p, x, first, part))
+}
+
+/// Output positions `first..` (`[outer, inner]` flattened) into `y`.
+fn positions<I: Element, O: Element>(p: &TopKRegression, x: &[I], first: usize, y: &mut [O]) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "topk_regression" };
+    let inner = NonZeroUsize::new(p.inner).ok_or(bad)?;
     let mut store = [(0f32, 0usize); MAX_K];
     let best = store.get_mut(..p.k).ok_or(bad)?;
     // The unfused intermediates have the activation type, the ranked input's.
     let round = |v: f32| I::from_f32(v).to_f32();
-    for o in 0..p.outer {
-        for i in 0..p.inner {
-            let base = o * p.len * p.inner + i;
-            select(p.len, true, |j| x.get(base + j * p.inner).map_or(0.0, |v| v.to_f32()), best);
-            // As the unfused Softmax: max, exponentials and their sum in f32, then each over the sum.
-            let max = best.iter().fold(f32::NEG_INFINITY, |m, (v, _)| m.max(round(*v)));
-            let sum = best.iter().fold(0f32, |s, (v, _)| s + crate::exp::expf(round(*v) - max));
-            // As the unfused Cast, Mul and ReduceSum: weight and index rounded, product rounded, summed in f32.
-            let acc = best.iter().fold(0f32, |a, (v, j)| {
-                let w = round(crate::exp::expf(round(*v) - max) / sum);
-                a + round(round(*j as f32) * w)
-            });
-            *y.get_mut(o * p.inner + i).ok_or(bad)? = O::from_f32(acc);
-        }
+    for (n, out) in y.iter_mut().enumerate() {
+        let (o, i) = ((first + n) / inner, (first + n) % inner);
+        let base = o * p.len * p.inner + i;
+        select(p.len, true, |j| x.get(base + j * p.inner).map_or(0.0, |v| v.to_f32()), best);
+        // As the unfused Softmax: max, exponentials and their sum in f32, then each over the sum.
+        let max = best.iter().fold(f32::NEG_INFINITY, |m, (v, _)| m.max(round(*v)));
+        let sum = best.iter().fold(0f32, |s, (v, _)| s + crate::exp::expf(round(*v) - max));
+        // As the unfused Cast, Mul and ReduceSum: weight and index rounded, product rounded, summed in f32.
+        let acc = best.iter().fold(0f32, |a, (v, j)| {
+            let w = round(crate::exp::expf(round(*v) - max) / sum);
+            a + round(round(*j as f32) * w)
+        });
+        *out = O::from_f32(acc);
     }
     Ok(())
 }
@@ -220,8 +239,15 @@ mod tests {
         let mut want = vec![f16::ZERO; outer * inner];
         reduce(&Reduce { op: ReduceOp::Sum, outer, len: k, inner }, &m, &mut want).unwrap();
         let mut got = vec![f16::ZERO; outer * inner];
-        regression(&TopKRegression { outer, len, inner, k }, &x, &mut got).unwrap();
+        let p = TopKRegression { outer, len, inner, k };
+        regression(&p, &x, &mut got).unwrap();
         let bits = |t: &[f16]| t.iter().map(|e| e.to_bits()).collect::<Vec<u16>>();
         assert_eq!(bits(&got), bits(&want));
+        // Split over any number of tasks, run in any order: the same bits.
+        for tasks in [2, 3, 7] {
+            let mut split = vec![f16::ZERO; outer * inner];
+            regression_par(&crate::testutil::Backwards(tasks), &p, &x, &mut split).unwrap();
+            assert_eq!(bits(&split), bits(&want), "{tasks} tasks");
+        }
     }
 }

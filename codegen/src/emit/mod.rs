@@ -219,7 +219,11 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                         format!("par, &P, {}, {}, {b_expr}, y0{work}", in_exprs[0], in_exprs[1]),
                     )
                 }
-                Kernel::Binary(_) | Kernel::ContextUpsample(_) => (
+                Kernel::ContextUpsample(_) => (
+                    format!("P.check({}, {}, {})", in_lens[0], in_lens[1], out_lens[0]),
+                    format!("par, &P, {}, {}, y0", in_exprs[0], in_exprs[1]),
+                ),
+                Kernel::Binary(_) => (
                     format!("P.check({}, {}, {})", in_lens[0], in_lens[1], out_lens[0]),
                     format!("&P, {}, {}, y0", in_exprs[0], in_exprs[1]),
                 ),
@@ -270,7 +274,7 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                         in_exprs[0], in_exprs[1], in_exprs[2], in_exprs[3], in_exprs[4], in_exprs[5], in_exprs[6], in_exprs[7]
                     ),
                 ),
-                Kernel::Softmax(_) => {
+                Kernel::Softmax(_) | Kernel::TopKRegression(_) => {
                     (format!("P.check({}, {})", in_lens[0], out_lens[0]), format!("par, &P, {}, y0", in_exprs[0]))
                 }
                 Kernel::Resize(_) | Kernel::Gather(_) => (
