@@ -88,9 +88,12 @@ pub struct Fp16Issue {
 pub struct Weights {
     /// Entries in blob order.
     pub entries: Vec<Entry>,
-    index: HashMap<(TensorId, Format, Option<ConvBlocking>), usize>,
+    index: HashMap<Key, usize>,
     size: usize,
 }
+
+/// What an entry is indexed by: its source tensor, format and layout.
+type Key = (TensorId, Format, Option<ConvBlocking>);
 
 /// The geometry a convolution's weights are re-laid out for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -120,9 +123,7 @@ impl Weights {
         }
         let values = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
         let params = values.len();
-        let i = self.push(g.tensor(t).name.clone(), format, values, false, params);
-        self.index.insert((t, format, None), i);
-        i
+        self.add(g, (t, format, None), values, params)
     }
 
     /// The entry for the weights `t` of a convolution, re-laid out in the
@@ -153,10 +154,7 @@ impl Weights {
                 }
             }
         }
-        let params = if self.index.keys().any(|k| k.0 == t) { 0 } else { onnx.len() };
-        let i = self.push(g.tensor(t).name.clone(), format, values, false, params);
-        self.index.insert((t, format, Some(b)), i);
-        i
+        self.add(g, (t, format, Some(b)), values, onnx.len())
     }
 
     /// The entry for the 3x3 weights `t` (`[c_out, c_in, 3, 3]`) of a
@@ -187,10 +185,16 @@ impl Weights {
                 }
             }
         }
-        // A tensor also stored in another layout counts its parameters once.
-        let params = if self.index.keys().any(|k| k.0 == t) { 0 } else { onnx.len() };
-        let i = self.push(g.tensor(t).name.clone(), format, values, false, params);
-        self.index.insert((t, format, Some(b)), i);
+        self.add(g, (t, format, Some(b)), values, onnx.len())
+    }
+
+    /// A new entry for the values of tensor `t` (in the layout `key` names),
+    /// indexed by `key`. A tensor stored in several layouts counts its
+    /// `params` on its first entry only.
+    fn add(&mut self, g: &Graph, key: Key, values: Vec<f64>, params: usize) -> usize {
+        let params = if self.index.keys().any(|k| k.0 == key.0) { 0 } else { params };
+        let i = self.push(g.tensor(key.0).name.clone(), key.1, values, false, params);
+        self.index.insert(key, i);
         i
     }
 
