@@ -564,10 +564,13 @@ fn run<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
 
 /// One image, split over `par`'s tasks either by output channel blocks (each
 /// task writes whole planes) or by output rows (each task writes a band of
-/// rows of every channel), whichever divides more evenly: a convolution with
-/// one or two channel blocks (a 3D convolution to one channel, the 9-channel
-/// superpixel layer) splits by rows, a per-row call of a streamed kernel by
-/// channels. Every output element is computed by the same loop either way.
+/// rows of every channel), whichever divides more evenly, rows when both do
+/// equally: a task of a row split reads only its rows of the input, once for
+/// up to `SUPER` channel blocks, where a task of a channel split reads all of
+/// it (at 384x1248 the hourglass's 16-channel 3D convolutions, whose inputs
+/// outgrow the caches, ran barely faster on two threads than on one split by
+/// channels). A per-row call of a streamed kernel splits by channels. Every
+/// output element is computed by the same loop either way.
 fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     par: &Q,
     p: &Conv,
@@ -586,7 +589,7 @@ fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     let tasks = par.tasks().clamp(1, MAX_TASKS);
     // Balance of a split of `units` over the tasks: units / (tasks * largest share).
     let largest = |units: usize| units.div_ceil(tasks);
-    let by_rows = rows * largest(blocks) > blocks * largest(rows);
+    let by_rows = rows * largest(blocks) >= blocks * largest(rows);
     let tasks = tasks.min(if by_rows { rows } else { blocks });
     if tasks <= 1 {
         let all = Part { channels: 0..p.c_out, rows: 0..rows };
