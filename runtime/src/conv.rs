@@ -568,8 +568,7 @@ fn run<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
 /// equally: a task of a row split reads only its rows of the input, once for
 /// up to `SUPER` channel blocks, where a task of a channel split reads all of
 /// it (at 384x1248 the hourglass's 16- and 32-channel 3D convolutions, whose
-/// inputs outgrow the caches, ran barely faster on two threads than on one
-/// split by channels). A per-row call of a streamed kernel splits by channels. Every
+/// inputs outgrow the caches, ran slower on two threads split by channels). A per-row call of a streamed kernel splits by channels. Every
 /// output element is computed by the same loop either way.
 fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     par: &Q,
