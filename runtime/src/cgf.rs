@@ -290,12 +290,15 @@ mod tests {
         cgf_par(&crate::Sequential, &p, &x, &c, wa, wg, wy, &mut got, &mut work).unwrap();
         let bits = |v: &[f16]| v.iter().map(|e| e.to_bits()).collect::<Vec<u16>>();
         assert_eq!(bits(&got), bits(&want));
-        // Its steps split over any number of tasks, run in any order: the same bits.
-        for tasks in [2, 3, 7] {
-            let mut split = vec![f16::ZERO; vol];
+        // Split over any number of tasks, run in any order: the same bits,
+        // with bands of levels (3) and with one band, whose element-wise
+        // steps and convolutions split instead (1).
+        for (bands, tasks) in [(3, 2), (3, 3), (3, 7), (1, 2), (1, 3), (1, 7)] {
+            let q = Cgf { bands, ..p };
+            let (mut split, mut work) = (vec![f16::ZERO; vol], vec![f16::ZERO; q.work_len()]);
             let par = crate::testutil::Backwards(tasks);
-            cgf_par(&par, &p, &x, &c, wa, wg, wy, &mut split, &mut work).unwrap();
-            assert_eq!(bits(&split), bits(&want), "{tasks} tasks");
+            cgf_par(&par, &q, &x, &c, wa, wg, wy, &mut split, &mut work).unwrap();
+            assert_eq!(bits(&split), bits(&want), "{bands} bands, {tasks} tasks");
         }
     }
 }
