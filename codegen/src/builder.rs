@@ -67,8 +67,8 @@ impl Builder {
         self
     }
 
-    /// Compute 2D 3x3 convolutions of stride 1 by Winograd's F(2x2, 3x3)
-    /// (default off: on, fewer multiply-adds, but 16/9 of those layers'
+    /// Compute 3x3 and 3x3x3 convolutions of stride 1 by Winograd's F(2x2,
+    /// 3x3) (default off: on, fewer multiply-adds, but 16/9 of those layers'
     /// weight bytes and a work buffer; see [`crate::Options::winograd`]).
     pub fn winograd(mut self, on: bool) -> Self {
         self.options.winograd = on;

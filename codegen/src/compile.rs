@@ -61,11 +61,13 @@ pub struct Options {
     /// computed at once, which costs arena bytes and saves hand-overs to the
     /// threads. Any thread count gives the same output.
     pub threads: usize,
-    /// Compute 2D 3x3 convolutions of stride 1 by Winograd's F(2x2, 3x3)
+    /// Compute 3x3 (2D) and `kd`x3x3 (3D) convolutions of stride 1 with at
+    /// least 32 output channels by Winograd's F(2x2, 3x3)
     /// ([`cgi_stereo_runtime::conv::winograd`]): 4/9 of the multiply-adds,
-    /// their weights 16/9 the size, an f32 work buffer per band. Default off:
-    /// at 256x512 the weights grow from 5,844,864 to 7,300,480 bytes, which
-    /// takes arena plus weights over 12 MiB.
+    /// their weights 16/9 the size, an f32 work buffer per band; a pair of
+    /// convolutions one of which is so computed is not streamed. Default off:
+    /// at 256x512 the weights grow from 5,844,864 to 6,977,344 bytes and the
+    /// arena (4 threads) from 7,199,744 to 8,799,232, over 12 MiB together.
     pub winograd: bool,
 }
 
@@ -174,7 +176,8 @@ pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
         return Ok(c);
     }
     let mut graph = import::import(src)?;
-    passes::run_all(&mut graph, &options.io, options.height, options.width, options.passes)?;
+    let size = (options.height, options.width);
+    passes::run_all(&mut graph, &options.io, size, options.passes, options.winograd)?;
     let generic = options.io != GraphIo::Stereo;
     let storage = precision::run(&graph, &options.keep_f32, options.f32_reference, generic)?;
     let weight_format = if options.f32_reference { Format::F32 } else { Format::F16 };

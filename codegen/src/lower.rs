@@ -6,6 +6,7 @@
 //! generator plans are checked by the same `const fn check` the kernel uses.
 
 use cgi_stereo_runtime as rt;
+use rt::conv::winograd::Winograd;
 use rt::shape::MAX_RANK;
 
 use crate::error::{Diagnostic, Diagnostics, Result};
@@ -81,9 +82,9 @@ pub enum Kernel {
     /// Two 2D convolutions streamed over rows (outputs: the second's output,
     /// then the work buffer).
     ConvPair(Box<rt::pair::ConvPair>),
-    /// A 2D 3x3 convolution of stride 1 by F(2x2, 3x3) (outputs: the
-    /// convolution's, then the f32 work buffer).
-    Winograd(rt::conv::winograd::Winograd),
+    /// A 3x3 (or `kd`x3x3) convolution of stride 1 by F(2x2, 3x3) (outputs:
+    /// the convolution's, then the f32 work buffer).
+    Winograd(Winograd),
 }
 
 impl Kernel {
@@ -328,10 +329,24 @@ struct Ctx<'a> {
     storage: &'a [Option<Storage>],
     /// Bands of rows a streamed pair computes at once (see [`lower`]'s `threads`).
     bands: usize,
-    /// Compute the convolutions [`rt::conv::winograd::Winograd`] applies to that way.
+    /// Compute the convolutions [`Winograd`] applies to and pays off for that way.
     winograd: bool,
     /// Work buffers of kernels, numbered after the graph's tensors.
     scratch: Vec<TensorInfo>,
+}
+
+/// Whether a lowering with Winograd on computes the convolution `p` by
+/// F(2x2, 3x3): the kernel applies to it and pays off.
+fn by_winograd(p: &rt::conv::Conv) -> bool {
+    Winograd::applies(p) && Winograd::pays_off(p)
+}
+
+/// Whether a lowering with Winograd on computes node `n` of `g` by F(2x2,
+/// 3x3) (a convolution of known shapes that [`by_winograd`]).
+pub(crate) fn computes_by_winograd(g: &Graph, n: &Node) -> bool {
+    let Op::Conv(a) = &n.op else { return false };
+    let (Some(x), Some(w)) = (n.input(0), n.input(1)) else { return false };
+    Ctx::conv_params(n, a, g.shape(x), g.shape(w), false).is_ok_and(|p| by_winograd(&p))
 }
 
 /// Pad a shape with leading 1s to the runtime's fixed rank.
@@ -426,16 +441,11 @@ impl Ctx<'_> {
         Ok(t)
     }
 
-    /// The weights `i` of a 3x3 convolution transformed for F(2x2, 3x3), in
-    /// the layout [`rt::conv::winograd`] reads.
-    fn winograd_weight(
-        &mut self,
-        node: &Node,
-        i: usize,
-        p: &rt::conv::Conv,
-    ) -> std::result::Result<Operand, Diagnostic> {
+    /// The weights `i` of a 3x3 (or `kd`x3x3) convolution transformed for
+    /// F(2x2, 3x3), in the layout [`rt::conv::winograd`] reads.
+    fn winograd_weight(&mut self, node: &Node, i: usize, k: &Winograd) -> std::result::Result<Operand, Diagnostic> {
         let t = self.constant_weight(node, i)?;
-        Ok(Operand::Weight(self.weights.conv_winograd(self.g, t, self.weight_format, p.c_in, p.c_out)))
+        Ok(Operand::Weight(self.weights.conv_winograd(self.g, t, self.weight_format, k)))
     }
 
     /// Runtime parameters of a (transposed) convolution with input shape `x`
@@ -520,10 +530,10 @@ impl Ctx<'_> {
             Op::Conv(a) | Op::ConvTranspose(a) => {
                 let transposed = matches!(node.op, Op::ConvTranspose(_));
                 let p = Self::conv_params(node, a, &x_shape(0), &x_shape(1), transposed)?;
-                let wino = (self.winograd && !transposed && rt::conv::winograd::Winograd::applies(&p))
-                    .then_some(rt::conv::winograd::Winograd { conv: p, bands: self.bands });
+                let wino = (self.winograd && !transposed && by_winograd(&p))
+                    .then_some(Winograd { conv: p, bands: self.bands });
                 let w = match wino {
-                    Some(_) => self.winograd_weight(node, 1, &p)?,
+                    Some(k) => self.winograd_weight(node, 1, &k)?,
                     None => self.conv_weight(node, 1, &p, transposed)?,
                 };
                 let mut inputs = vec![self.runtime(node, 0)?, w];

@@ -157,30 +157,35 @@ impl Weights {
         self.add(g, (t, format, Some(b)), values, onnx.len())
     }
 
-    /// The entry for the 3x3 weights `t` (`[c_out, c_in, 3, 3]`) of a
-    /// convolution computed by F(2x2, 3x3), added on first use: each kernel
-    /// `g` transformed to `G g G^T` (in f64, rounded once to `format`), laid
-    /// out as [`cgi_stereo_runtime::conv::winograd`] reads it: the blocked
-    /// layout with the 16 transformed positions as kernel positions, position
-    /// major (`[16][c_in][nb]` per block of `nb` output channels).
-    pub fn conv_winograd(&mut self, g: &Graph, t: TensorId, format: Format, c_in: usize, c_out: usize) -> usize {
-        let b = ConvBlocking { groups: 1, cin_g: c_in, cout_g: c_out, ksize: 16, transposed: false, winograd: true };
+    /// The entry for the 3x3 weights `t` (`[c_out, c_in, 3, 3]`, or `[c_out,
+    /// c_in, kd, 3, 3]` in 3D) of a convolution computed by F(2x2, 3x3),
+    /// added on first use: each 3x3 kernel `g` transformed to `G g G^T` (in
+    /// f64, rounded once to `format`), laid out as
+    /// [`cgi_stereo_runtime::conv::winograd`] reads it: the blocked layout
+    /// with the 16 transformed positions as kernel positions, position major
+    /// (`[16][kd][c_in][nb]` per block of `nb` output channels).
+    pub fn conv_winograd(&mut self, g: &Graph, t: TensorId, format: Format, k: &rt::conv::winograd::Winograd) -> usize {
+        let (c_in, c_out, kd, taps) = (k.conv.c_in, k.conv.c_out, k.conv.kernel[0], k.taps());
+        let b = ConvBlocking { groups: 1, cin_g: taps, cout_g: c_out, ksize: 16, transposed: false, winograd: true };
         if let Some(i) = self.index.get(&(t, format, Some(b))) {
             return *i;
         }
         /// `G` of F(2x2, 3x3).
         const G: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
         let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
-        let mut values = vec![0.0; rt::conv::winograd::POSITIONS * c_in * c_out];
+        let mut values = vec![0.0; k.w_len()];
         for oc in 0..c_out {
-            let (start, nb) = rt::conv::blocked_start(0, oc, c_in, c_out, rt::conv::winograd::POSITIONS);
+            let (start, nb) = rt::conv::blocked_start(0, oc, taps, c_out, rt::conv::winograd::POSITIONS);
             for ci in 0..c_in {
-                let k = onnx.get((oc * c_in + ci) * 9..(oc * c_in + ci + 1) * 9).unwrap_or_default();
-                for (e, (gi, gj)) in G.iter().flat_map(|gi| G.iter().map(move |gj| (gi, gj))).enumerate() {
-                    let u: f64 = k.iter().enumerate().map(|(kl, v)| gi[kl / 3] * v * gj[kl % 3]).sum();
-                    let dst = start + (e * c_in + ci) * nb + oc % rt::conv::OC_BLOCK;
-                    if let Some(d) = values.get_mut(dst) {
-                        *d = u;
+                for kz in 0..kd {
+                    let at = ((oc * c_in + ci) * kd + kz) * 9;
+                    let g3 = onnx.get(at..at + 9).unwrap_or_default();
+                    for (e, (gi, gj)) in G.iter().flat_map(|gi| G.iter().map(move |gj| (gi, gj))).enumerate() {
+                        let u: f64 = g3.iter().enumerate().map(|(kl, v)| gi[kl / 3] * v * gj[kl % 3]).sum();
+                        let dst = start + (e * taps + kz * c_in + ci) * nb + oc % rt::conv::OC_BLOCK;
+                        if let Some(d) = values.get_mut(dst) {
+                            *d = u;
+                        }
                     }
                 }
             }

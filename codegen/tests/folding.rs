@@ -82,10 +82,15 @@ fn batchnorm_and_activation_fold_into_the_convolution() {
 /// of the left image, then a 1x1 head: ONNX weight element `(oc, ci, tap)` of
 /// the first is `oc * 27 + ci * 9 + tap`.
 fn ten_channel_model() -> Model {
+    channels_model(10)
+}
+
+/// A 3x3 convolution 3 -> `c` (weight element `i` = i) and a 1x1 head to one channel.
+fn channels_model(c: i64) -> Model {
     let mut m = Model::new();
     images(&mut m)
-        .init_f32("w", &[10, 3, 3, 3], (0..270).map(|i| i as f32).collect())
-        .init_f32("wd", &[1, 10, 1, 1], (0..10).map(|i| i as f32).collect())
+        .init_f32("w", &[c, 3, 3, 3], (0..c * 27).map(|i| i as f32).collect())
+        .init_f32("wd", &[1, c, 1, 1], (0..c).map(|i| i as f32).collect())
         .init_i64("axes", &[1], vec![1])
         .node("conv", "Conv", &["left", "w"], &["c"], vec![("pads", A::Ints(vec![1, 1, 1, 1]))])
         .node("head", "Conv", &["c", "wd"], &["d"], vec![])
@@ -122,16 +127,16 @@ fn convolution_weights_are_blocked_without_padding() {
 #[test]
 fn a_3x3_convolution_of_stride_1_gets_the_winograd_kernel_and_transformed_weights() {
     let on = cgi_stereo_codegen::Options { winograd: true, ..cgi_stereo_codegen::Options::new(64, 128) };
-    let c = compile_with(&ten_channel_model().bytes(), &on).expect("compiles");
+    let c = compile_with(&channels_model(34).bytes(), &on).expect("compiles");
     let kinds: Vec<&str> = c.program.steps.iter().map(|s| s.kernel.name()).collect();
     assert_eq!(kinds, ["input", "input", "winograd", "conv"], "the 1x1 head stays direct");
     let w = c.program.weights.entries.iter().find(|e| e.name == "w").expect("weight");
-    assert_eq!((w.values.len(), w.params), (16 * 270 / 9, 270), "16 values per kernel, 9 parameters");
+    assert_eq!((w.values.len(), w.params), (16 * 918 / 9, 918), "16 values per kernel, 9 parameters");
     // G g G^T of kernel (oc, ci), position e = 4 i + j, at the block's
     // [16][c_in][nb] place: checked against the formula written out here.
     let g = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
-    for (oc, ci) in [(0, 0), (7, 2), (8, 1), (9, 2)] {
-        let (start, nb) = if oc < 8 { (0, 8) } else { (8 * 48, 2) };
+    for (oc, ci) in [(0, 0), (7, 2), (8, 1), (32, 0), (33, 2)] {
+        let (start, nb) = if oc < 32 { (oc / 8 * 8 * 48, 8) } else { (32 * 48, 2) };
         for e in 0..16 {
             let (i, j) = (e / 4, e % 4);
             let mut u = 0.0;
@@ -142,6 +147,58 @@ fn a_3x3_convolution_of_stride_1_gets_the_winograd_kernel_and_transformed_weight
             }
             let at = start + (e * 3 + ci) * nb + oc % 8;
             assert!((w.values[at] - u).abs() < 1e-9, "({oc}, {ci}, {e}): {} vs {u}", w.values[at]);
+        }
+    }
+    // With fewer than four channel blocks the convolution stays direct.
+    let c = compile_with(&ten_channel_model().bytes(), &on).expect("compiles");
+    let kinds: Vec<&str> = c.program.steps.iter().map(|s| s.kernel.name()).collect();
+    assert_eq!(kinds, ["input", "input", "conv", "conv"], "10 channels: direct");
+}
+
+#[test]
+fn a_3x3x3_convolution_of_stride_1_gets_the_winograd_kernel_with_its_depth_taps() {
+    // Three slices (left, right, left) through a 3x3x3 convolution 3 -> 34.
+    let mut m = Model::new();
+    images(&mut m)
+        .init_f32("w", &[34, 3, 3, 3, 3], (0..2754).map(|i| i as f32).collect())
+        .init_f32("wd", &[1, 34, 1, 1, 1], (0..34).map(|i| i as f32).collect())
+        .init_i64("at2", &[1], vec![2])
+        .init_i64("at1", &[1], vec![1])
+        .node("ul", "Unsqueeze", &["left", "at2"], &["l5"], vec![])
+        .node("ur", "Unsqueeze", &["right", "at2"], &["r5"], vec![])
+        .node("cat", "Concat", &["l5", "r5", "l5"], &["v"], vec![("axis", A::Int(2))])
+        .node("conv", "Conv", &["v", "w"], &["c"], vec![("pads", A::Ints(vec![1, 1, 1, 1, 1, 1]))])
+        .node("head", "Conv", &["c", "wd"], &["d"], vec![])
+        .node("mean", "ReduceMean", &["d", "at2"], &["e"], vec![("keepdims", A::Int(0))])
+        .node("sq", "Squeeze", &["e", "at1"], &["disparity"], vec![])
+        .output("disparity");
+    let on = cgi_stereo_codegen::Options { winograd: true, ..cgi_stereo_codegen::Options::new(64, 128) };
+    let c = compile_with(&m.bytes(), &on).expect("compiles");
+    let wino: Vec<_> = c
+        .program
+        .steps
+        .iter()
+        .filter_map(|s| if let Kernel::Winograd(k) = &s.kernel { Some(k.conv) } else { None })
+        .collect();
+    assert_eq!(wino.len(), 1, "the 3x3x3 convolution is the one Winograd step");
+    assert_eq!((wino[0].input, wino[0].kernel), ([3, 64, 128], [3, 3, 3]));
+    let w = c.program.weights.entries.iter().find(|e| e.name == "w").expect("weight");
+    assert_eq!((w.values.len(), w.params), (16 * 2754 / 9, 2754), "16 values per 3x3 kernel, 27 parameters each");
+    // G g G^T of the 3x3 kernel (oc, ci, kz) at the block's [16][kd][c_in][nb]
+    // place (taps kz * c_in + ci, 9 of them): against the formula written out here.
+    let g = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+    for (oc, ci, kz) in [(0, 0, 0), (7, 2, 1), (8, 1, 2), (32, 1, 1), (33, 2, 0)] {
+        let (start, nb) = if oc < 32 { (oc / 8 * 8 * 16 * 9, 8) } else { (32 * 16 * 9, 2) };
+        for e in 0..16 {
+            let (i, j) = (e / 4, e % 4);
+            let mut u = 0.0;
+            for (k, gi) in g[i].iter().enumerate() {
+                for (l, gj) in g[j].iter().enumerate() {
+                    u += gi * ((oc * 81 + ci * 27 + kz * 9 + k * 3 + l) as f64) * gj;
+                }
+            }
+            let at = start + (e * 9 + kz * 3 + ci) * nb + oc % 8;
+            assert!((w.values[at] - u).abs() < 1e-9, "({oc}, {ci}, {kz}, {e}): {} vs {u}", w.values[at]);
         }
     }
 }

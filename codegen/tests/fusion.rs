@@ -235,6 +235,15 @@ fn a_convolution_pair_with_the_larger_tensor_between_them_streams_bit_identicall
     // With 2 channels between them the pair's peak would not drop: left alone.
     let narrow: Vec<&str> = build(2, true).program.steps.iter().map(|s| s.kernel.name()).collect();
     assert_eq!(narrow, ["input", "input", "conv", "conv", "conv"]);
+    // With Winograd on, a pair whose first convolution (3 -> 32) F(2x2, 3x3)
+    // computes stays two steps; one whose convolutions it leaves direct streams.
+    let winograd = |mid: usize| {
+        let src = parse::decode(&stem(mid).bytes(), std::path::Path::new("stem.onnx")).expect("decodes");
+        let c = compile_source(&src, &Options { winograd: true, ..Options::new(H, W) }).expect("compiles");
+        c.program.steps.iter().map(|s| s.kernel.name()).collect::<Vec<_>>()
+    };
+    assert_eq!(winograd(32), ["input", "input", "winograd", "conv", "conv"]);
+    assert_eq!(winograd(16), ["input", "input", "conv_pair", "conv"]);
 }
 
 /// left -> 3x3 stride-2 convolution 3 -> 16 -> 4x4 stride-2 transposed

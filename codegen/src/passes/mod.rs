@@ -91,7 +91,13 @@ impl Default for PassOptions {
 }
 
 /// Run the graph passes (for the stereo contract at `height x width`).
-pub fn run_all(g: &mut Graph, io: &GraphIo, height: usize, width: usize, opts: PassOptions) -> Result<()> {
+pub fn run_all(
+    g: &mut Graph,
+    io: &GraphIo,
+    (height, width): (usize, usize),
+    opts: PassOptions,
+    winograd: bool,
+) -> Result<()> {
     match io {
         GraphIo::Stereo => specialise::run(g, height, width)?,
         GraphIo::Generic(shapes) => specialise::run_generic(g, shapes)?,
@@ -111,7 +117,7 @@ pub fn run_all(g: &mut Graph, io: &GraphIo, height: usize, width: usize, opts: P
         fuse_expand_depthwise::run(g)?;
     }
     if opts.stream_conv_pairs {
-        stream_conv_pairs::run(g)?;
+        stream_conv_pairs::run(g, winograd)?;
     }
     if opts.fuse_context_upsample {
         fuse_context_upsample::run(g)?;

@@ -11,19 +11,27 @@
 //! branch's 3x3 64 -> 64 convolution with the 4x4 transposed one reading it
 //! (4 MiB between them, the network's largest tensor).
 //!
+//! With Winograd on (`Options::winograd`), a pair in which either convolution
+//! would be computed by F(2x2, 3x3) stays two steps: that saves more time than
+//! streaming saves memory, and the option already trades memory for time. At
+//! 256x512 this keeps all three pairs apart (their 3x3 32 -> 32 and 64 -> 64
+//! convolutions): the arena grows from 7,199,744 to 8,799,232 bytes (4 threads).
+//!
 //! Runs after `fuse_expand_depthwise`, so inverted-residual pairs keep their
 //! own label; in a chain `a -> b -> c` the first qualifying pair is taken.
 
 use super::fuse_expand_depthwise::{apply, conv2d, geometry};
 use crate::error::Result;
 use crate::ir::{ConvAttrs, Graph, Node, Op};
+use crate::lower::computes_by_winograd;
 
-/// Run the pass; returns how many pairs were streamed.
-pub fn run(g: &mut Graph) -> Result<usize> {
+/// Run the pass (`winograd`: the lowering computes convolutions by F(2x2,
+/// 3x3) where it pays off); returns how many pairs were streamed.
+pub fn run(g: &mut Graph, winograd: bool) -> Result<usize> {
     let mut fused = 0;
     let mut i = 0;
     while i < g.nodes.len() {
-        let reader = pair(g, i).and_then(|j| Some((j, conv2d(g, &g.nodes[i])?.0, reader(g, &g.nodes[j])?)));
+        let reader = pair(g, i, winograd).and_then(|j| Some((j, conv2d(g, &g.nodes[i])?.0, reader(g, &g.nodes[j])?)));
         match reader {
             Some((j, aa, (ab, transposed))) => {
                 apply(g, i, j, [aa, ab], transposed, "ConvPair");
@@ -35,8 +43,9 @@ pub fn run(g: &mut Graph) -> Result<usize> {
     Ok(fused)
 }
 
-/// The reader `j` of convolution `i` when streaming the two lowers their peak.
-fn pair(g: &Graph, i: usize) -> Option<usize> {
+/// The reader `j` of convolution `i` when streaming the two lowers their peak
+/// (and, with `winograd`, neither is computed by F(2x2, 3x3)).
+fn pair(g: &Graph, i: usize, winograd: bool) -> Option<usize> {
     let a = &g.nodes[i];
     conv2d(g, a)?;
     let (x, mid) = (a.input(0)?, *a.outputs.first()?);
@@ -50,7 +59,8 @@ fn pair(g: &Graph, i: usize) -> Option<usize> {
     let y = *b.outputs.first()?;
     let numel = |t| g.shape(t).iter().product::<usize>();
     let smaller = numel(mid) > numel(x).min(numel(y));
-    (b.input(0)? == mid && smaller && !reaches_output(g, &consumers, y)).then_some(j)
+    let by_winograd = winograd && (computes_by_winograd(g, a) || computes_by_winograd(g, b));
+    (b.input(0)? == mid && smaller && !by_winograd && !reaches_output(g, &consumers, y)).then_some(j)
 }
 
 /// A reader the pair can stream: a 2D convolution, or a transposed one (an

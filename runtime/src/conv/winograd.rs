@@ -1,27 +1,35 @@
-//! 2D 3x3 convolutions of stride 1 by Winograd's minimal filtering,
+//! 3x3 convolutions of stride 1 by Winograd's minimal filtering,
 //! F(2x2, 3x3): each 2x2 block of output pixels (a tile) is
 //! `A^T [(G g G^T) . (B^T d B)] A` for its 4x4 input patch `d`, 16
 //! multiply-adds per input channel instead of the direct form's 36.
+//! A 3D convolution of kernel `[kd, 3, 3]` (the hourglass's 3x3x3) is the sum
+//! over its `kd` depth taps of such 2D ones: each output slice's products take
+//! the transformed patches of the `kd` input slices it reads as further taps
+//! (input channel `kz * c_in + ci`), so its multiply-adds are 4/9 of the
+//! direct form's too.
 //!
 //! The generator transforms the kernels (`U = G g G^T`, 16 values per output
-//! and input channel) at build time; the kernel transforms the input patches
-//! of [`TILES`] tiles of one tile row into a work buffer (`V = B^T d B`, only
-//! additions), multiplies them with the transformed kernels on the same
-//! register kernels as the direct convolution (one product per transformed
-//! position, the input channels as its taps), and adds each product into the
-//! 2x2 outputs it reaches (`A^T M A`: additions). Bias and activation follow,
-//! then the one rounding to the output type.
+//! channel, input channel and depth tap) at build time; the kernel transforms
+//! the input patches of up to [`TILES`] tiles of one tile row into a work
+//! buffer (`V = B^T d B`, only additions), multiplies them with the
+//! transformed kernels on the same register kernels as the direct convolution
+//! (one product per transformed position, the input channels of the depth
+//! taps inside the input as its taps), and adds each product into the 2x2
+//! outputs it reaches (`A^T M A`: additions). Bias and activation follow, then
+//! the one rounding to the output type.
 //!
 //! The additions are plain f32 operations in a fixed order and the products
-//! fused multiply-adds in input-channel order on every path, so every SIMD
-//! path gives the portable path's bits, and a tile's bits do not depend on the
-//! band of rows it is computed in: tiles start at even rows and columns of the
-//! whole output. The results differ from the direct form's in rounding only.
+//! fused multiply-adds in tap order on every path, so every SIMD path gives
+//! the portable path's bits, and a tile's bits do not depend on the band of
+//! rows it is computed in nor on how a tile row is cut into chunks: tiles
+//! start at even rows and columns of each output slice. The results differ
+//! from the direct form's in rounding only.
 //!
 //! Weights: the blocked layout ([`super::blocked_start`]) with 16 kernel
 //! positions, the transformed position `e = 4 * i + j` major: a block of `nb`
-//! output channels holds `[16][c_in][nb]`.
+//! output channels holds `[16][kd][c_in][nb]`.
 
+use core::num::NonZeroUsize;
 use core::ops::Range;
 
 use super::{apply_taps, load, store, Conv, Layout, Run, WeightLayout, BASE_ISA, OC_BLOCK, PANEL_TAPS, TILE};
@@ -35,6 +43,8 @@ use crate::{Element, Error};
 pub const TILES: usize = 24;
 /// Positions of the transformed 4x4 tile.
 pub const POSITIONS: usize = 16;
+/// Output channels (four blocks) from which [`Winograd::pays_off`].
+pub const MIN_CHANNELS: usize = 32;
 /// Input columns the tiles read.
 const COLS: usize = 2 * TILES + 2;
 /// `A^T` by column: the weight of transformed row (or column) `i` in output
@@ -53,19 +63,21 @@ pub struct Winograd {
 }
 
 impl Winograd {
-    /// Whether the kernel computes `c`: 2D, 3x3, stride and dilation 1, one
-    /// group, padding at most 2 on each side, blocked weights.
+    /// Whether the kernel computes `c`: 2D 3x3 or 3D `[kd, 3, 3]`, stride
+    /// and dilation 1, one group, padding at most 2 on each side of a row or
+    /// column and less than `kd` before the first slice, blocked weights.
     pub const fn applies(c: &Conv) -> bool {
-        c.input[0] == 1
-            && c.output[0] == 1
-            && c.kernel[0] == 1
+        c.kernel[0] >= 1
             && c.kernel[1] == 3
             && c.kernel[2] == 3
+            && c.stride[0] == 1
             && c.stride[1] == 1
             && c.stride[2] == 1
+            && c.dilation[0] == 1
             && c.dilation[1] == 1
             && c.dilation[2] == 1
             && c.groups == 1
+            && c.pad[0] < c.kernel[0]
             && c.pad[1] <= 2
             && c.pad[2] <= 2
             && c.c_in > 0
@@ -73,15 +85,34 @@ impl Winograd {
             && matches!(c.layout, WeightLayout::Blocked)
     }
 
-    /// Weight elements: 16 per output and input channel.
+    /// Whether F(2x2, 3x3) is worth it for `c` (which it must
+    /// [`apply`](Self::applies) to): at least [`MIN_CHANNELS`] output
+    /// channels. Each tile's input transform serves every output channel
+    /// block, so with few blocks it costs about what the saved multiply-adds
+    /// do, and the direct form then computes several rows per converted input
+    /// row. On the AVX2 EPYC at 256x512 the hourglass's 3x3x3 convolutions
+    /// 16 -> 16 at 24x32x64 took 25.1 ms direct and 28.5 ms so; those 32 -> 32
+    /// at 12x16x32, 13.7 and 10.1 ms.
+    pub const fn pays_off(c: &Conv) -> bool {
+        c.c_out >= MIN_CHANNELS
+    }
+
+    /// Taps of one transformed position's product: the input channels of
+    /// every depth tap, `kd * c_in`.
+    pub const fn taps(&self) -> usize {
+        self.conv.kernel[0] * self.conv.c_in
+    }
+
+    /// Weight elements: 16 per output channel and tap.
     pub const fn w_len(&self) -> usize {
-        POSITIONS * self.conv.c_in * self.conv.c_out
+        POSITIONS * self.taps() * self.conv.c_out
     }
 
     /// f32 work elements of one band: the transformed input of [`TILES`]
-    /// tiles, plus the tail the register kernels may read past the last row.
+    /// tiles of every tap, plus the tail the register kernels may read past
+    /// the last row.
     pub const fn band_work_len(&self) -> usize {
-        POSITIONS * self.conv.c_in * TILES + TILE
+        POSITIONS * self.taps() * TILES + TILE
     }
 
     /// f32 work elements for [`Self::bands`] bands.
@@ -120,9 +151,11 @@ pub fn winograd_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     let bad = Error::Shape { kernel: "winograd" };
     let c = &p.conv;
     let (xn, yn) = (c.x_len() / c.batch.max(1), c.y_len() / c.batch.max(1));
-    let (rows, width) = (c.output[1], c.output[2]);
+    // Output rows `oz * oh + oy` of every slice, split into bands.
+    let (rows, width) = (c.output[0] * c.output[1], c.output[2]);
     let band_len = p.band_work_len();
-    let tasks = par.tasks().clamp(1, MAX_TASKS).min(p.bands.max(1)).min(rows.div_ceil(2));
+    let tile_rows = c.output[0] * c.output[1].div_ceil(2);
+    let tasks = par.tasks().clamp(1, MAX_TASKS).min(p.bands.max(1)).min(tile_rows);
     for n in 0..c.batch {
         let xs = x.get(n * xn..(n + 1) * xn).ok_or(bad)?;
         let ys = y.get_mut(n * yn..(n + 1) * yn).ok_or(bad)?;
@@ -209,9 +242,10 @@ fn band_avx2<I: Element, W: Element, O: Element, R: Rows<O>>(
     band_body::<I, W, O, R, AVX2>(p, x, w, b, y, rows, work)
 }
 
-/// The tile rows that cover output rows `rows`, [`TILES`] tiles at a time:
-/// transform the input, then per block of output channels multiply, gather
-/// the outputs and store the rows inside `rows`.
+/// The tile rows that cover output rows `rows` (`oz * oh + oy`), in chunks of
+/// up to [`TILES`] tiles: transform the input of the depth taps inside the
+/// input, then per block of output channels multiply, gather the outputs and
+/// store the rows inside `rows`.
 #[inline(always)]
 pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     p: &Conv,
@@ -222,55 +256,93 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
     rows: Range<usize>,
     work: &mut [f32],
 ) -> Result<(), Error> {
-    let tiles_x = p.output[2].div_ceil(2);
+    let bad = Error::Shape { kernel: "winograd" };
+    let [id, _, _] = p.input;
+    let [od, oh, ow] = p.output;
+    let kd = p.kernel[0];
+    let taps = kd * p.c_in;
+    let tiles_x = ow.div_ceil(2);
+    let chunk = chunk_tiles(tiles_x);
     let lay =
-        Layout { layout: WeightLayout::Blocked, transposed: false, cin_g: p.c_in, cout_g: p.c_out, ksize: POSITIONS };
+        Layout { layout: WeightLayout::Blocked, transposed: false, cin_g: taps, cout_g: p.c_out, ksize: POSITIONS };
     let mut ws = [[0f32; OC_BLOCK]; PANEL_TAPS];
-    // Input channel `ci0 + k` of a position's product is row `k` from the panel's first.
+    // Tap `t0 + k` of a position's product is row `k` from the panel's first.
     let mut offsets = [0usize; PANEL_TAPS];
     for (k, o) in offsets.iter_mut().enumerate() {
         *o = k * TILES;
     }
     let mut acc = [[0f32; TILE]; OC_BLOCK];
-    for ty in rows.start / 2..rows.end.div_ceil(2) {
-        for tx0 in (0..tiles_x).step_by(TILES) {
-            let n = TILES.min(tiles_x - tx0);
-            transform_input::<I, ISA>(p, x, (ty, tx0, n), work)?;
-            for ob in (0..p.c_out).step_by(OC_BLOCK) {
-                let nb = OC_BLOCK.min(p.c_out - ob);
-                // Output `[channel][2 * r + c][tile]` of the block's tiles.
-                let mut out = [[[0f32; TILES]; 4]; OC_BLOCK];
-                for e in 0..POSITIONS {
-                    for a in acc.iter_mut().take(nb) {
-                        a.iter_mut().take(TILES).for_each(|v| *v = 0.0);
-                    }
-                    for ci0 in (0..p.c_in).step_by(PANEL_TAPS) {
-                        let len = PANEL_TAPS.min(p.c_in - ci0);
-                        let run = Run { first: 0, len, linear: e * p.c_in + ci0 };
-                        lay.widen_taps::<W, ISA>(w, (0, ob, nb), &[run], &mut ws[..len]);
-                        let panel = work.get((e * p.c_in + ci0) * TILES..).unwrap_or_default();
-                        apply_taps::<f32, W, ISA>(&mut acc, panel, &offsets[..len], &ws[..len], nb, n);
-                    }
-                    gather_outputs(&acc, &mut out, e, nb, n);
+    let slices = rows.start / oh.max(1)..rows.end.div_ceil(oh.max(1)).min(od);
+    for oz in slices {
+        // This slice's rows inside `rows`, and the depth taps inside the input.
+        let first = oz * oh;
+        let local = rows.start.max(first) - first..rows.end.min(first + oh) - first;
+        // The depth taps that read an input slice (none: the bias alone).
+        let inside = |k: &usize| (oz + k).checked_sub(p.pad[0]).is_some_and(|iz| iz < id);
+        let k0 = (0..kd).find(inside).unwrap_or(kd);
+        let k1 = (0..kd).rfind(inside).map_or(k0, |k| k + 1);
+        let used = k0 * p.c_in..k1 * p.c_in;
+        for ty in local.start / 2..local.end.div_ceil(2) {
+            for tx0 in (0..tiles_x).step_by(chunk.get()) {
+                let n = chunk.get().min(tiles_x - tx0);
+                for k in k0..k1 {
+                    let iz = (oz + k).checked_sub(p.pad[0]).ok_or(bad)?;
+                    transform_input::<I, ISA>(p, x, (iz, k * p.c_in), (ty, tx0, n), work)?;
                 }
-                store_tiles::<O, R, ISA>(p, &out, b, y, (ob, nb), (ty, tx0, n), &rows)?;
+                for ob in (0..p.c_out).step_by(OC_BLOCK) {
+                    let nb = OC_BLOCK.min(p.c_out - ob);
+                    // Output `[channel][2 * r + c][tile]` of the block's tiles.
+                    let mut out = [[[0f32; TILES]; 4]; OC_BLOCK];
+                    for e in 0..POSITIONS {
+                        for a in acc.iter_mut().take(nb) {
+                            a.iter_mut().take(TILES).for_each(|v| *v = 0.0);
+                        }
+                        for t0 in used.clone().step_by(PANEL_TAPS) {
+                            let len = PANEL_TAPS.min(used.end - t0);
+                            let run = Run { first: 0, len, linear: e * taps + t0 };
+                            lay.widen_taps::<W, ISA>(w, (0, ob, nb), &[run], &mut ws[..len]);
+                            let panel = work.get((e * taps + t0) * TILES..).unwrap_or_default();
+                            apply_taps::<f32, W, ISA>(&mut acc, panel, &offsets[..len], &ws[..len], nb, n);
+                        }
+                        gather_outputs(&acc, &mut out, e, nb, n);
+                    }
+                    store_tiles::<O, R, ISA>(p, &out, b, y, (ob, nb), (oz, ty, tx0, n), &rows)?;
+                }
             }
         }
     }
     Ok(())
 }
 
-/// `V = B^T d B` of every input channel for tiles `tx0..tx0 + n` of tile row
-/// `ty`, into `v[(e * c_in + ci) * TILES + t]`; input outside the image is 0.
+/// Tiles per chunk of a tile row of `tiles_x`: as many chunks as [`TILES`]
+/// needs, of equal size rounded up to whole 8-lane vectors (32 tiles go as
+/// 16 + 16, not 24 + 8, whose second chunk would keep the register kernels at
+/// one vector of lanes). Not zero, so that the loop's `step_by` cannot
+/// panic (the no_std images link no panic).
+const fn chunk_tiles(tiles_x: usize) -> NonZeroUsize {
+    let chunks = tiles_x.div_ceil(TILES);
+    let even = if chunks > 0 { tiles_x.div_ceil(chunks) } else { TILES };
+    let up = even.next_multiple_of(8);
+    match NonZeroUsize::new(if up < TILES { up } else { TILES }) {
+        Some(n) => n,
+        None => NonZeroUsize::MIN,
+    }
+}
+
+/// `V = B^T d B` of every input channel of input slice `iz` for tiles
+/// `tx0..tx0 + n` of tile row `ty`, into `v[(e * taps + tap0 + ci) * TILES + t]`
+/// (`taps` the kernel's taps per position); input outside the image is 0.
 #[inline(always)]
 fn transform_input<I: Element, const ISA: u8>(
     p: &Conv,
     x: &[I],
+    (iz, tap0): (usize, usize),
     (ty, tx0, n): (usize, usize, usize),
     v: &mut [f32],
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "winograd" };
-    let (ih, iw) = (p.input[1], p.input[2]);
+    let [id, ih, iw] = p.input;
+    let taps = p.kernel[0] * p.c_in;
     let cols = 2 * n + 2;
     let c0 = (2 * tx0) as isize - p.pad[2] as isize;
     // The input columns inside the image, and where they go in a row of `d`.
@@ -281,12 +353,12 @@ fn transform_input<I: Element, const ISA: u8>(
     let mut s = [[0f32; COLS]; 4];
     for ci in 0..p.c_in {
         for (k, row) in d.iter_mut().enumerate() {
-            row.fill(0.0);
+            row.iter_mut().take(cols).for_each(|v| *v = 0.0);
             let iy = (2 * ty + k) as isize - p.pad[1] as isize;
-            if iy < 0 || iy as usize >= ih || lo >= hi {
+            if iy < 0 || iy as usize >= ih || lo >= hi || iz >= id {
                 continue;
             }
-            let start = (ci * ih + iy as usize) * iw;
+            let start = ((ci * id + iz) * ih + iy as usize) * iw;
             let src = x.get(start + lo..start + hi).ok_or(bad)?;
             load::<I, ISA>(src, row.get_mut(at..at + (hi - lo)).ok_or(bad)?);
         }
@@ -294,7 +366,7 @@ fn transform_input<I: Element, const ISA: u8>(
         let [d0, d1, d2, d3] = &d;
         let [s0, s1, s2, s3] = &mut s;
         let rows = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
-        for ((((a, b2), c2), e), (((x0, x1), x2), x3)) in rows.zip(d0.iter().zip(d1).zip(d2).zip(d3)) {
+        for ((((a, b2), c2), e), (((x0, x1), x2), x3)) in rows.zip(d0.iter().zip(d1).zip(d2).zip(d3)).take(cols) {
             *a = x0 - x2;
             *b2 = x1 + x2;
             *c2 = x2 - x1;
@@ -305,7 +377,7 @@ fn transform_input<I: Element, const ISA: u8>(
         for (i, si) in s.iter().enumerate() {
             let (pairs, _) = si.as_chunks::<2>();
             let quads = || pairs.iter().zip(pairs.iter().skip(1)).take(m).map(|(a, b)| (a[0], a[1], b[0], b[1]));
-            let row = |j: usize| ((4 * i + j) * p.c_in + ci) * TILES;
+            let row = |j: usize| ((4 * i + j) * taps + tap0 + ci) * TILES;
             let dst = v.get_mut(row(0)..row(0) + m).ok_or(bad)?;
             dst.iter_mut().zip(quads()).for_each(|(o, (a0, _, a2, _))| *o = a0 - a2);
             let dst = v.get_mut(row(1)..row(1) + m).ok_or(bad)?;
@@ -337,8 +409,9 @@ fn gather_outputs(m: &[[f32; TILE]; OC_BLOCK], out: &mut [[[f32; TILES]; 4]; OC_
     }
 }
 
-/// Bias, activation and store of one channel block's tiles: output rows
-/// `2 * ty + r` inside `rows` and the image, columns from `2 * tx0`.
+/// Bias, activation and store of one channel block's tiles: rows `2 * ty +
+/// r` of output slice `oz` inside the slice and `rows` (`oz * oh + oy`),
+/// columns from `2 * tx0`.
 #[inline(always)]
 fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
     p: &Conv,
@@ -346,10 +419,11 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
     b: Option<&[f32]>,
     y: &mut R,
     (ob, nb): (usize, usize),
-    (ty, tx0, n): (usize, usize, usize),
+    (oz, ty, tx0, n): (usize, usize, usize, usize),
     rows: &Range<usize>,
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "winograd" };
+    let oh = p.output[1];
     let x0 = 2 * tx0;
     let cols = (2 * n).min(p.output[2].saturating_sub(x0));
     let mut line = [0f32; TILE];
@@ -358,7 +432,7 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
         let bias = b.and_then(|b| b.get(ob + o)).copied().unwrap_or(0.0);
         for r in 0..2 {
             let oy = 2 * ty + r;
-            if !rows.contains(&oy) || oy >= p.output[1] {
+            if oy >= oh || !rows.contains(&(oz * oh + oy)) {
                 continue;
             }
             for (c, part) in [&oo[2 * r], &oo[2 * r + 1]].into_iter().enumerate() {
@@ -367,7 +441,7 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
                 }
             }
             p.act.apply_all(&line, &mut acted, cols);
-            let dst = y.row_mut(ob + o, oy).ok_or(bad)?.get_mut(x0..x0 + cols).ok_or(bad)?;
+            let dst = y.row_mut(ob + o, oz * oh + oy).ok_or(bad)?.get_mut(x0..x0 + cols).ok_or(bad)?;
             store::<O, ISA>(acted.get(..cols).ok_or(bad)?, dst);
         }
     }

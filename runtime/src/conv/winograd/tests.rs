@@ -27,20 +27,24 @@ fn transform_kernel(g: &[f64]) -> [f64; 16] {
     u
 }
 
-/// ONNX-order weights `[c_out, c_in, 3, 3]` transformed and laid out as the
-/// kernel reads them (this test's own copy of the layout: blocks of up to 8
-/// output channels, each `[16][c_in][nb]`), and the unrounded transforms.
-fn to_winograd(w: &[f64], c_in: usize, c_out: usize) -> (Vec<f16>, Vec<[f64; 16]>) {
-    let mut out = vec![f16::ZERO; 16 * c_in * c_out];
+/// ONNX-order weights `[c_out, c_in, kd, 3, 3]` transformed and laid out as
+/// the kernel reads them (this test's own copy of the layout: blocks of up to
+/// 8 output channels, each `[16][kd][c_in][nb]`), and the unrounded
+/// transforms, `[c_out][c_in][kd]`.
+fn to_winograd(w: &[f64], c_in: usize, c_out: usize, kd: usize) -> (Vec<f16>, Vec<[f64; 16]>) {
+    let taps = kd * c_in;
+    let mut out = vec![f16::ZERO; 16 * taps * c_out];
     let mut exact = Vec::new();
     for oc in 0..c_out {
         for ci in 0..c_in {
-            let u = transform_kernel(&w[(oc * c_in + ci) * 9..][..9]);
-            let (ob, nb) = (oc / 8 * 8, 8.min(c_out - oc / 8 * 8));
-            for (e, v) in u.iter().enumerate() {
-                out[ob * 16 * c_in + (e * c_in + ci) * nb + oc % 8] = f16::from_f64(*v);
+            for kz in 0..kd {
+                let u = transform_kernel(&w[((oc * c_in + ci) * kd + kz) * 9..][..9]);
+                let (ob, nb) = (oc / 8 * 8, 8.min(c_out - oc / 8 * 8));
+                for (e, v) in u.iter().enumerate() {
+                    out[ob * 16 * taps + (e * taps + kz * c_in + ci) * nb + oc % 8] = f16::from_f64(*v);
+                }
+                exact.push(u);
             }
-            exact.push(u);
         }
     }
     (out, exact)
@@ -55,52 +59,59 @@ fn to_winograd(w: &[f64], c_in: usize, c_out: usize) -> (Vec<f16>, Vec<[f64; 16]
 /// results (each transformed weight is within 2^-11 of its exact value).
 #[allow(clippy::needless_range_loop)] // indices as in the formulas
 fn reference(p: &Conv, x: &[f64], w: &[f64], exact_u: &[[f64; 16]], b: Option<&[f64]>) -> Vec<[f64; 4]> {
-    let ([_, ih, iw], [_, oh, ow]) = (p.input, p.output);
-    let (py, px) = (p.pad[1] as isize, p.pad[2] as isize);
-    let at = |ci: usize, y: isize, xx: isize| {
-        if y < 0 || xx < 0 || y >= ih as isize || xx >= iw as isize {
+    let ([id, ih, iw], [od, oh, ow], kd) = (p.input, p.output, p.kernel[0]);
+    let (pz, py, px) = (p.pad[0] as isize, p.pad[1] as isize, p.pad[2] as isize);
+    let at = |ci: usize, z: isize, y: isize, xx: isize| {
+        if z < 0 || y < 0 || xx < 0 || z >= id as isize || y >= ih as isize || xx >= iw as isize {
             0.0
         } else {
-            x[(ci * ih + y as usize) * iw + xx as usize]
+            x[((ci * id + z as usize) * ih + y as usize) * iw + xx as usize]
         }
     };
     let a = [[1.0, 0.0], [1.0, 1.0], [1.0, -1.0], [0.0, -1.0]];
     let mut out = vec![[0.0; 4]; p.y_len()];
     for oc in 0..p.c_out {
-        for oy in 0..oh {
-            for ox in 0..ow {
-                let bias = b.map_or(0.0, |b| b[oc]);
-                let (mut direct, mut wino, mut terms) = (bias, bias, 0.0);
-                let (ty, tx, r, c) = (oy / 2, ox / 2, oy % 2, ox % 2);
-                for ci in 0..p.c_in {
-                    for ky in 0..3 {
-                        for kx in 0..3 {
-                            let iy = oy as isize + ky as isize - py;
-                            let ix = ox as isize + kx as isize - px;
-                            direct += w[((oc * p.c_in + ci) * 3 + ky) * 3 + kx] * at(ci, iy, ix);
-                        }
-                    }
-                    let u = &exact_u[oc * p.c_in + ci];
-                    for i in 0..4 {
-                        for j in 0..4 {
-                            let (mut v, mut vabs) = (0.0, 0.0);
-                            for k in 0..4 {
-                                for l in 0..4 {
-                                    let d = at(ci, (2 * ty + k) as isize - py, (2 * tx + l) as isize - px);
-                                    v += BT[i][k] * d * BT[j][l];
-                                    vabs += (BT[i][k] * d * BT[j][l]).abs();
+        for oz in 0..od {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let bias = b.map_or(0.0, |b| b[oc]);
+                    let (mut direct, mut wino, mut terms) = (bias, bias, 0.0);
+                    let (ty, tx, r, c) = (oy / 2, ox / 2, oy % 2, ox % 2);
+                    for ci in 0..p.c_in {
+                        for kz in 0..kd {
+                            let iz = (oz + kz) as isize - pz;
+                            for ky in 0..3 {
+                                for kx in 0..3 {
+                                    let iy = oy as isize + ky as isize - py;
+                                    let ix = ox as isize + kx as isize - px;
+                                    let k = (((oc * p.c_in + ci) * kd + kz) * 3 + ky) * 3 + kx;
+                                    direct += w[k] * at(ci, iz, iy, ix);
                                 }
                             }
-                            let coef = a[i][r] * a[j][c];
-                            let rounded = f16::from_f64(u[4 * i + j]).to_f64();
-                            wino += coef * rounded * v;
-                            terms += (coef * u[4 * i + j]).abs() * vabs;
+                            let u = &exact_u[(oc * p.c_in + ci) * kd + kz];
+                            for i in 0..4 {
+                                for j in 0..4 {
+                                    let (mut v, mut vabs) = (0.0, 0.0);
+                                    for k in 0..4 {
+                                        for l in 0..4 {
+                                            let (y, xx) = ((2 * ty + k) as isize - py, (2 * tx + l) as isize - px);
+                                            let d = at(ci, iz, y, xx);
+                                            v += BT[i][k] * d * BT[j][l];
+                                            vabs += (BT[i][k] * d * BT[j][l]).abs();
+                                        }
+                                    }
+                                    let coef = a[i][r] * a[j][c];
+                                    let rounded = f16::from_f64(u[4 * i + j]).to_f64();
+                                    wino += coef * rounded * v;
+                                    terms += (coef * u[4 * i + j]).abs() * vabs;
+                                }
+                            }
                         }
                     }
+                    let steps = (kd * p.c_in + 16) as f64 * 2f64.powi(-24);
+                    let tol = wino.abs() * 2f64.powi(-11) + terms * steps + 2f64.powi(-24);
+                    out[((oc * od + oz) * oh + oy) * ow + ox] = [direct, wino, tol, terms];
                 }
-                let steps = (p.c_in + 16) as f64 * 2f64.powi(-24);
-                let tol = wino.abs() * 2f64.powi(-11) + terms * steps + 2f64.powi(-24);
-                out[(oc * oh + oy) * ow + ox] = [direct, wino, tol, terms];
             }
         }
     }
@@ -124,6 +135,18 @@ fn params(c_in: usize, c_out: usize, hw: [usize; 2], pad_b: [usize; 2], pad_e: [
     }
 }
 
+/// A 3D convolution of kernel `[kd, 3, 3]` over `d` input slices, padded
+/// `pad_d` before and after along depth and 1 around each slice.
+fn params3d(c_in: usize, c_out: usize, [d, h, w]: [usize; 3], kd: usize, pad_d: [usize; 2]) -> Conv {
+    Conv {
+        input: [d, h, w],
+        output: [d + pad_d[0] + pad_d[1] + 1 - kd, h, w],
+        kernel: [kd, 3, 3],
+        pad: [pad_d[0], 1, 1],
+        ..params(c_in, c_out, [h, w], [1, 1], [1, 1], Activation::Relu)
+    }
+}
+
 fn bits(v: &[f16]) -> Vec<u16> {
     v.iter().map(|h| h.to_bits()).collect()
 }
@@ -133,9 +156,10 @@ fn bits(v: &[f16]) -> Vec<u16> {
 fn case(seed: u64, p: Conv, bias: bool) {
     let k = Winograd { conv: p, bands: 3 };
     let x = to_f16(&values(seed, p.x_len()));
-    let w = to_f16(&values(seed + 1, 9 * p.c_in * p.c_out));
+    let kd = p.kernel[0];
+    let w = to_f16(&values(seed + 1, 9 * kd * p.c_in * p.c_out));
     let (xf, wf) = (f16_to_f64(&x), f16_to_f64(&w));
-    let (wt, exact_u) = to_winograd(&wf, p.c_in, p.c_out);
+    let (wt, exact_u) = to_winograd(&wf, p.c_in, p.c_out, kd);
     let b: Vec<f32> = values(seed + 2, p.c_out);
     let bias_ref: Vec<f64> = b.iter().map(|v| *v as f64).collect();
     let bb = bias.then_some(&b[..]);
@@ -152,7 +176,7 @@ fn case(seed: u64, p: Conv, bias: bool) {
         assert!((wino - direct).abs() <= terms * 2f64.powi(-11) * 1.0001, "[{i}]: {wino} vs direct {direct}");
     }
     let mut portable = vec![f16::ZERO; p.y_len()];
-    let rows = p.output[1];
+    let rows = p.output[0] * p.output[1];
     let mut out = Planes::new(&mut portable, 0, rows, p.output[2]);
     band_body::<f16, f16, f16, _, PORTABLE>(&p, &x, &wt, bb, &mut out, 0..rows, &mut work[..k.band_work_len()])
         .unwrap();
@@ -186,6 +210,32 @@ fn wide_rows_span_tile_chunks_and_many_input_channels_span_panels() {
 }
 
 #[test]
+fn three_dimensional_kernels_sum_their_depth_taps() {
+    // The hourglass's 3x3x3 with depth padding 1: the first and last output
+    // slices read two input slices, the others three.
+    case(9, params3d(16, 16, [4, 6, 10], 3, [1, 1]), true);
+    // Odd rows per slice (tile rows end inside a slice), a partial block,
+    // more taps (3 * 30) than one panel holds.
+    case(10, params3d(30, 9, [3, 5, 7], 3, [1, 1]), false);
+    // No depth padding (every slice reads all three), and an end slice
+    // beyond the input (padding 2 after a kernel of 2: bias alone).
+    case(11, params3d(3, 8, [4, 4, 6], 3, [0, 0]), true);
+    case(12, params3d(5, 4, [2, 4, 4], 2, [1, 2]), true);
+}
+
+#[test]
+fn tile_rows_are_cut_into_even_chunks() {
+    assert_eq!(chunk_tiles(32).get(), 16);
+    assert_eq!(chunk_tiles(26).get(), 16);
+    assert_eq!(chunk_tiles(24).get(), 24);
+    assert_eq!(chunk_tiles(8).get(), 8);
+    assert_eq!(chunk_tiles(3).get(), 8);
+    assert_eq!(chunk_tiles(75).get(), 24);
+    // 64 columns: two chunks of 16 tiles, the same bits as any other cut.
+    case(13, params(6, 8, [4, 64], [1, 1], [1, 1], Activation::None), true);
+}
+
+#[test]
 fn only_what_it_computes_is_accepted() {
     let p = params(4, 4, [6, 6], [1, 1], [1, 1], Activation::None);
     assert!(Winograd::applies(&p));
@@ -194,6 +244,11 @@ fn only_what_it_computes_is_accepted() {
     assert!(!Winograd::applies(&Conv { groups: 2, ..p }));
     assert!(!Winograd::applies(&Conv { kernel: [1, 5, 5], ..p }));
     assert!(!Winograd::applies(&Conv { layout: WeightLayout::Onnx, ..p }));
+    let q = params3d(4, 4, [3, 6, 6], 3, [1, 1]);
+    assert!(Winograd::applies(&q));
+    assert!(!Winograd::applies(&Conv { stride: [2, 1, 1], ..q }));
+    assert!(!Winograd::applies(&Conv { dilation: [2, 1, 1], ..q }));
+    assert!(!Winograd::applies(&Conv { pad: [3, 1, 1], ..q }));
     let k = Winograd { conv: p, bands: 2 };
     let (x, w) = (vec![f16::ZERO; p.x_len()], vec![f16::ZERO; k.w_len()]);
     let mut y = vec![f16::ZERO; p.y_len()];
