@@ -122,7 +122,9 @@ impl Weights {
             return *i;
         }
         let values = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
-        let params = values.len();
+        // A zero bias a fusion added for a convolution without one is no parameter.
+        let made = g.tensor(t).name.ends_with(crate::passes::ZERO_BIAS);
+        let params = if made { 0 } else { values.len() };
         self.add(g, (t, format, None), values, params)
     }
 

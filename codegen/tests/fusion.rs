@@ -232,6 +232,9 @@ fn a_convolution_pair_with_the_larger_tensor_between_them_streams_bit_identicall
     assert!(fused.plan.arena_bytes + between / 2 < unfused.plan.arena_bytes);
     let (a, b) = (run(&fused), run(&unfused));
     assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "fused and unfused differ");
+    // The zero biases the pair takes for its two convolutions are no parameters.
+    assert_eq!(fused.program.weights.params(), 16 * 27 + 16 * 144 + 16);
+    assert_eq!(fused.program.weights.params(), unfused.program.weights.params());
     // With 2 channels between them the pair's peak would not drop: left alone.
     let narrow: Vec<&str> = build(2, true).program.steps.iter().map(|s| s.kernel.name()).collect();
     assert_eq!(narrow, ["input", "input", "conv", "conv", "conv"]);

@@ -20,6 +20,10 @@ use crate::compile::GraphIo;
 use crate::error::Result;
 use crate::ir::{Graph, TensorId, Value};
 
+/// Suffix of the name of a zero bias [`conv_bias`] adds: not a parameter of
+/// the model (`totals:` does not count it).
+pub(crate) const ZERO_BIAS: &str = ".zero_bias";
+
 /// Node `conv`'s bias (input 2), or a new constant of zeros (one per output
 /// channel) when it has none: fused kernels always take a bias.
 pub(crate) fn conv_bias(g: &mut Graph, conv: usize) -> Option<TensorId> {
@@ -33,7 +37,7 @@ pub(crate) fn conv_bias(g: &mut Graph, conv: usize) -> Option<TensorId> {
         crate::ir::Op::ConvTranspose(a) => *w.get(1)? * a.group.max(1),
         _ => *w.first()?,
     };
-    let name = format!("{}.zero_bias", node.name);
+    let name = format!("{}{ZERO_BIAS}", node.name);
     Some(g.add_const(name, Value::f32(vec![c_out], vec![0.0; c_out])))
 }
 
