@@ -1,7 +1,7 @@
 //! Generates the kernels the suite checks: every shipped model at 64x128 and
 //! 256x512, the trained one also at 384x1248, plus variants of the random model at 64x128 with BatchNorm
 //! folding, activation fusion and the fused Attention Feature Volume turned off, so each pass is
-//! checked too.
+//! checked too, and the trained one at 256x512 with Winograd on (the host demo's build).
 
 use std::fmt::Write;
 use std::path::PathBuf;
@@ -18,24 +18,27 @@ fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     let mut index = String::new();
     let mut kernels = Vec::new();
-    // (module, model file, h, w, fold BN + fuse activations, fuse the AFV and the expansions, all-f32 reference build)
-    let mut variants: Vec<(&str, &str, usize, usize, bool, bool, bool)> = vec![
-        ("random_64x128", "cgi_stereo_random.onnx", 64, 128, true, true, false),
-        ("random_256x512", "cgi_stereo_random.onnx", 256, 512, true, true, false),
-        ("random_64x128_unfused", "cgi_stereo_random.onnx", 64, 128, false, false, false),
-        ("random_64x128_f32", "cgi_stereo_random.onnx", 64, 128, true, true, true),
-        ("random_64x128_unfused_f32", "cgi_stereo_random.onnx", 64, 128, false, false, true),
+    // (module, model file, h, w, fold BN + fuse activations, fuse the AFV and the expansions, all-f32 reference build,
+    // Winograd)
+    let mut variants: Vec<(&str, &str, usize, usize, bool, bool, bool, bool)> = vec![
+        ("random_64x128", "cgi_stereo_random.onnx", 64, 128, true, true, false, false),
+        ("random_256x512", "cgi_stereo_random.onnx", 256, 512, true, true, false, false),
+        ("random_64x128_unfused", "cgi_stereo_random.onnx", 64, 128, false, false, false, false),
+        ("random_64x128_f32", "cgi_stereo_random.onnx", 64, 128, true, true, true, false),
+        ("random_64x128_unfused_f32", "cgi_stereo_random.onnx", 64, 128, false, false, true, false),
     ];
     // The trained model, the default of the demo: also at the second benchmark
     // resolution, and with the fused blocks (AFV, expansion + depthwise) off,
     // BatchNorm and activations still folded, to check and time both paths.
     variants.extend([
-        ("synth_64x128", "cgi_stereo_synth.onnx", 64, 128, true, true, false),
-        ("synth_256x512", "cgi_stereo_synth.onnx", 256, 512, true, true, false),
-        ("synth_384x1248", "cgi_stereo_synth.onnx", 384, 1248, true, true, false),
-        ("synth_64x128_blocks_unfused", "cgi_stereo_synth.onnx", 64, 128, true, false, false),
-        ("synth_256x512_blocks_unfused", "cgi_stereo_synth.onnx", 256, 512, true, false, false),
-        ("synth_384x1248_blocks_unfused", "cgi_stereo_synth.onnx", 384, 1248, true, false, false),
+        ("synth_64x128", "cgi_stereo_synth.onnx", 64, 128, true, true, false, false),
+        ("synth_256x512", "cgi_stereo_synth.onnx", 256, 512, true, true, false, false),
+        ("synth_384x1248", "cgi_stereo_synth.onnx", 384, 1248, true, true, false, false),
+        ("synth_64x128_blocks_unfused", "cgi_stereo_synth.onnx", 64, 128, true, false, false, false),
+        ("synth_256x512_blocks_unfused", "cgi_stereo_synth.onnx", 256, 512, true, false, false, false),
+        ("synth_384x1248_blocks_unfused", "cgi_stereo_synth.onnx", 384, 1248, true, false, false, false),
+        // The host demo's build: 3x3 and 3x3x3 convolutions by F(2x2, 3x3).
+        ("synth_256x512_winograd", "cgi_stereo_synth.onnx", 256, 512, true, true, false, true),
     ]);
     // CGI_STEREO_TESTS_RESOLUTIONS=HxW[,HxW..]: only the kernels at these
     // resolutions. `.ci/run` sets it for the emulated aarch64 run, which skips
@@ -55,7 +58,7 @@ fn main() {
             .collect();
         variants.retain(|v| wanted.contains(&(v.2, v.3)));
     }
-    for (name, file, h, w, fold, blocks, f32_reference) in variants {
+    for (name, file, h, w, fold, blocks, f32_reference, winograd) in variants {
         let model = root.join("models").join(file);
         // Work memory for 4 bands of each streamed pair (the benches' and the
         // thread tests' 2, 3 and 16 threads run 2 to 4 bands at once); one
@@ -73,6 +76,7 @@ fn main() {
             .fuse_context_upsample(blocks)
             .fuse_topk_regression(blocks)
             .f32_reference(f32_reference)
+            .winograd(winograd)
             .threads(threads)
             .generate(&out)
             .unwrap_or_else(|e| fail(format!("{}: {e}", model.display())));

@@ -72,6 +72,11 @@ fn synth_384x1248_blocks_unfused() {
 }
 
 #[test]
+fn synth_256x512_winograd() {
+    check("synth_256x512_winograd");
+}
+
+#[test]
 fn every_generated_kernel_is_tested() {
     let tested = [
         "random_64x128",
@@ -85,6 +90,7 @@ fn every_generated_kernel_is_tested() {
         "synth_64x128_blocks_unfused",
         "synth_256x512_blocks_unfused",
         "synth_384x1248_blocks_unfused",
+        "synth_256x512_winograd",
     ];
     for k in all() {
         assert!(tested.contains(&k.name), "kernel {} has no test in against_tract.rs", k.name);
