@@ -11,6 +11,11 @@ fn fail(msg: String) -> ! {
     std::process::exit(1);
 }
 
+/// One generated kernel: (module, model file, h, w, fold BN + fuse
+/// activations, fuse the AFV and the expansions, all-f32 reference build,
+/// Winograd).
+type Variant = (&'static str, &'static str, usize, usize, bool, bool, bool, bool);
+
 fn main() {
     let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| fail("no manifest dir".into())))
         .join("..");
@@ -18,9 +23,7 @@ fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     let mut index = String::new();
     let mut kernels = Vec::new();
-    // (module, model file, h, w, fold BN + fuse activations, fuse the AFV and the expansions, all-f32 reference build,
-    // Winograd)
-    let mut variants: Vec<(&str, &str, usize, usize, bool, bool, bool, bool)> = vec![
+    let mut variants: Vec<Variant> = vec![
         ("random_64x128", "cgi_stereo_random.onnx", 64, 128, true, true, false, false),
         ("random_256x512", "cgi_stereo_random.onnx", 256, 512, true, true, false, false),
         ("random_64x128_unfused", "cgi_stereo_random.onnx", 64, 128, false, false, false, false),
