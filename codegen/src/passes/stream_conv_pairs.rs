@@ -14,8 +14,10 @@
 //! With Winograd on (`Options::winograd`), a pair in which either convolution
 //! would be computed by F(2x2, 3x3) stays two steps: that saves more time than
 //! streaming saves memory, and the option already trades memory for time. At
-//! 256x512 this keeps all three pairs apart (their 3x3 32 -> 32 and 64 -> 64
-//! convolutions): the arena grows from 7,199,744 to 8,799,232 bytes (4 threads).
+//! 256x512 this keeps five pairs apart: the three above (their 3x3 32 -> 32
+//! and 64 -> 64 convolutions) and two smaller ones whose first convolution
+//! qualifies (`Conv_3679`, `Conv_3696`); the arena grows from 7,199,744 to
+//! 8,799,232 bytes (4 threads).
 //!
 //! Runs after `fuse_expand_depthwise`, so inverted-residual pairs keep their
 //! own label; in a chain `a -> b -> c` the first qualifying pair is taken.
