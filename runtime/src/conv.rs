@@ -744,7 +744,7 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
 }
 
 /// The general convolution loops; `ISA` picks the inner kernel of full
-/// channel blocks (see [`flush_block`]).
+/// channel blocks (see [`apply_taps`]).
 ///
 /// Output is computed tile by tile (one output row segment of up to [`TILE`]
 /// columns) for up to [`SUPER`] channel blocks of one group at once, so each
@@ -1001,12 +1001,18 @@ fn flush_super<I: Element, W: Element, const ISA: u8>(
     s: &SuperBlock,
 ) {
     let Panel { rows, lists, weights, .. } = panel;
+    let flat = rows.as_flattened();
     for (q, list) in lists.iter().enumerate().take(s.sets) {
+        let n_taps = list.n_taps.min(PANEL_TAPS);
+        // Checked once for all the blocks the list is applied to.
+        let reads = Reads::of_list(flat, list);
+        let runs = list.runs.get(..list.n_runs).unwrap_or_default();
         let accs = acc.get_mut(q * s.blocks..(q + 1) * s.blocks).unwrap_or_default();
         for (j, a) in accs.iter_mut().enumerate() {
             let ob = s.ob0 + j * OC_BLOCK;
             let nb = OC_BLOCK.min(s.sb_end - (s.sb + j * OC_BLOCK));
-            flush_block::<I, W, ISA>(rows, list, weights, a, lay, w, (s.g, ob, nb), s.n);
+            lay.widen_taps::<W, ISA>(w, (s.g, ob, nb), runs, &mut weights[..n_taps]);
+            apply_taps::<I, W, ISA>(a, &reads, &weights[..n_taps], nb, s.n);
         }
     }
     panel.clear();
@@ -1146,7 +1152,7 @@ struct Panel {
     /// The most taps any one list holds (what [`Panel::fits`] checks).
     most_taps: usize,
     /// The widened weights of one channel block for each tap of a list
-    /// (filled by [`flush_block`]; kept here so that no flush zeroes its own).
+    /// (filled by [`flush_super`]; kept here so that no flush zeroes its own).
     weights: [[f32; OC_BLOCK]; PANEL_TAPS],
 }
 
@@ -1156,6 +1162,10 @@ struct Taps {
     offsets: [usize; PANEL_TAPS],
     /// Taps in use.
     n_taps: usize,
+    /// The largest of `offsets[..n_taps]` (0 when there are none), kept by
+    /// every method that adds or removes taps, so that [`Reads`] need not
+    /// look for it.
+    most: usize,
     /// The taps in runs of consecutive `(ci, tap)` (found as taps are added,
     /// once for all the channel blocks the panel is applied to): the only
     /// record of each tap's input channel and kernel position.
@@ -1185,7 +1195,7 @@ const PANEL_TAPS: usize = 64;
 
 impl Taps {
     fn new(ksize: usize) -> Self {
-        Taps { offsets: [0; PANEL_TAPS], n_taps: 0, runs: [Run::default(); PANEL_TAPS], n_runs: 0, ksize }
+        Taps { offsets: [0; PANEL_TAPS], n_taps: 0, most: 0, runs: [Run::default(); PANEL_TAPS], n_runs: 0, ksize }
     }
 
     /// Add a tap reading from flat offset `offset`, for input channel and
@@ -1196,6 +1206,7 @@ impl Taps {
         let Some(off) = self.offsets.get_mut(k) else { return };
         *off = offset;
         self.n_taps += 1;
+        self.most = self.most.max(offset);
         let linear = tap.0 * self.ksize + tap.1;
         match self.n_runs.checked_sub(1).and_then(|r| self.runs.get_mut(r)) {
             Some(run) if run.linear + run.len == linear => run.len += 1,
@@ -1220,6 +1231,7 @@ impl Taps {
             *o = at + i * step;
         }
         self.n_taps += count;
+        self.most = self.most.max(at + count.saturating_sub(1) * step);
         let linear = ci * self.ksize + tap;
         match self.n_runs.checked_sub(1).and_then(|r| self.runs.get_mut(r)) {
             Some(run) if run.linear + run.len == linear => run.len += count,
@@ -1288,46 +1300,64 @@ impl Panel {
         self.most_taps = 0;
         for l in &mut self.lists {
             l.n_taps = 0;
+            l.most = 0;
             l.n_runs = 0;
         }
     }
 }
 
-/// Apply every tap of `list`, in order, to lanes `..n` of one block's
-/// accumulators (rounded up to a whole vector): the block of `nb` channels
-/// at channel `ob` of group `g`, from inputs of type `I` in `rows`.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn flush_block<I: Element, W: Element, const ISA: u8>(
-    rows: &[[f32; ROW]; PANEL_ROWS],
-    list: &Taps,
-    weights: &mut [[f32; OC_BLOCK]; PANEL_TAPS],
-    acc: &mut [[f32; TILE]; OC_BLOCK],
-    lay: &Layout,
-    w: &[W],
-    (g, ob, nb): (usize, usize, usize),
-    n: usize,
-) {
-    let flat = rows.as_flattened();
-    let n_taps = list.n_taps.min(PANEL_TAPS);
-    let offsets = &list.offsets[..n_taps];
-    let runs = list.runs.get(..list.n_runs).unwrap_or_default();
-    lay.widen_taps::<W, ISA>(w, (g, ob, nb), runs, &mut weights[..n_taps]);
-    apply_taps::<I, W, ISA>(acc, flat, offsets, &weights[..n_taps], nb, n);
+/// Panel rows in f32 and the offsets of a list of taps into them, with
+/// whether every offset has [`TILE`] values after it (found once, when it is
+/// made, for all the channel blocks and lanes the list is applied to): the
+/// register kernels then read a tap's lanes without a check per tap, so
+/// `whole` must never be true unless it holds.
+struct Reads<'a> {
+    flat: &'a [f32],
+    offsets: &'a [usize],
+    /// `offset + TILE <= flat.len()` for every offset (read by the SIMD
+    /// kernels only).
+    #[cfg_attr(
+        not(any(all(feature = "std", target_arch = "x86_64"), all(target_arch = "aarch64", target_feature = "neon"))),
+        allow(dead_code)
+    )]
+    whole: bool,
+}
+
+impl<'a> Reads<'a> {
+    /// Any offsets; their largest is found here.
+    #[inline(always)]
+    fn new(flat: &'a [f32], offsets: &'a [usize]) -> Self {
+        let most = offsets.iter().fold(0, |m, &o| m.max(o));
+        Reads { flat, offsets, whole: Self::fits(most, flat) }
+    }
+
+    /// The taps of a panel's list, whose largest offset the list keeps
+    /// ([`Taps::most`]).
+    #[inline(always)]
+    fn of_list(flat: &'a [f32], list: &'a Taps) -> Self {
+        let offsets = list.offsets.get(..list.n_taps).unwrap_or_default();
+        Reads { flat, offsets, whole: Self::fits(list.most, flat) }
+    }
+
+    /// Whether `most + TILE <= flat.len()`.
+    #[inline(always)]
+    fn fits(most: usize, flat: &[f32]) -> bool {
+        most.checked_add(TILE).is_some_and(|end| end <= flat.len())
+    }
 }
 
 /// Add `ws[t][o] * flat[offsets[t] + lane]` to `acc[o][lane]` for each tap
-/// `t` in order, the first `nb` channels and lanes `..n` (rounded up to a
-/// whole vector: `flat` holds that many values after each offset, or the tap
-/// is skipped), on `ISA`'s register kernel for a full block or one channel,
-/// else on the portable loop. `I` is the type the values of `flat` were
+/// `t` of `reads` in order, the first `nb` channels and lanes `..n` (rounded
+/// up to a whole vector: `flat` holds that many values after each offset, or
+/// the tap is skipped), on `ISA`'s register kernel for a full block or one
+/// channel where every offset has a whole tile after it, else on the portable
+/// loop. `I` is the type the values of `flat` were
 /// widened from (see [`fma_row`]).
 #[inline(always)]
 #[allow(unsafe_code)]
 fn apply_taps<I: Element, W: Element, const ISA: u8>(
     acc: &mut [[f32; TILE]; OC_BLOCK],
-    flat: &[f32],
-    offsets: &[usize],
+    reads: &Reads,
     ws: &[[f32; OC_BLOCK]],
     nb: usize,
     n: usize,
@@ -1335,27 +1365,28 @@ fn apply_taps<I: Element, W: Element, const ISA: u8>(
     match ISA {
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
         // SAFETY: ISA is AVX512 only inside `run_image_avx512`, entered after
-        // the CPU reported AVX-512F.
-        AVX512 if nb == OC_BLOCK => unsafe { simd::block_avx512(acc, flat, offsets, ws, n) },
+        // the CPU reported AVX-512F; `reads.whole` is the kernel's bound.
+        AVX512 if nb == OC_BLOCK && reads.whole => unsafe { simd::block_avx512(acc, reads, ws, n) },
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
         // SAFETY: ISA is AVX2 only inside `run_image_avx2`, entered after the
-        // CPU reported AVX2.
-        AVX2 if nb == OC_BLOCK => unsafe { simd::block_avx2(acc, flat, offsets, ws, n) },
+        // CPU reported AVX2; `reads.whole` is the kernel's bound.
+        AVX2 if nb == OC_BLOCK && reads.whole => unsafe { simd::block_avx2(acc, reads, ws, n) },
         #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
-        // SAFETY: this arm exists only in builds whose target enables NEON.
-        NEON if nb == OC_BLOCK => unsafe { simd::block_neon(acc, flat, offsets, ws, n) },
+        // SAFETY: this arm exists only in builds whose target enables NEON;
+        // `reads.whole` is the kernel's bound.
+        NEON if nb == OC_BLOCK && reads.whole => unsafe { simd::block_neon(acc, reads, ws, n) },
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
         // SAFETY: as for `block_avx512`.
-        AVX512 if nb == 1 => unsafe { simd::single_avx512(&mut acc[0], flat, offsets, ws, n) },
+        AVX512 if nb == 1 && reads.whole => unsafe { simd::single_avx512(&mut acc[0], reads, ws, n) },
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
         // SAFETY: as for `block_avx2`.
-        AVX2 if nb == 1 => unsafe { simd::single_avx2(&mut acc[0], flat, offsets, ws, n) },
+        AVX2 if nb == 1 && reads.whole => unsafe { simd::single_avx2(&mut acc[0], reads, ws, n) },
         #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
         // SAFETY: as for `block_neon`.
-        NEON if nb == 1 => unsafe { simd::single_neon(&mut acc[0], flat, offsets, ws, n) },
+        NEON if nb == 1 && reads.whole => unsafe { simd::single_neon(&mut acc[0], reads, ws, n) },
         _ => {
-            for (&off, w) in offsets.iter().zip(ws) {
-                let Some(v) = flat.get(off..off + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok()) else {
+            for (&off, w) in reads.offsets.iter().zip(ws) {
+                let Some(v) = reads.flat.get(off..off + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok()) else {
                     continue;
                 };
                 for (a, &wv) in acc.iter_mut().zip(w).take(nb) {

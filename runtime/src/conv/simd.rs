@@ -5,11 +5,13 @@
 //! and applying the tap's eight weights to it with fused multiply-adds. The
 //! taps are applied in panel order and each step rounds once, exactly as the
 //! portable path does with [`crate::fma::mul_add`], so results are
-//! bit-identical to it.
+//! bit-identical to it. They read each tap's lanes without a check of their
+//! own: [`Reads`] has checked that every offset has a whole tile after it,
+//! and no kernel reads past lane [`TILE`] of a tap (`over_lanes!`).
 
 #![allow(unsafe_code)]
 
-use super::{OC_BLOCK, TILE};
+use super::{Reads, OC_BLOCK, TILE};
 
 /// The lanes of a tile (`n` rounded up to whole vectors of `lanes`), `vecs`
 /// vectors at a time, then one at a time: `chunk::<V>(args.., c)` for each
@@ -41,13 +43,7 @@ macro_rules! block_kernel {
      zero = $zero:expr, load = $load:path, store = $store:path, tap = $tap:path) => {
         $(#[$attr])*
         #[target_feature(enable = $feature)]
-        pub(super) fn $name(
-            acc: &mut [[f32; TILE]; OC_BLOCK],
-            flat: &[f32],
-            offsets: &[usize],
-            weights: &[[f32; OC_BLOCK]],
-            n: usize,
-        ) {
+        pub(super) fn $name(acc: &mut [[f32; TILE]; OC_BLOCK], reads: &Reads, weights: &[[f32; OC_BLOCK]], n: usize) {
             /// Lanes `c..c + V * L` of every channel of the block, over all taps.
             #[inline]
             #[target_feature(enable = $feature)]
@@ -59,6 +55,9 @@ macro_rules! block_kernel {
                 c: usize,
             ) {
                 const L: usize = $lanes;
+                if c + V * L > TILE {
+                    return;
+                }
                 let mut r: [[$vec; V]; OC_BLOCK] = [[$zero; V]; OC_BLOCK];
                 for (r, a) in r.iter_mut().zip(acc.iter()) {
                     let Some(a) = a.get(c..c + V * L) else { continue };
@@ -90,7 +89,8 @@ macro_rules! block_kernel {
                     }
                 }
             }
-            /// One tap on the `V` vectors of lanes from `flat[at..]`.
+            /// One tap on the `V` vectors of lanes from `flat[at..]`, where
+            /// `at` is a tap's offset plus `c`, `c + V * L <= TILE`.
             #[inline]
             #[target_feature(enable = $feature)]
             fn apply<const V: usize>(
@@ -100,7 +100,9 @@ macro_rules! block_kernel {
                 ws: &[f32; OC_BLOCK],
             ) {
                 const L: usize = $lanes;
-                let Some(v) = flat.get(at..at + V * L) else { return };
+                // SAFETY: `at + V * L <= offset + TILE <= flat.len()` (the
+                // caller's bound and `Reads::whole`).
+                let v = unsafe { flat.get_unchecked(at..at + V * L) };
                 let mut x: [$vec; V] = [$zero; V];
                 for (x, v) in x.iter_mut().zip(v.chunks_exact(L)) {
                     if let Ok(v) = <&[f32; L]>::try_from(v) {
@@ -109,7 +111,7 @@ macro_rules! block_kernel {
                 }
                 $tap(r, &x, ws);
             }
-            over_lanes!(n, $lanes, $vecs, chunk(acc, flat, offsets, weights));
+            over_lanes!(n, $lanes, $vecs, chunk(acc, reads.flat, reads.offsets, weights));
         }
     };
 }
@@ -123,7 +125,7 @@ macro_rules! single_kernel {
      zero = $zero:expr, load = $load:path, store = $store:path, fma = $fma:path) => {
         $(#[$attr])*
         #[target_feature(enable = $feature)]
-        pub(super) fn $name(acc: &mut [f32; TILE], flat: &[f32], offsets: &[usize], weights: &[[f32; OC_BLOCK]], n: usize) {
+        pub(super) fn $name(acc: &mut [f32; TILE], reads: &Reads, weights: &[[f32; OC_BLOCK]], n: usize) {
             /// Lanes `c..c + V * L` over all taps.
             #[inline]
             #[target_feature(enable = $feature)]
@@ -135,6 +137,9 @@ macro_rules! single_kernel {
                 c: usize,
             ) {
                 const L: usize = $lanes;
+                if c + V * L > TILE {
+                    return;
+                }
                 let Some(a) = acc.get_mut(c..c + V * L) else { return };
                 let mut r: [$vec; V] = [$zero; V];
                 for (r, a) in r.iter_mut().zip(a.chunks_exact(L)) {
@@ -143,7 +148,9 @@ macro_rules! single_kernel {
                     }
                 }
                 for (&off, &[w, ..]) in offsets.iter().zip(weights) {
-                    let Some(v) = flat.get(off + c..off + c + V * L) else { continue };
+                    // SAFETY: `c + V * L <= TILE` (checked above) and
+                    // `off + TILE <= flat.len()` (`Reads::whole`).
+                    let v = unsafe { flat.get_unchecked(off + c..off + c + V * L) };
                     for (r, v) in r.iter_mut().zip(v.chunks_exact(L)) {
                         if let Ok(v) = <&[f32; L]>::try_from(v) {
                             *r = $fma(*r, $load(v), w);
@@ -156,7 +163,7 @@ macro_rules! single_kernel {
                     }
                 }
             }
-            over_lanes!(n, $lanes, $vecs, chunk(acc, flat, offsets, weights));
+            over_lanes!(n, $lanes, $vecs, chunk(acc, reads.flat, reads.offsets, weights));
         }
     };
 }
@@ -236,6 +243,9 @@ mod x86 {
         c: usize,
     ) {
         const { assert!(V >= 1 && V <= 3) };
+        if c + V * 8 > super::TILE {
+            return;
+        }
         let mut r = [[_mm256_setzero_ps(); 3]; OC_BLOCK / 2];
         for (r, a) in r.iter_mut().zip(acc.iter()) {
             let Some(a) = a.get(c..c + V * 8) else { return };
@@ -247,7 +257,10 @@ mod x86 {
         }
         let [[a0, b0, d0], [a1, b1, d1], [a2, b2, d2], [a3, b3, d3]] = &mut r;
         for (&off, ws) in offsets.iter().zip(weights) {
-            let (Some(v), Some(w)) = (flat.get(off + c..off + c + V * 8), ws.get(ch..ch + 4)) else { continue };
+            let Some(w) = ws.get(ch..ch + 4) else { continue };
+            // SAFETY: `c + V * 8 <= TILE` (checked above) and
+            // `off + TILE <= flat.len()` (`Reads::whole`).
+            let v = unsafe { flat.get_unchecked(off + c..off + c + V * 8) };
             // SAFETY: `v` holds V * 8 f32 and `w` 4 f32: the loads and
             // broadcasts stay inside them; the instructions are AVX2 / FMA,
             // which this function's target features require; no stack, no
@@ -378,13 +391,8 @@ block_kernel!(
 /// convolution at 128x256 on an AVX2-only AMD EPYC took 95 ms; this way, 81.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[target_feature(enable = "avx2,fma")]
-pub(super) fn block_avx2(
-    acc: &mut [[f32; TILE]; OC_BLOCK],
-    flat: &[f32],
-    offsets: &[usize],
-    weights: &[[f32; OC_BLOCK]],
-    n: usize,
-) {
+pub(super) fn block_avx2(acc: &mut [[f32; TILE]; OC_BLOCK], reads: &Reads, weights: &[[f32; OC_BLOCK]], n: usize) {
+    let (flat, offsets) = (reads.flat, reads.offsets);
     const HALF: usize = OC_BLOCK / 2;
     let lanes = n.min(TILE).div_ceil(8) * 8;
     let (lo, hi) = acc.split_at_mut(HALF);

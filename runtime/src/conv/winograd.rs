@@ -32,7 +32,7 @@
 use core::num::NonZeroUsize;
 use core::ops::Range;
 
-use super::{apply_taps, load, store, Conv, Layout, Run, WeightLayout, BASE_ISA, OC_BLOCK, PANEL_TAPS, TILE};
+use super::{apply_taps, load, store, Conv, Layout, Reads, Run, WeightLayout, BASE_ISA, OC_BLOCK, PANEL_TAPS, TILE};
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 use super::{AVX2, AVX512};
 use crate::parallel::{bands, run_each, Parallel, Planes, Rows, MAX_TASKS};
@@ -302,7 +302,7 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
                             let run = Run { first: 0, len, linear: e * taps + t0 };
                             lay.widen_taps::<W, ISA>(w, (0, ob, nb), &[run], &mut ws[..len]);
                             let panel = work.get((e * taps + t0) * TILES..).unwrap_or_default();
-                            apply_taps::<f32, W, ISA>(&mut acc, panel, &offsets[..len], &ws[..len], nb, n);
+                            apply_taps::<f32, W, ISA>(&mut acc, &Reads::new(panel, &offsets[..len]), &ws[..len], nb, n);
                         }
                         gather_outputs(&acc, &mut out, e, nb, n);
                     }
