@@ -19,7 +19,9 @@ fn main() {
     });
     println!("cargo:rustc-link-search={}", out.display());
     let model = root.join(std::env::var("FIRMWARE_MODEL").unwrap_or_else(|_| "models/cgi_stereo_synth.onnx".into()));
-    if let Err(e) = firmware_support::build::prepare(&root, &model, 64, 128, Some(".weights"), &out) {
+    if let Err(e) =
+        firmware_support::build::prepare(&root, &model, 64, 128, |b| b.weights_link_section(".weights"), &out)
+    {
         eprintln!("cortex-m7 build: {e}");
         std::process::exit(1);
     }

@@ -12,7 +12,7 @@ fn main() {
     println!("cargo:rerun-if-env-changed=STEREO_KERNEL_MODEL");
     let model =
         root.join(std::env::var("STEREO_KERNEL_MODEL").unwrap_or_else(|_| "models/cgi_stereo_synth.onnx".into()));
-    if let Err(e) = firmware_support::build::prepare(&root, &model, 64, 128, None, &out) {
+    if let Err(e) = firmware_support::build::prepare(&root, &model, 64, 128, |b| b, &out) {
         eprintln!("stereo-kernel-nostd build: {e}");
         std::process::exit(1);
     }

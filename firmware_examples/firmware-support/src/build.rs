@@ -10,19 +10,17 @@ use std::vec::Vec;
 /// Generate module `kernel` for `model` at `h x w` into `out`, fit the bundled
 /// Middlebury pair to it (`left.rgb`, `right.rgb`) and run the same program on
 /// the host with the in-process executor (`expected.f32`, bit-identical to
-/// what the generated code computes). `weights_section` places the weight blob.
+/// what the generated code computes). `configure` sets the image's own
+/// options on the builder (where the weight blob goes, Winograd).
 pub fn prepare(
     root: &Path,
     model: &Path,
     h: usize,
     w: usize,
-    weights_section: Option<&str>,
+    configure: impl FnOnce(cgi_stereo_codegen::Builder) -> cgi_stereo_codegen::Builder,
     out: &Path,
 ) -> Result<(), String> {
-    let mut builder = cgi_stereo_codegen::Builder::new(model).resolution(h, w).module_name("kernel");
-    if let Some(s) = weights_section {
-        builder = builder.weights_link_section(s);
-    }
+    let builder = configure(cgi_stereo_codegen::Builder::new(model).resolution(h, w).module_name("kernel"));
     let generated = builder.generate(out).map_err(|e| format!("{}: {e}", model.display()))?;
     let samples = root.join("samples/motorcycle");
     std::println!("cargo:rerun-if-changed={}", samples.display());
