@@ -235,9 +235,53 @@ fn correlation<Q: Parallel + ?Sized, E: Element>(
 }
 
 /// Rows `first..` of level `d` of the correlation plane into `slot` (as
-/// many rows as it holds), `acc` the same rows in f32.
+/// many rows as it holds), `acc` the same rows in f32: on AVX2 where the CPU
+/// has it (std builds on x86_64; the same operations, so the same bits),
+/// else as compiled.
 #[allow(clippy::too_many_arguments)]
+#[allow(unsafe_code)]
 fn correlation_rows<E: Element>(
+    p: &Afv,
+    left: &[E],
+    right: &[E],
+    inv: (&[f32], &[f32]),
+    acc: &mut [f32],
+    d: usize,
+    slot: &mut [E],
+    first: usize,
+) {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("f16c") {
+        // SAFETY: the CPU reports the features the function enables.
+        return unsafe { correlation_rows_avx2(p, left, right, inv, acc, d, slot, first) };
+    }
+    correlation_rows_body(p, left, right, inv, acc, d, slot, first)
+}
+
+/// [`correlation_rows_body`] compiled for AVX2 and F16C.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2,f16c")]
+#[allow(clippy::too_many_arguments)]
+fn correlation_rows_avx2<E: Element>(
+    p: &Afv,
+    left: &[E],
+    right: &[E],
+    inv: (&[f32], &[f32]),
+    acc: &mut [f32],
+    d: usize,
+    slot: &mut [E],
+    first: usize,
+) {
+    correlation_rows_body(p, left, right, inv, acc, d, slot, first)
+}
+
+/// The loops of [`correlation_rows`]: per channel and row the product of
+/// the left row and the right row shifted by `d`, summed over channels
+/// (multiply, then add: no fused step, so every build gives the same bits),
+/// then scaled by both inverse norms and `1 / C` and narrowed.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn correlation_rows_body<E: Element>(
     p: &Afv,
     left: &[E],
     right: &[E],
@@ -271,6 +315,7 @@ fn correlation_rows<E: Element>(
         }
     }
     let scale = 1.0 / p.channels as f32;
+    let mut out = [0f32; COLS];
     for j in 0..rows {
         let at = (first + j) * w;
         let (il, ir) = (inv_l.get(at + d..at + w).unwrap_or_default(), inv_r.get(at..at + w).unwrap_or_default());
@@ -278,8 +323,11 @@ fn correlation_rows<E: Element>(
         let s = slot.get_mut(j * w..(j + 1) * w).unwrap_or_default();
         let Some((head, tail)) = s.split_at_mut_checked(d) else { continue };
         head.fill(E::default());
-        for (((s, a), il), ir) in tail.iter_mut().zip(a).zip(il).zip(ir) {
-            *s = E::from_f32(*a * il * ir * scale);
+        for (((s, a), il), ir) in tail.chunks_mut(COLS).zip(a.chunks(COLS)).zip(il.chunks(COLS)).zip(ir.chunks(COLS)) {
+            for (((o, a), il), ir) in out.iter_mut().zip(a).zip(il).zip(ir) {
+                *o = *a * il * ir * scale;
+            }
+            narrow_slice(out.get(..s.len()).unwrap_or_default(), s);
         }
     }
 }
