@@ -991,7 +991,10 @@ struct SuperBlock {
 }
 
 /// Apply the panel's taps of each set to every block of that set, then
-/// empty it.
+/// empty it. Where every set's taps have the same `(ci, tap)` in the same
+/// order (the output rows of a tile away from the image's top and bottom
+/// edges; checked once per flush), each block's weights are widened once
+/// for all the sets.
 #[inline(always)]
 fn flush_super<I: Element, W: Element, const ISA: u8>(
     panel: &mut Panel,
@@ -1002,16 +1005,33 @@ fn flush_super<I: Element, W: Element, const ISA: u8>(
 ) {
     let Panel { rows, lists, weights, .. } = panel;
     let flat = rows.as_flattened();
-    for (q, list) in lists.iter().enumerate().take(s.sets) {
+    let lists = lists.get(..s.sets).unwrap_or_default();
+    let block = |j: usize| (s.g, s.ob0 + j * OC_BLOCK, OC_BLOCK.min(s.sb_end - (s.sb + j * OC_BLOCK)));
+    if let [first, rest @ ..] = lists {
+        if !rest.is_empty() && rest.iter().all(|l| l.same_weights(first)) {
+            let n_taps = first.n_taps.min(PANEL_TAPS);
+            let runs = first.runs.get(..first.n_runs).unwrap_or_default();
+            for j in 0..s.blocks {
+                let (g, ob, nb) = block(j);
+                lay.widen_taps::<W, ISA>(w, (g, ob, nb), runs, &mut weights[..n_taps]);
+                for (q, list) in lists.iter().enumerate() {
+                    let Some(a) = acc.get_mut(q * s.blocks + j) else { continue };
+                    apply_taps::<I, W, ISA>(a, &Reads::of_list(flat, list), &weights[..n_taps], nb, s.n);
+                }
+            }
+            panel.clear();
+            return;
+        }
+    }
+    for (q, list) in lists.iter().enumerate() {
         let n_taps = list.n_taps.min(PANEL_TAPS);
         // Checked once for all the blocks the list is applied to.
         let reads = Reads::of_list(flat, list);
         let runs = list.runs.get(..list.n_runs).unwrap_or_default();
         let accs = acc.get_mut(q * s.blocks..(q + 1) * s.blocks).unwrap_or_default();
         for (j, a) in accs.iter_mut().enumerate() {
-            let ob = s.ob0 + j * OC_BLOCK;
-            let nb = OC_BLOCK.min(s.sb_end - (s.sb + j * OC_BLOCK));
-            lay.widen_taps::<W, ISA>(w, (s.g, ob, nb), runs, &mut weights[..n_taps]);
+            let (g, ob, nb) = block(j);
+            lay.widen_taps::<W, ISA>(w, (g, ob, nb), runs, &mut weights[..n_taps]);
             apply_taps::<I, W, ISA>(a, &reads, &weights[..n_taps], nb, s.n);
         }
     }
@@ -1179,7 +1199,7 @@ struct Taps {
 
 /// Taps `first..first + len` of a list, whose `(ci, tap)` are consecutive
 /// from `ci * ksize + tap == linear`.
-#[derive(Clone, Copy, Default)]
+#[derive(Clone, Copy, Default, PartialEq)]
 struct Run {
     first: usize,
     len: usize,
@@ -1242,6 +1262,15 @@ impl Taps {
                 }
             }
         }
+    }
+}
+
+impl Taps {
+    /// Whether `other` has the same `(ci, tap)` in the same order (so the
+    /// same weights), whatever rows and columns its taps read.
+    #[inline(always)]
+    fn same_weights(&self, other: &Taps) -> bool {
+        self.n_taps == other.n_taps && self.runs.get(..self.n_runs) == other.runs.get(..other.n_runs)
     }
 }
 
