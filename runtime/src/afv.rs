@@ -226,7 +226,8 @@ fn correlation<Q: Parallel + ?Sized, E: Element>(
             return;
         };
         (slot, acc) = (s_rest, a_rest);
-        let job = move || correlation_rows(p, left, right, inv, a, d, s, t * band_rows);
+        let band = Band { p, left, right, inv, d, first: t * band_rows };
+        let job = move || correlation_rows(band, a, s);
         if jobs.push(job).is_err() {
             return;
         }
@@ -234,45 +235,38 @@ fn correlation<Q: Parallel + ?Sized, E: Element>(
     run_each(par, &mut jobs);
 }
 
-/// Rows `first..` of level `d` of the correlation plane into `slot` (as
-/// many rows as it holds), `acc` the same rows in f32: on AVX2 where the CPU
-/// has it (std builds on x86_64; the same operations, so the same bits),
-/// else as compiled.
-#[allow(clippy::too_many_arguments)]
-#[allow(unsafe_code)]
-fn correlation_rows<E: Element>(
-    p: &Afv,
-    left: &[E],
-    right: &[E],
-    inv: (&[f32], &[f32]),
-    acc: &mut [f32],
+/// The inputs of one band of a correlation level: level `d`'s rows from
+/// `first` on.
+#[derive(Clone, Copy)]
+struct Band<'a, E> {
+    p: &'a Afv,
+    left: &'a [E],
+    right: &'a [E],
+    /// Inverse norms of the left and right features.
+    inv: (&'a [f32], &'a [f32]),
     d: usize,
-    slot: &mut [E],
     first: usize,
-) {
+}
+
+/// The band's rows of the correlation plane into `slot` (as many rows as it
+/// holds), `acc` the same rows in f32: on AVX2 where the CPU has it (std
+/// builds on x86_64; the same operations, so the same bits), else as
+/// compiled.
+#[allow(unsafe_code)]
+fn correlation_rows<E: Element>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("f16c") {
         // SAFETY: the CPU reports the features the function enables.
-        return unsafe { correlation_rows_avx2(p, left, right, inv, acc, d, slot, first) };
+        return unsafe { correlation_rows_avx2(band, acc, slot) };
     }
-    correlation_rows_body(p, left, right, inv, acc, d, slot, first)
+    correlation_rows_body(band, acc, slot)
 }
 
 /// [`correlation_rows_body`] compiled for AVX2 and F16C.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[target_feature(enable = "avx2,f16c")]
-#[allow(clippy::too_many_arguments)]
-fn correlation_rows_avx2<E: Element>(
-    p: &Afv,
-    left: &[E],
-    right: &[E],
-    inv: (&[f32], &[f32]),
-    acc: &mut [f32],
-    d: usize,
-    slot: &mut [E],
-    first: usize,
-) {
-    correlation_rows_body(p, left, right, inv, acc, d, slot, first)
+fn correlation_rows_avx2<E: Element>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
+    correlation_rows_body(band, acc, slot)
 }
 
 /// The loops of [`correlation_rows`]: per channel and row the product of
@@ -280,17 +274,8 @@ fn correlation_rows_avx2<E: Element>(
 /// (multiply, then add: no fused step, so every build gives the same bits),
 /// then scaled by both inverse norms and `1 / C` and narrowed.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn correlation_rows_body<E: Element>(
-    p: &Afv,
-    left: &[E],
-    right: &[E],
-    (inv_l, inv_r): (&[f32], &[f32]),
-    acc: &mut [f32],
-    d: usize,
-    slot: &mut [E],
-    first: usize,
-) {
+fn correlation_rows_body<E: Element>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
+    let Band { p, left, right, inv: (inv_l, inv_r), d, first } = band;
     // Rows by index and `get`, dividing only by non-zero sizes: nothing here
     // can panic.
     let (Some(hw), Some(wn)) = (NonZeroUsize::new(p.plane()), NonZeroUsize::new(p.width)) else { return };
