@@ -2,14 +2,21 @@
 //! MobileNetV2's 3x3 layers): one channel at a time, from each converted input
 //! row straight into one tile of accumulators, without the general loop's
 //! channel blocks, panel and eight-wide weight vectors, of which a depthwise
-//! group would use one lane. The taps are applied in the general loop's order
-//! (`kz`, `ky`, `kx`) with the same rounding, so the bits are the same.
+//! group would use one lane. Where an fp16 value is widened in software
+//! (all but aarch64 with FEAT_FP16, whose `fcvt` is one instruction), a
+//! channel's weights are widened once per call, not once per tile and row.
+//! The taps are applied in the general loop's order (`kz`, `ky`, `kx`) with
+//! the same rounding, so the bits are the same.
 
 use core::num::NonZeroUsize;
 
 use super::{fma_row, gather, in_coord, store, Conv, Part, Span, HALO, ROW, TILE};
 use crate::parallel::Rows;
 use crate::{Element, Error};
+
+/// Taps of a channel widened once for all its tiles (more, as in a 7x7x7
+/// kernel, are widened where they are used; with hardware `fcvt`, none).
+const WIDE_TAPS: usize = if cfg!(all(target_arch = "aarch64", target_feature = "fp16")) { 0 } else { 32 };
 
 /// Whether [`run`] computes `p`: a (non-transposed) convolution with one
 /// input and one output channel per group.
@@ -48,7 +55,14 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
         // With one channel per group both weight layouts are `[c, kd, kh,
         // kw]`: the channel's taps are one slice.
         let taps = w.get(c * ksize..(c + 1) * ksize).ok_or(bad)?;
-        let weight = |tap: usize| taps.get(tap).map_or(0.0, |v| v.to_f32());
+        let mut wide_taps = [0f32; WIDE_TAPS];
+        for (d, s) in wide_taps.iter_mut().zip(taps) {
+            *d = s.to_f32();
+        }
+        let weight = |tap: usize| match wide_taps.get(tap) {
+            Some(&v) if ksize <= WIDE_TAPS => v,
+            _ => taps.get(tap).map_or(0.0, |v| v.to_f32()),
+        };
         for zy in part.rows.clone() {
             let (oz, oy) = (zy / oh_nz, zy % oh_nz);
             for t0 in (0..ow).step_by(TILE) {

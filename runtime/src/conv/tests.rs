@@ -298,11 +298,11 @@ fn f32_values_give_the_portable_bits_on_every_path() {
 }
 
 /// The depthwise kernel gives the general loop's bits (f16 and f32 values,
-/// stride 1 and 2 rows wider than a tile, dilation, 5x5, 3D, activation).
+/// stride 1, 2 and 3, rows wider than a tile, dilation, 5x5, 3D, activation).
 #[test]
 fn depthwise_kernel_gives_the_general_loops_bits() {
     #[allow(clippy::type_complexity)]
-    let cases: [(usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3], [usize; 3]); 7] = [
+    let cases: [(usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3], [usize; 3]); 8] = [
         (6, [1, 5, 150], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1]),
         (5, [1, 9, 70], [1, 3, 3], [1, 2, 2], [1, 1, 1], [0, 1, 1]),
         (3, [1, 6, 161], [1, 3, 3], [1, 2, 2], [1, 1, 1], [0, 1, 1]),
@@ -310,6 +310,7 @@ fn depthwise_kernel_gives_the_general_loops_bits() {
         (3, [1, 8, 20], [1, 3, 3], [1, 1, 1], [1, 2, 2], [0, 2, 2]),
         (4, [1, 7, 33], [1, 5, 5], [1, 1, 1], [1, 1, 1], [0, 2, 2]),
         (2, [4, 5, 9], [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1]),
+        (3, [1, 8, 100], [1, 3, 3], [1, 3, 3], [1, 1, 1], [0, 1, 1]),
     ];
     for (seed, (c, input, kernel, stride, dilation, pad)) in cases.into_iter().enumerate() {
         let out = |i: usize| (input[i] + 2 * pad[i] - dilation[i] * (kernel[i] - 1) - 1) / stride[i] + 1;
