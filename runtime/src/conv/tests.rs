@@ -361,6 +361,16 @@ fn full_channel_blocks_through_the_register_kernel() {
 }
 
 #[test]
+fn one_channel_through_the_register_kernel() {
+    // A block of one channel over whole tiles, a tile's remainder of half the
+    // kernel's vectors and of single vectors, and the phases of a 3D
+    // transposed convolution to one channel.
+    case(11, 8, 1, 1, [1, 4, 150], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, true);
+    case(12, 8, 9, 1, [1, 3, 100], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, true);
+    case(13, 4, 1, 1, [2, 3, 70], [4, 4, 4], [2, 2, 2], [1, 1, 1], [1, 1, 1], [1, 1, 1], true, false);
+}
+
+#[test]
 fn conv2d_3x3_same() {
     case(1, 5, 11, 1, [1, 9, 13], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, true);
 }
