@@ -2,9 +2,9 @@
 //! MobileNetV2's 3x3 layers): one channel at a time, from each converted input
 //! row straight into one tile of accumulators, without the general loop's
 //! channel blocks, panel and eight-wide weight vectors, of which a depthwise
-//! group would use one lane. Where an fp16 value is widened in software
-//! (all but aarch64 with FEAT_FP16, whose `fcvt` is one instruction), a
-//! channel's weights are widened once per call, not once per tile and row.
+//! group would use one lane. On the x86_64 hosts (where an fp16 value is
+//! widened in software) a channel's weights are widened once per call, not
+//! once per tile and row.
 //! The taps are applied in the general loop's order (`kz`, `ky`, `kx`) with
 //! the same rounding, so the bits are the same.
 
@@ -15,8 +15,12 @@ use crate::parallel::Rows;
 use crate::{Element, Error};
 
 /// Taps of a channel widened once for all its tiles (more, as in a 7x7x7
-/// kernel, are widened where they are used; with hardware `fcvt`, none).
-const WIDE_TAPS: usize = if cfg!(all(target_arch = "aarch64", target_feature = "fp16")) { 0 } else { 32 };
+/// kernel, are widened where they are used). Only on the x86_64 hosts: on
+/// the firmware targets, whose rows are narrow and whose pairs call this once
+/// per output row, it cost more than it saved (+0.07 % on the Cortex-M7 and
+/// +0.02 % on the Cortex-A53 at 64x128; +1 % on the Cortex-A76, whose `fcvt`
+/// widens a weight in one instruction).
+const WIDE_TAPS: usize = if cfg!(all(feature = "std", target_arch = "x86_64")) { 32 } else { 0 };
 
 /// Whether [`run`] computes `p`: a (non-transposed) convolution with one
 /// input and one output channel per group.
