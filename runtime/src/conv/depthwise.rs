@@ -10,16 +10,16 @@
 
 use core::num::NonZeroUsize;
 
-use super::{fma_row, gather, in_coord, store, Conv, Part, Span, HALO, ROW, TILE};
+use super::{fma_row, gather, in_coord, load, store, Conv, Part, Span, HALO, ROW, TILE};
 use crate::parallel::Rows;
 use crate::{Element, Error};
 
 /// Taps of a channel widened once for all its tiles (more, as in a 7x7x7
 /// kernel, are widened where they are used). Only on the x86_64 hosts: on
 /// the firmware targets, whose rows are narrow and whose pairs call this once
-/// per output row, it cost more than it saved (+0.07 % on the Cortex-M7 and
-/// +0.02 % on the Cortex-A53 at 64x128; +1 % on the Cortex-A76, whose `fcvt`
-/// widens a weight in one instruction).
+/// per output row, it did not pay (at 64x128: +0.07 % on the Cortex-M7, +1 %
+/// on the Cortex-A76, whose `fcvt` widens a weight in one instruction; on the
+/// Cortex-A53 +0.02 % or -0.14 % depending on the rest of the build).
 const WIDE_TAPS: usize = if cfg!(all(feature = "std", target_arch = "x86_64")) { 32 } else { 0 };
 
 /// Whether [`run`] computes `p`: a (non-transposed) convolution with one
@@ -60,12 +60,16 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
         // kw]`: the channel's taps are one slice.
         let taps = w.get(c * ksize..(c + 1) * ksize).ok_or(bad)?;
         let mut wide_taps = [0f32; WIDE_TAPS];
-        for (d, s) in wide_taps.iter_mut().zip(taps) {
-            *d = s.to_f32();
+        let cached = ksize <= WIDE_TAPS;
+        if cached {
+            load::<W, ISA>(taps, &mut wide_taps);
         }
-        let weight = |tap: usize| match wide_taps.get(tap) {
-            Some(&v) if ksize <= WIDE_TAPS => v,
-            _ => taps.get(tap).map_or(0.0, |v| v.to_f32()),
+        let weight = |tap: usize| {
+            if cached {
+                wide_taps.get(tap).copied().unwrap_or(0.0)
+            } else {
+                taps.get(tap).map_or(0.0, |v| v.to_f32())
+            }
         };
         for zy in part.rows.clone() {
             let (oz, oy) = (zy / oh_nz, zy % oh_nz);

@@ -21,7 +21,7 @@ macro_rules! over_lanes {
     ($n:expr, $lanes:expr, $vecs:expr, $chunk:ident($($arg:expr),*)) => {{
         const L: usize = $lanes;
         const V: usize = $vecs;
-        const H: usize = if V >= 4 { V / 2 } else { 1 };
+        const H: usize = V / 2;
         let lanes = $n.min(TILE).div_ceil(L) * L;
         let mut c = 0;
         while c + V * L <= lanes {
