@@ -6,75 +6,151 @@
 #![allow(unsafe_code)]
 use core::arch::x86_64::*;
 
-use crate::element::{narrow_f16_bits, widen_f16_bits};
-
-/// Widen `src` into `dst` (the shorter's length), 16 at a time.
+/// Widen `src` into `dst` (the shorter's length), 16 at a time; a tail is
+/// the last 16 again (overlapping, the same values), a slice shorter than 16
+/// goes to [`widen_f16c`].
 #[inline]
 #[target_feature(enable = "avx512f,f16c")]
 pub fn widen_avx512(src: &[u16], dst: &mut [f32]) {
     let n = src.len().min(dst.len());
     let (src, dst) = (&src[..n], &mut dst[..n]);
-    let (mut s, mut d) = (src.chunks_exact(16), dst.chunks_exact_mut(16));
-    for (s, d) in (&mut s).zip(&mut d) {
-        // SAFETY: both chunks hold 16 elements; unaligned access is allowed.
-        unsafe { _mm512_storeu_ps(d.as_mut_ptr(), _mm512_cvtph_ps(_mm256_loadu_si256(s.as_ptr().cast()))) };
+    if n < 16 {
+        return widen_f16c(src, dst);
     }
-    widen_f16c(s.remainder(), d.into_remainder());
+    for (s, d) in src.chunks_exact(16).zip(dst.chunks_exact_mut(16)) {
+        if let (Ok(s), Ok(d)) = (s.try_into(), d.try_into()) {
+            widen16(s, d);
+        }
+    }
+    if !n.is_multiple_of(16) {
+        let s = src.get(n - 16..).and_then(|s| s.try_into().ok());
+        let d = dst.get_mut(n - 16..).and_then(|d| d.try_into().ok());
+        if let (Some(s), Some(d)) = (s, d) {
+            widen16(s, d);
+        }
+    }
 }
 
-/// Widen `src` into `dst` (the shorter's length), 8 at a time.
+/// Widen `src` into `dst` (the shorter's length), 8 at a time; a tail is the
+/// last 8 again (overlapping), a slice shorter than 8 goes through a zeroed
+/// buffer of 8.
 #[inline]
 #[target_feature(enable = "avx2,f16c")]
 pub fn widen_f16c(src: &[u16], dst: &mut [f32]) {
     let n = src.len().min(dst.len());
     let (src, dst) = (&src[..n], &mut dst[..n]);
-    let (mut s, mut d) = (src.chunks_exact(8), dst.chunks_exact_mut(8));
-    for (s, d) in (&mut s).zip(&mut d) {
-        // SAFETY: both chunks hold 8 elements; unaligned access is allowed.
-        unsafe { _mm256_storeu_ps(d.as_mut_ptr(), _mm256_cvtph_ps(_mm_loadu_si128(s.as_ptr().cast()))) };
+    if n < 8 {
+        let (mut s, mut d) = ([0u16; 8], [0f32; 8]);
+        s.iter_mut().zip(src).for_each(|(b, v)| *b = *v);
+        widen8(&s, &mut d);
+        dst.iter_mut().zip(d).for_each(|(o, v)| *o = v);
+        return;
     }
-    for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
-        *d = widen_f16_bits(*s);
+    for (s, d) in src.chunks_exact(8).zip(dst.chunks_exact_mut(8)) {
+        if let (Ok(s), Ok(d)) = (s.try_into(), d.try_into()) {
+            widen8(s, d);
+        }
+    }
+    if !n.is_multiple_of(8) {
+        let s = src.get(n - 8..).and_then(|s| s.try_into().ok());
+        let d = dst.get_mut(n - 8..).and_then(|d| d.try_into().ok());
+        if let (Some(s), Some(d)) = (s, d) {
+            widen8(s, d);
+        }
     }
 }
 
-/// Narrow `src` into `dst` (the shorter's length), 16 at a time.
+/// Narrow `src` into `dst` (the shorter's length), 16 at a time, with tails
+/// as in [`widen_avx512`].
 #[inline]
 #[target_feature(enable = "avx512f,f16c")]
 pub fn narrow_avx512(src: &[f32], dst: &mut [u16]) {
     let n = src.len().min(dst.len());
     let (src, dst) = (&src[..n], &mut dst[..n]);
-    let (lo, hi) = (_mm512_set1_ps(-65504.0), _mm512_set1_ps(65504.0));
-    let (mut s, mut d) = (src.chunks_exact(16), dst.chunks_exact_mut(16));
-    for (s, d) in (&mut s).zip(&mut d) {
-        // SAFETY: both chunks hold 16 elements; unaligned access is allowed.
-        unsafe {
-            // max / min return their second operand when one is NaN: NaN stays NaN.
-            let v = _mm512_min_ps(hi, _mm512_max_ps(lo, _mm512_loadu_ps(s.as_ptr())));
-            let h = _mm512_cvtps_ph::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(v);
-            _mm256_storeu_si256(d.as_mut_ptr().cast(), h);
+    if n < 16 {
+        return narrow_f16c(src, dst);
+    }
+    for (s, d) in src.chunks_exact(16).zip(dst.chunks_exact_mut(16)) {
+        if let (Ok(s), Ok(d)) = (s.try_into(), d.try_into()) {
+            narrow16(s, d);
         }
     }
-    narrow_f16c(s.remainder(), d.into_remainder());
+    if !n.is_multiple_of(16) {
+        let s = src.get(n - 16..).and_then(|s| s.try_into().ok());
+        let d = dst.get_mut(n - 16..).and_then(|d| d.try_into().ok());
+        if let (Some(s), Some(d)) = (s, d) {
+            narrow16(s, d);
+        }
+    }
 }
 
-/// Narrow `src` into `dst` (the shorter's length), 8 at a time.
+/// Narrow `src` into `dst` (the shorter's length), 8 at a time, with tails as
+/// in [`widen_f16c`].
 #[inline]
 #[target_feature(enable = "avx2,f16c")]
 pub fn narrow_f16c(src: &[f32], dst: &mut [u16]) {
     let n = src.len().min(dst.len());
     let (src, dst) = (&src[..n], &mut dst[..n]);
-    let (lo, hi) = (_mm256_set1_ps(-65504.0), _mm256_set1_ps(65504.0));
-    let (mut s, mut d) = (src.chunks_exact(8), dst.chunks_exact_mut(8));
-    for (s, d) in (&mut s).zip(&mut d) {
-        // SAFETY: both chunks hold 8 elements; unaligned access is allowed.
-        unsafe {
-            let v = _mm256_min_ps(hi, _mm256_max_ps(lo, _mm256_loadu_ps(s.as_ptr())));
-            _mm_storeu_si128(d.as_mut_ptr().cast(), _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v));
+    if n < 8 {
+        let (mut s, mut d) = ([0f32; 8], [0u16; 8]);
+        s.iter_mut().zip(src).for_each(|(b, v)| *b = *v);
+        narrow8(&s, &mut d);
+        dst.iter_mut().zip(d).for_each(|(o, v)| *o = v);
+        return;
+    }
+    for (s, d) in src.chunks_exact(8).zip(dst.chunks_exact_mut(8)) {
+        if let (Ok(s), Ok(d)) = (s.try_into(), d.try_into()) {
+            narrow8(s, d);
         }
     }
-    for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
-        *d = narrow_f16_bits(s.clamp(-65504.0, 65504.0));
+    if !n.is_multiple_of(8) {
+        let s = src.get(n - 8..).and_then(|s| s.try_into().ok());
+        let d = dst.get_mut(n - 8..).and_then(|d| d.try_into().ok());
+        if let (Some(s), Some(d)) = (s, d) {
+            narrow8(s, d);
+        }
+    }
+}
+
+/// Widen 16 values.
+#[inline]
+#[target_feature(enable = "avx512f,f16c")]
+fn widen16(s: &[u16; 16], d: &mut [f32; 16]) {
+    // SAFETY: both arrays hold 16 elements; unaligned access is allowed.
+    unsafe { _mm512_storeu_ps(d.as_mut_ptr(), _mm512_cvtph_ps(_mm256_loadu_si256(s.as_ptr().cast()))) };
+}
+
+/// Widen 8 values.
+#[inline]
+#[target_feature(enable = "avx2,f16c")]
+fn widen8(s: &[u16; 8], d: &mut [f32; 8]) {
+    // SAFETY: both arrays hold 8 elements; unaligned access is allowed.
+    unsafe { _mm256_storeu_ps(d.as_mut_ptr(), _mm256_cvtph_ps(_mm_loadu_si128(s.as_ptr().cast()))) };
+}
+
+/// Narrow 16 values, saturating at ±65504.
+#[inline]
+#[target_feature(enable = "avx512f,f16c")]
+fn narrow16(s: &[f32; 16], d: &mut [u16; 16]) {
+    let (lo, hi) = (_mm512_set1_ps(-65504.0), _mm512_set1_ps(65504.0));
+    // SAFETY: both arrays hold 16 elements; unaligned access is allowed.
+    unsafe {
+        // max / min return their second operand when one is NaN: NaN stays NaN.
+        let v = _mm512_min_ps(hi, _mm512_max_ps(lo, _mm512_loadu_ps(s.as_ptr())));
+        let h = _mm512_cvtps_ph::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(v);
+        _mm256_storeu_si256(d.as_mut_ptr().cast(), h);
+    }
+}
+
+/// Narrow 8 values, saturating at ±65504.
+#[inline]
+#[target_feature(enable = "avx2,f16c")]
+fn narrow8(s: &[f32; 8], d: &mut [u16; 8]) {
+    let (lo, hi) = (_mm256_set1_ps(-65504.0), _mm256_set1_ps(65504.0));
+    // SAFETY: both arrays hold 8 elements; unaligned access is allowed.
+    unsafe {
+        let v = _mm256_min_ps(hi, _mm256_max_ps(lo, _mm256_loadu_ps(s.as_ptr())));
+        _mm_storeu_si128(d.as_mut_ptr().cast(), _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(v));
     }
 }
 
