@@ -6,108 +6,68 @@
 #![allow(unsafe_code)]
 use core::arch::x86_64::*;
 
-/// Widen `src` into `dst` (the shorter's length), 16 at a time; a tail is
-/// the last 16 again (overlapping, the same values), a slice shorter than 16
-/// goes to [`widen_f16c`].
+/// Widen `src` into `dst` (the shorter's length), 16 at a time, with tails
+/// as in [`by_vectors`].
 #[inline]
 #[target_feature(enable = "avx512f,f16c")]
 pub fn widen_avx512(src: &[u16], dst: &mut [f32]) {
-    let n = src.len().min(dst.len());
-    let (src, dst) = (&src[..n], &mut dst[..n]);
-    if n < 16 {
-        return widen_f16c(src, dst);
-    }
-    for (s, d) in src.chunks_exact(16).zip(dst.chunks_exact_mut(16)) {
-        if let (Ok(s), Ok(d)) = (s.try_into(), d.try_into()) {
-            widen16(s, d);
-        }
-    }
-    if !n.is_multiple_of(16) {
-        let s = src.get(n - 16..).and_then(|s| s.try_into().ok());
-        let d = dst.get_mut(n - 16..).and_then(|d| d.try_into().ok());
-        if let (Some(s), Some(d)) = (s, d) {
-            widen16(s, d);
-        }
-    }
+    by_vectors(src, dst, |s, d| widen16(s, d));
 }
 
-/// Widen `src` into `dst` (the shorter's length), 8 at a time; a tail is the
-/// last 8 again (overlapping), a slice shorter than 8 goes through a zeroed
-/// buffer of 8.
+/// Widen `src` into `dst` (the shorter's length), 8 at a time, with tails as
+/// in [`by_vectors`].
 #[inline]
 #[target_feature(enable = "avx2,f16c")]
 pub fn widen_f16c(src: &[u16], dst: &mut [f32]) {
-    let n = src.len().min(dst.len());
-    let (src, dst) = (&src[..n], &mut dst[..n]);
-    if n < 8 {
-        let (mut s, mut d) = ([0u16; 8], [0f32; 8]);
-        s.iter_mut().zip(src).for_each(|(b, v)| *b = *v);
-        widen8(&s, &mut d);
-        dst.iter_mut().zip(d).for_each(|(o, v)| *o = v);
-        return;
-    }
-    for (s, d) in src.chunks_exact(8).zip(dst.chunks_exact_mut(8)) {
-        if let (Ok(s), Ok(d)) = (s.try_into(), d.try_into()) {
-            widen8(s, d);
-        }
-    }
-    if !n.is_multiple_of(8) {
-        let s = src.get(n - 8..).and_then(|s| s.try_into().ok());
-        let d = dst.get_mut(n - 8..).and_then(|d| d.try_into().ok());
-        if let (Some(s), Some(d)) = (s, d) {
-            widen8(s, d);
-        }
-    }
+    by_vectors(src, dst, |s, d| widen8(s, d));
 }
 
 /// Narrow `src` into `dst` (the shorter's length), 16 at a time, with tails
-/// as in [`widen_avx512`].
+/// as in [`by_vectors`].
 #[inline]
 #[target_feature(enable = "avx512f,f16c")]
 pub fn narrow_avx512(src: &[f32], dst: &mut [u16]) {
-    let n = src.len().min(dst.len());
-    let (src, dst) = (&src[..n], &mut dst[..n]);
-    if n < 16 {
-        return narrow_f16c(src, dst);
-    }
-    for (s, d) in src.chunks_exact(16).zip(dst.chunks_exact_mut(16)) {
-        if let (Ok(s), Ok(d)) = (s.try_into(), d.try_into()) {
-            narrow16(s, d);
-        }
-    }
-    if !n.is_multiple_of(16) {
-        let s = src.get(n - 16..).and_then(|s| s.try_into().ok());
-        let d = dst.get_mut(n - 16..).and_then(|d| d.try_into().ok());
-        if let (Some(s), Some(d)) = (s, d) {
-            narrow16(s, d);
-        }
-    }
+    by_vectors(src, dst, |s, d| narrow16(s, d));
 }
 
 /// Narrow `src` into `dst` (the shorter's length), 8 at a time, with tails as
-/// in [`widen_f16c`].
+/// in [`by_vectors`].
 #[inline]
 #[target_feature(enable = "avx2,f16c")]
 pub fn narrow_f16c(src: &[f32], dst: &mut [u16]) {
+    by_vectors(src, dst, |s, d| narrow8(s, d));
+}
+
+/// Apply `convert`, one vector of `N` values, over `src` and `dst` (the
+/// shorter's length): whole vectors, then a tail as the last `N` again
+/// (overlapping, the same values); a slice shorter than `N` goes through
+/// zeroed buffers of `N`. Inlined into each caller, so `convert` is compiled
+/// with the caller's target features.
+#[inline(always)]
+fn by_vectors<S, D, const N: usize>(src: &[S], dst: &mut [D], convert: impl Fn(&[S; N], &mut [D; N]))
+where
+    S: Copy + Default,
+    D: Copy + Default,
+{
     let n = src.len().min(dst.len());
     let (src, dst) = (&src[..n], &mut dst[..n]);
-    if n < 8 {
-        let (mut s, mut d) = ([0f32; 8], [0u16; 8]);
+    if n < N {
+        let (mut s, mut d) = ([S::default(); N], [D::default(); N]);
         s.iter_mut().zip(src).for_each(|(b, v)| *b = *v);
-        narrow8(&s, &mut d);
+        convert(&s, &mut d);
         dst.iter_mut().zip(d).for_each(|(o, v)| *o = v);
         return;
     }
-    for (s, d) in src.chunks_exact(8).zip(dst.chunks_exact_mut(8)) {
+    for (s, d) in src.chunks_exact(N).zip(dst.chunks_exact_mut(N)) {
         if let (Ok(s), Ok(d)) = (s.try_into(), d.try_into()) {
-            narrow8(s, d);
+            convert(s, d);
         }
     }
-    if !n.is_multiple_of(8) {
-        let s = src.get(n - 8..).and_then(|s| s.try_into().ok());
-        let d = dst.get_mut(n - 8..).and_then(|d| d.try_into().ok());
+    if !n.is_multiple_of(N) {
+        let s = src.get(n - N..).and_then(|s| s.try_into().ok());
+        let d = dst.get_mut(n - N..).and_then(|d| d.try_into().ok());
         if let (Some(s), Some(d)) = (s, d) {
-            narrow8(s, d);
+            convert(s, d);
         }
     }
 }
