@@ -7,56 +7,53 @@
 use core::arch::x86_64::*;
 
 /// Widen `src` into `dst` (the shorter's length), 16 at a time, with tails
-/// as in [`by_vectors`].
+/// as in [`by_vectors`]; a slice shorter than 16 goes to [`widen_f16c`].
 #[inline]
 #[target_feature(enable = "avx512f,f16c")]
 pub fn widen_avx512(src: &[u16], dst: &mut [f32]) {
-    by_vectors(src, dst, |s, d| widen16(s, d));
+    by_vectors(src, dst, |s, d| widen16(s, d), |s, d| widen_f16c(s, d));
 }
 
 /// Widen `src` into `dst` (the shorter's length), 8 at a time, with tails as
-/// in [`by_vectors`].
+/// in [`by_vectors`]; a slice shorter than 8 goes through a zeroed vector.
 #[inline]
 #[target_feature(enable = "avx2,f16c")]
 pub fn widen_f16c(src: &[u16], dst: &mut [f32]) {
-    by_vectors(src, dst, |s, d| widen8(s, d));
+    by_vectors(src, dst, |s, d| widen8(s, d), |s, d| through_buffer(s, d, |s, d| widen8(s, d)));
 }
 
 /// Narrow `src` into `dst` (the shorter's length), 16 at a time, with tails
-/// as in [`by_vectors`].
+/// as in [`by_vectors`]; a slice shorter than 16 goes to [`narrow_f16c`].
 #[inline]
 #[target_feature(enable = "avx512f,f16c")]
 pub fn narrow_avx512(src: &[f32], dst: &mut [u16]) {
-    by_vectors(src, dst, |s, d| narrow16(s, d));
+    by_vectors(src, dst, |s, d| narrow16(s, d), |s, d| narrow_f16c(s, d));
 }
 
 /// Narrow `src` into `dst` (the shorter's length), 8 at a time, with tails as
-/// in [`by_vectors`].
+/// in [`by_vectors`]; a slice shorter than 8 goes through a zeroed vector.
 #[inline]
 #[target_feature(enable = "avx2,f16c")]
 pub fn narrow_f16c(src: &[f32], dst: &mut [u16]) {
-    by_vectors(src, dst, |s, d| narrow8(s, d));
+    by_vectors(src, dst, |s, d| narrow8(s, d), |s, d| through_buffer(s, d, |s, d| narrow8(s, d)));
 }
 
 /// Apply `convert`, one vector of `N` values, over `src` and `dst` (the
 /// shorter's length): whole vectors, then a tail as the last `N` again
-/// (overlapping, the same values); a slice shorter than `N` goes through
-/// zeroed buffers of `N`. Inlined into each caller, so `convert` is compiled
-/// with the caller's target features.
+/// (overlapping, the same values); a slice shorter than `N` goes to `short`.
+/// Inlined into each caller, so the closures are compiled with the caller's
+/// target features.
 #[inline(always)]
-fn by_vectors<S, D, const N: usize>(src: &[S], dst: &mut [D], convert: impl Fn(&[S; N], &mut [D; N]))
-where
-    S: Copy + Default,
-    D: Copy + Default,
-{
+fn by_vectors<S, D, const N: usize>(
+    src: &[S],
+    dst: &mut [D],
+    convert: impl Fn(&[S; N], &mut [D; N]),
+    short: impl FnOnce(&[S], &mut [D]),
+) {
     let n = src.len().min(dst.len());
     let (src, dst) = (&src[..n], &mut dst[..n]);
     if n < N {
-        let (mut s, mut d) = ([S::default(); N], [D::default(); N]);
-        s.iter_mut().zip(src).for_each(|(b, v)| *b = *v);
-        convert(&s, &mut d);
-        dst.iter_mut().zip(d).for_each(|(o, v)| *o = v);
-        return;
+        return short(src, dst);
     }
     for (s, d) in src.chunks_exact(N).zip(dst.chunks_exact_mut(N)) {
         if let (Ok(s), Ok(d)) = (s.try_into(), d.try_into()) {
@@ -70,6 +67,20 @@ where
             convert(s, d);
         }
     }
+}
+
+/// `convert` of the first `N` or fewer values of `src` into `dst` through
+/// zeroed buffers of `N` (for a slice shorter than a vector).
+#[inline(always)]
+fn through_buffer<S, D, const N: usize>(src: &[S], dst: &mut [D], convert: impl FnOnce(&[S; N], &mut [D; N]))
+where
+    S: Copy + Default,
+    D: Copy + Default,
+{
+    let (mut s, mut d) = ([S::default(); N], [D::default(); N]);
+    s.iter_mut().zip(src).for_each(|(b, v)| *b = *v);
+    convert(&s, &mut d);
+    dst.iter_mut().zip(d).for_each(|(o, v)| *o = v);
 }
 
 /// Widen 16 values.
