@@ -748,7 +748,9 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
 ///
 /// Output is computed tile by tile (one output row segment of up to [`TILE`]
 /// columns) for up to [`SUPER`] channel blocks of one group at once, so each
-/// input row is converted to f32 once per tile for all of them.
+/// input row is converted to f32 once per tile for all of them. On the
+/// x86_64 hosts the weights of those blocks are widened once for all their
+/// tiles where they fit [`WEIGHT_CACHE`].
 #[inline(always)]
 fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     p: &Conv,
@@ -791,6 +793,19 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     let dy = NonZeroUsize::new(p.dilation[1]).ok_or(bad)?;
     // A transposed convolution's taps shared by a tile's sets (see below).
     let mut shared_taps = [(0usize, 0usize, 0usize); PANEL_TAPS];
+    // The weight cache is zeroed (once per call) only where this part's
+    // tiles would widen the weights again more often than the cache has
+    // entries: not in the row by row calls of a streamed layer.
+    let per_block = cin_g * ksize;
+    let tiles = part.rows.len() * ow.div_ceil(TILE);
+    let reused = tiles.saturating_sub(1) * per_block * part.channels.len().div_ceil(OC_BLOCK);
+    let mut storage;
+    let cache: &mut [[f32; OC_BLOCK]] = if WEIGHT_CACHE > 0 && reused >= WEIGHT_CACHE {
+        storage = [[0f32; OC_BLOCK]; WEIGHT_CACHE];
+        &mut storage
+    } else {
+        &mut []
+    };
     for g in 0..p.groups {
         // This task's channel blocks of the group, SUPER at a time.
         let lo = part.channels.start.max(g * cout_g);
@@ -798,10 +813,25 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
         if lo >= hi {
             continue;
         }
-        for sb in (lo..hi).step_by(OC_BLOCK * SUPER) {
-            let sb_end = hi.min(sb + OC_BLOCK * SUPER);
+        // Weights widened once per channel block for all its tiles, where a
+        // cache of at least half the blocks fits (fewer blocks than SUPER
+        // then, each input row converted for fewer; see [`WEIGHT_CACHE`]).
+        let fit = cache.len().checked_div(per_block).unwrap_or(0);
+        let cached = fit > 0 && fit >= (SUPER / 2).min((hi - lo).div_ceil(OC_BLOCK));
+        let sb_blocks = if cached { fit.min(SUPER) } else { SUPER };
+        for sb in (lo..hi).step_by(OC_BLOCK * sb_blocks) {
+            let sb_end = hi.min(sb + OC_BLOCK * sb_blocks);
             let blocks = (sb_end - sb).div_ceil(OC_BLOCK);
             let ob0 = sb - g * cout_g;
+            let cache = cached.then(|| {
+                let whole = [Run { first: 0, len: per_block, linear: 0 }];
+                for j in 0..blocks {
+                    let nb = OC_BLOCK.min(sb_end - (sb + j * OC_BLOCK));
+                    let dst = cache.get_mut(j * per_block..(j + 1) * per_block).unwrap_or_default();
+                    lay.widen_taps::<W, ISA>(w, (g, ob0 + j * OC_BLOCK, nb), &whole, dst);
+                }
+                cache.get(..blocks * per_block).unwrap_or_default()
+            });
             // With few channel blocks the tile holds several sets of
             // accumulators side by side, each input row converted once for
             // all of them: the phases of a transposed convolution (their taps
@@ -830,7 +860,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                 }
                             }
                         }
-                        let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, sets, n };
+                        let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, sets, n, cache };
                         // The taps of the tile's phases read contiguous input from
                         // columns a few apart, the same for every input row: one
                         // converted row serves all of them when their starts fit
@@ -969,12 +999,20 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
 /// Channel blocks computed together over one converted panel.
 const SUPER: usize = 8;
 
+/// Taps (of [`OC_BLOCK`] channels each) of the weights of a group of
+/// channel blocks widened once for all the tiles that use them, 128 KiB of
+/// stack where a call uses it. Only on the x86_64 hosts (256x512, one
+/// AVX-512 core: 229 -> 212 ms, medians of six alternating runs); the
+/// firmware targets keep widening each panel's weights per tile (no cache, no
+/// stack).
+const WEIGHT_CACHE: usize = if cfg!(all(feature = "std", target_arch = "x86_64")) { 4096 } else { 0 };
+
 /// The most sets of accumulators in one tile: phases of a transposed
 /// convolution (its stride) or output rows (see [`run_general`]).
 const SETS: usize = 4;
 
 /// The channel blocks of one group computed together for one tile.
-struct SuperBlock {
+struct SuperBlock<'a> {
     /// Group.
     g: usize,
     /// First channel within the group.
@@ -988,13 +1026,16 @@ struct SuperBlock {
     sets: usize,
     /// Lanes of the tile.
     n: usize,
+    /// The blocks' weights widened for all their taps (`cin_g * ksize` per
+    /// block, in `(ci, tap)` order), where they are cached.
+    cache: Option<&'a [[f32; OC_BLOCK]]>,
 }
 
 /// Apply the panel's taps of each set to every block of that set, then
 /// empty it. Where every set's taps have the same `(ci, tap)` in the same
 /// order (the output rows of a tile away from the image's top and bottom
-/// edges; checked once per flush), each block's weights are widened once
-/// for all the sets.
+/// edges; checked once per flush), each block's weights are found once for
+/// all the sets.
 #[inline(always)]
 fn flush_super<I: Element, W: Element, const ISA: u8>(
     panel: &mut Panel,
@@ -1006,17 +1047,13 @@ fn flush_super<I: Element, W: Element, const ISA: u8>(
     let Panel { rows, lists, weights, .. } = panel;
     let flat = rows.as_flattened();
     let lists = lists.get(..s.sets).unwrap_or_default();
-    let block = |j: usize| (s.g, s.ob0 + j * OC_BLOCK, OC_BLOCK.min(s.sb_end - (s.sb + j * OC_BLOCK)));
     if let [first, rest @ ..] = lists {
         if !rest.is_empty() && rest.iter().all(|l| l.same_weights(first)) {
-            let n_taps = first.n_taps.min(PANEL_TAPS);
-            let runs = first.runs.get(..first.n_runs).unwrap_or_default();
             for j in 0..s.blocks {
-                let (g, ob, nb) = block(j);
-                lay.widen_taps::<W, ISA>(w, (g, ob, nb), runs, &mut weights[..n_taps]);
+                let (ws, nb) = block_weights::<W, ISA>(first, j, lay, w, s, weights);
                 for (q, list) in lists.iter().enumerate() {
                     let Some(a) = acc.get_mut(q * s.blocks + j) else { continue };
-                    apply_taps::<I, W, ISA>(a, &Reads::of_list(flat, list), &weights[..n_taps], nb, s.n);
+                    apply_taps::<I, W, ISA>(a, &Reads::of_list(flat, list), ws, nb, s.n);
                 }
             }
             panel.clear();
@@ -1024,18 +1061,50 @@ fn flush_super<I: Element, W: Element, const ISA: u8>(
         }
     }
     for (q, list) in lists.iter().enumerate() {
-        let n_taps = list.n_taps.min(PANEL_TAPS);
         // Checked once for all the blocks the list is applied to.
         let reads = Reads::of_list(flat, list);
-        let runs = list.runs.get(..list.n_runs).unwrap_or_default();
         let accs = acc.get_mut(q * s.blocks..(q + 1) * s.blocks).unwrap_or_default();
         for (j, a) in accs.iter_mut().enumerate() {
-            let (g, ob, nb) = block(j);
-            lay.widen_taps::<W, ISA>(w, (g, ob, nb), runs, &mut weights[..n_taps]);
-            apply_taps::<I, W, ISA>(a, &reads, &weights[..n_taps], nb, s.n);
+            let (ws, nb) = block_weights::<W, ISA>(list, j, lay, w, s, weights);
+            apply_taps::<I, W, ISA>(a, &reads, ws, nb, s.n);
         }
     }
     panel.clear();
+}
+
+/// The widened weights of block `j` of `s` for each tap of `list`, and the
+/// block's channels: from the superblock's cache (the cache itself where the
+/// list is one run of taps, else copied run by run into `buf`), or widened
+/// from `w` into `buf`.
+#[inline(always)]
+fn block_weights<'a, W: Element, const ISA: u8>(
+    list: &Taps,
+    j: usize,
+    lay: &Layout,
+    w: &[W],
+    s: &SuperBlock<'a>,
+    buf: &'a mut [[f32; OC_BLOCK]; PANEL_TAPS],
+) -> (&'a [[f32; OC_BLOCK]], usize) {
+    let nb = OC_BLOCK.min(s.sb_end - (s.sb + j * OC_BLOCK));
+    let n_taps = list.n_taps.min(PANEL_TAPS);
+    let runs = list.runs.get(..list.n_runs).unwrap_or_default();
+    let Some(cache) = s.cache else {
+        lay.widen_taps::<W, ISA>(w, (s.g, s.ob0 + j * OC_BLOCK, nb), runs, &mut buf[..n_taps]);
+        return (&buf[..n_taps], nb);
+    };
+    let per_block = lay.cin_g * lay.ksize;
+    let block = cache.get(j * per_block..(j + 1) * per_block).unwrap_or_default();
+    let part = |run: &Run| block.get(run.linear..run.linear + run.len).unwrap_or_default();
+    if let [run] = runs {
+        return (part(run), nb);
+    }
+    for run in runs {
+        let src = part(run);
+        if let Some(dst) = buf.get_mut(run.first..run.first + src.len()) {
+            dst.copy_from_slice(src);
+        }
+    }
+    (&buf[..n_taps], nb)
 }
 
 /// How to find the weights of a channel block for one tap.

@@ -371,6 +371,15 @@ fn one_channel_through_the_register_kernel() {
 }
 
 #[test]
+fn weights_cached_for_fewer_blocks_or_not_at_all() {
+    // On the x86_64 hosts: 67 * 9 weights per channel block fit six blocks in
+    // the cache (superblocks of 6 and 3 blocks, the last partial); 120 * 9
+    // fit only three, fewer than half a superblock, so none are cached.
+    case(19, 67, 70, 1, [1, 6, 70], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, true);
+    case(20, 120, 40, 1, [1, 4, 70], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, false);
+}
+
+#[test]
 fn conv2d_3x3_same() {
     case(1, 5, 11, 1, [1, 9, 13], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, true);
 }
