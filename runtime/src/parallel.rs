@@ -24,7 +24,9 @@ pub trait Parallel: Sync {
     fn tasks(&self) -> usize;
 
     /// Run every task to completion, in any order and on any cores, before
-    /// returning. Tasks share no mutable state.
+    /// returning. Tasks share no mutable state. In x86_64 std builds a
+    /// convolution task may use 128 KiB of stack for its weight cache, as the
+    /// calling thread may.
     fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]);
 }
 
