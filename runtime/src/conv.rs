@@ -800,7 +800,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     let tiles = part.rows.len() * ow.div_ceil(TILE);
     let reused = tiles.saturating_sub(1) * per_block * part.channels.len().div_ceil(OC_BLOCK);
     let mut storage;
-    let cache: &mut [[f32; OC_BLOCK]] = if WEIGHT_CACHE > 0 && reused >= WEIGHT_CACHE {
+    let room: &mut [[f32; OC_BLOCK]] = if WEIGHT_CACHE > 0 && reused >= WEIGHT_CACHE {
         storage = [[0f32; OC_BLOCK]; WEIGHT_CACHE];
         &mut storage
     } else {
@@ -816,7 +816,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
         // Weights widened once per channel block for all its tiles, where a
         // cache of at least half the blocks fits (fewer blocks than SUPER
         // then, each input row converted for fewer; see [`WEIGHT_CACHE`]).
-        let fit = cache.len().checked_div(per_block).unwrap_or(0);
+        let fit = room.len().checked_div(per_block).unwrap_or(0);
         let cached = fit > 0 && fit >= (SUPER / 2).min((hi - lo).div_ceil(OC_BLOCK));
         let sb_blocks = if cached { fit.min(SUPER) } else { SUPER };
         for sb in (lo..hi).step_by(OC_BLOCK * sb_blocks) {
@@ -827,10 +827,10 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                 let whole = [Run { first: 0, len: per_block, linear: 0 }];
                 for j in 0..blocks {
                     let nb = OC_BLOCK.min(sb_end - (sb + j * OC_BLOCK));
-                    let dst = cache.get_mut(j * per_block..(j + 1) * per_block).unwrap_or_default();
+                    let dst = room.get_mut(j * per_block..(j + 1) * per_block).unwrap_or_default();
                     lay.widen_taps::<W, ISA>(w, (g, ob0 + j * OC_BLOCK, nb), &whole, dst);
                 }
-                cache.get(..blocks * per_block).unwrap_or_default()
+                room.get(..blocks * per_block).unwrap_or_default()
             });
             // With few channel blocks the tile holds several sets of
             // accumulators side by side, each input row converted once for
