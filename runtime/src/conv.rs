@@ -17,14 +17,16 @@ use crate::error::ensure;
 use crate::fma::mul_add;
 use crate::parallel::{bands, run_each, Parallel, Planes, Rows, Sequential, MAX_TASKS};
 use crate::{Element, Error};
+use phases::RowPhases;
 
 /// Output channels accumulated together.
 pub const OC_BLOCK: usize = 8;
 /// Output columns accumulated together.
 pub const TILE: usize = 64;
-/// Extra columns gathered with a stride-1 row so that every horizontal tap
-/// `kx` reads the same converted row at offset `kx * dilation` (up to this
-/// many columns of kernel extent; wider kernels gather per tap).
+/// Extra columns gathered with a row (of each phase of a strided row, see
+/// [`phases`]) so that its horizontal taps read the same converted stretch
+/// at successive offsets (`kx * dilation` at stride 1), up to this many
+/// columns past a tile; wider kernels gather per tap.
 const HALO: usize = 16;
 
 /// An activation applied in a kernel epilogue, in f32, before rounding.
@@ -784,7 +786,11 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     let mut panel = Panel::new(ksize);
     let mut span = Span::new();
     let dx = p.dilation[2];
-    let reuse = !transposed && sx.get() == 1 && (kw - 1) * dx <= HALO;
+    // A row's horizontal taps read the converted row of their phase (one
+    // at stride 1) at successive offsets, where the phases allow it.
+    let row_phases = if transposed { None } else { RowPhases::new(kw, dx, p.pad[2], sx) };
+    let reuse = row_phases.is_some();
+    let spacing = row_phases.as_ref().and_then(RowPhases::spacing);
     let lay = Layout { layout: p.layout, transposed, cin_g, cout_g, ksize };
     // A transposed convolution of stride s computes its output columns in s
     // phases: columns `r, r + s, ..` receive exactly the taps `kx` with
@@ -884,6 +890,13 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                         }
                         let shared = (count > 1 && hi - lo <= HALO as isize && count <= PANEL_TAPS)
                             .then(|| shared.get(..count).unwrap_or_default());
+                        // Where each phase of a row is gathered from for this tile.
+                        let mut phase_from = [(0isize, NonZeroUsize::MIN, 0usize); phases::MAX_PHASES];
+                        if let Some(ph) = &row_phases {
+                            for (i, f) in phase_from.iter_mut().enumerate().take(ph.len()) {
+                                *f = ph.gather(i, t0);
+                            }
+                        }
                         for ci in 0..cin_g {
                             for kz in 0..kd {
                                 let Some(iz) = coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else {
@@ -950,16 +963,44 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                     }
                                     let start = plane + iy as usize * iw;
                                     let row = x.get(start..start + iw).ok_or(bad)?;
-                                    if reuse {
-                                        // One converted row serves every horizontal tap.
-                                        if !panel.fits(kw) {
+                                    if let Some(ph) = &row_phases {
+                                        // One converted stretch per phase serves every horizontal tap.
+                                        if !panel.fits_rows(ph.len(), kw) {
                                             flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                         }
-                                        let slot = panel.row()?;
-                                        let from = t0 as isize - p.pad[2] as isize;
-                                        gather::<I, ISA>(row, start, slot, from, 1, n + (kw - 1) * dx, &mut span);
+                                        if let (Some(spacing), [(from, step, extra), ..]) = (spacing, phase_from) {
+                                            let slot = panel.row()?;
+                                            if step.get() == 1 {
+                                                // The common case, with the stride a constant.
+                                                gather::<I, ISA>(row, start, slot, from, 1, n + extra, &mut span);
+                                            } else {
+                                                gather::<I, ISA>(
+                                                    row,
+                                                    start,
+                                                    slot,
+                                                    from,
+                                                    step.get(),
+                                                    n + extra,
+                                                    &mut span,
+                                                );
+                                            }
+                                            for &(q, tap0) in readers {
+                                                panel.taps(q, spacing, (ci, tap0), kw);
+                                            }
+                                            continue;
+                                        }
+                                        let first_row = panel.rows_used();
+                                        for &(from, step, extra) in phase_from.iter().take(ph.len()) {
+                                            let slot = panel.row()?;
+                                            gather::<I, ISA>(row, start, slot, from, step.get(), n + extra, &mut span);
+                                        }
+                                        let mut offs = [0usize; phases::MAX_KW];
+                                        for (o, &(i, off)) in offs.iter_mut().zip(ph.taps()) {
+                                            *o = (first_row + i) * ROW + off;
+                                        }
+                                        let offs = offs.get(..kw).unwrap_or_default();
                                         for &(q, tap0) in readers {
-                                            panel.taps(q, dx, (ci, tap0), kw);
+                                            panel.taps_at(q, offs, (ci, tap0));
                                         }
                                         continue;
                                     }
@@ -1099,9 +1140,12 @@ fn block_weights<'a, W: Element, const ISA: u8>(
         return (part(run), nb);
     }
     for run in runs {
-        let src = part(run);
-        if let Some(dst) = buf.get_mut(run.first..run.first + src.len()) {
-            dst.copy_from_slice(src);
+        // Element by element: the runs of a transposed convolution's phase
+        // are mostly one tap long, and `copy_from_slice` called memmove for
+        // each (10-16 % of those layers' time on AVX-512).
+        let dst = buf.get_mut(run.first..).unwrap_or_default();
+        for (d, s) in dst.iter_mut().zip(part(run)) {
+            *d = *s;
         }
     }
     (&buf[..n_taps], nb)
@@ -1296,16 +1340,7 @@ impl Taps {
         *off = offset;
         self.n_taps += 1;
         self.most = self.most.max(offset);
-        let linear = tap.0 * self.ksize + tap.1;
-        match self.n_runs.checked_sub(1).and_then(|r| self.runs.get_mut(r)) {
-            Some(run) if run.linear + run.len == linear => run.len += 1,
-            _ => {
-                if let Some(run) = self.runs.get_mut(self.n_runs) {
-                    *run = Run { first: k, len: 1, linear };
-                    self.n_runs += 1;
-                }
-            }
-        }
+        self.extend_runs(k, 1, tap.0 * self.ksize + tap.1);
     }
 }
 
@@ -1321,7 +1356,27 @@ impl Taps {
         }
         self.n_taps += count;
         self.most = self.most.max(at + count.saturating_sub(1) * step);
-        let linear = ci * self.ksize + tap;
+        self.extend_runs(k, count, ci * self.ksize + tap);
+    }
+}
+
+impl Taps {
+    /// [`Taps::push`] of the taps at `offsets` for kernel positions `tap,
+    /// tap + 1, ..` of input channel `ci`: one run.
+    #[inline(always)]
+    fn push_offsets(&mut self, offsets: &[usize], (ci, tap): (usize, usize)) {
+        let (k, count) = (self.n_taps, offsets.len());
+        let Some(dst) = self.offsets.get_mut(k..k + count) else { return };
+        dst.copy_from_slice(offsets);
+        self.n_taps += count;
+        self.most = offsets.iter().fold(self.most, |m, &o| m.max(o));
+        self.extend_runs(k, count, ci * self.ksize + tap);
+    }
+
+    /// Record taps `k..k + count` (kernel positions from `linear` on) in
+    /// the runs: the last run grows where they follow it.
+    #[inline(always)]
+    fn extend_runs(&mut self, k: usize, count: usize, linear: usize) {
         match self.n_runs.checked_sub(1).and_then(|r| self.runs.get_mut(r)) {
             Some(run) if run.linear + run.len == linear => run.len += count,
             _ => {
@@ -1332,9 +1387,7 @@ impl Taps {
             }
         }
     }
-}
 
-impl Taps {
     /// Whether `other` has the same `(ci, tap)` in the same order (so the
     /// same weights), whatever rows and columns its taps read.
     #[inline(always)]
@@ -1357,7 +1410,19 @@ impl Panel {
     /// Room for one more row read by `taps` taps of any one set.
     #[inline(always)]
     fn fits(&self, taps: usize) -> bool {
-        self.n_rows < PANEL_ROWS && self.most_taps + taps <= PANEL_TAPS
+        self.fits_rows(1, taps)
+    }
+
+    /// Room for `rows` more rows read by `taps` taps of any one set.
+    #[inline(always)]
+    fn fits_rows(&self, rows: usize, taps: usize) -> bool {
+        self.n_rows + rows <= PANEL_ROWS && self.most_taps + taps <= PANEL_TAPS
+    }
+
+    /// Rows in use (the index of the next row [`Panel::row`] gives).
+    #[inline(always)]
+    fn rows_used(&self) -> usize {
+        self.n_rows
     }
 
     /// The next free row, to be gathered into.
@@ -1387,6 +1452,17 @@ impl Panel {
         let at = (self.n_rows - 1) * ROW;
         if let Some(list) = self.lists.get_mut(q) {
             list.push_run(at, step, (ci, tap), count);
+            self.most_taps = self.most_taps.max(list.n_taps);
+        }
+    }
+
+    /// Add the taps of set `q` at flat offsets `offsets` (into the panel's
+    /// rows) for the consecutive kernel positions from `tap` of input
+    /// channel `ci` (a row's horizontal taps over several phases).
+    #[inline(always)]
+    fn taps_at(&mut self, q: usize, offsets: &[usize], (ci, tap): (usize, usize)) {
+        if let Some(list) = self.lists.get_mut(q) {
+            list.push_offsets(offsets, (ci, tap));
             self.most_taps = self.most_taps.max(list.n_taps);
         }
     }
@@ -1496,6 +1572,7 @@ fn apply_taps<I: Element, W: Element, const ISA: u8>(
 }
 
 mod depthwise;
+mod phases;
 #[cfg(any(all(feature = "std", target_arch = "x86_64"), all(target_arch = "aarch64", target_feature = "neon")))]
 mod simd;
 pub mod winograd;

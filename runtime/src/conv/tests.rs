@@ -390,6 +390,17 @@ fn conv2d_strided_asymmetric_padding() {
 }
 
 #[test]
+fn strided_rows_read_by_phase() {
+    // Stride 2: odd and even columns gathered once each for a row's three
+    // taps, over two tiles, full channel blocks and several output rows per
+    // tile; a 3D one like the volume's first downsampling; stride 3 with a
+    // kernel of 4 (three phases, one read by two taps).
+    case(14, 6, 16, 1, [1, 9, 150], [1, 3, 3], [1, 2, 2], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, true);
+    case(15, 5, 16, 1, [3, 7, 140], [3, 3, 3], [1, 2, 2], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, false);
+    case(16, 4, 8, 1, [1, 5, 200], [1, 3, 4], [1, 2, 3], [1, 1, 1], [0, 1, 2], [0, 1, 1], false, true);
+}
+
+#[test]
 fn conv2d_wide_row_spans_tiles_and_channel_blocks() {
     case(3, 4, 19, 1, [1, 3, 150], [1, 1, 5], [1, 1, 1], [1, 1, 1], [0, 0, 2], [0, 0, 2], false, false);
 }
