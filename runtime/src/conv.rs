@@ -1140,9 +1140,16 @@ fn block_weights<'a, W: Element, const ISA: u8>(
         return (part(run), nb);
     }
     for run in runs {
-        // Element by element: the runs of a transposed convolution's phase
-        // are mostly one tap long, and `copy_from_slice` called memmove for
-        // each (10-16 % of those layers' time on AVX-512).
+        // The runs of a transposed convolution's phase are mostly one tap
+        // long: those are one copy, the others element by element
+        // (`copy_from_slice` called memmove for each run, 10-16 % of those
+        // layers' time on AVX-512).
+        if run.len == 1 {
+            if let (Some(d), Some(s)) = (buf.get_mut(run.first), block.get(run.linear)) {
+                *d = *s;
+            }
+            continue;
+        }
         let dst = buf.get_mut(run.first..).unwrap_or_default();
         for (d, s) in dst.iter_mut().zip(part(run)) {
             *d = *s;
