@@ -398,6 +398,12 @@ fn strided_rows_read_by_phase() {
     case(14, 6, 16, 1, [1, 9, 150], [1, 3, 3], [1, 2, 2], [1, 1, 1], [0, 1, 1], [0, 1, 1], false, true);
     case(15, 5, 16, 1, [3, 7, 140], [3, 3, 3], [1, 2, 2], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, false);
     case(16, 4, 8, 1, [1, 5, 200], [1, 3, 4], [1, 2, 3], [1, 1, 1], [0, 1, 2], [0, 1, 1], false, true);
+    // Where phases do not apply, a gather per tap: stride 5, and a dilated
+    // kernel reaching past the halo.
+    let nz = |s| NonZeroUsize::new(s).unwrap();
+    assert!(RowPhases::new(3, 1, 1, nz(5)).is_none() && RowPhases::new(3, 9, 9, nz(1)).is_none());
+    case(17, 3, 8, 1, [1, 4, 150], [1, 2, 3], [1, 1, 5], [1, 1, 1], [0, 1, 1], [0, 0, 1], false, true);
+    case(18, 3, 8, 1, [1, 4, 90], [1, 1, 3], [1, 1, 1], [1, 1, 9], [0, 0, 9], [0, 0, 9], false, false);
 }
 
 #[test]
