@@ -301,8 +301,10 @@ fn gather<I: Element, const ISA: u8>(
             }
         }
         // Lanes `t_lo..t_hi` read columns inside `lo..hi`; the others are zero.
+        // (max/min, not clamp, whose assertion of its bounds is a panic path
+        // where it is not inlined.)
         let t_lo = div_rem((lo - start) as usize + step.get() - 1, step).0.min(n);
-        let t_hi = div_rem((hi - start) as usize + step.get() - 1, step).0.clamp(t_lo, n);
+        let t_hi = div_rem((hi - start) as usize + step.get() - 1, step).0.max(t_lo).min(n);
         let Some((head, rest)) = buf.split_at_mut_checked(t_lo) else { return };
         let Some((mid, tail)) = rest.split_at_mut_checked(t_hi - t_lo) else { return };
         head.fill(0.0);

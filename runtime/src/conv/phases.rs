@@ -47,11 +47,13 @@ impl RowPhases {
         if kw == 0 || kw > MAX_KW || s > MAX_PHASES {
             return None;
         }
-        // Floor division and remainder of `kx * dx - pad` by `s`.
+        // Floor division and remainder of `kx * dx - pad` by `s`, in
+        // unsigned arithmetic (shifted by a multiple of `s` at least `pad`)
+        // by the non-zero stride, so without a panic path.
+        let shift = pad.div_ceil(s) * s;
         let split = |kx: usize| {
-            let c = (kx * dx) as isize - pad as isize;
-            let (o, phi) = (c.div_euclid(s as isize), c.rem_euclid(s as isize));
-            (o, phi as usize)
+            let u = kx * dx + shift - pad;
+            ((u / stride) as isize - (shift / stride) as isize, u % stride)
         };
         let mut phase = [(0usize, 0isize, 0usize); MAX_PHASES];
         let mut n = 0;
@@ -74,17 +76,24 @@ impl RowPhases {
         if phase.iter().take(n).any(|p| p.2 > HALO) {
             return None;
         }
-        // Gather order: by first column read, `s * o_min + phi`.
-        let mut order = [0usize; MAX_PHASES];
-        for (i, o) in order.iter_mut().enumerate() {
-            *o = i;
-        }
-        let first = |i: usize| phase.get(i).map_or(isize::MAX, |p| p.1 * s as isize + p.0 as isize);
-        order.get_mut(..n)?.sort_unstable_by_key(|&i| first(i));
+        // Gather order: by first column read, `s * o_min + phi`, the
+        // smallest of the phases not yet placed each time (at most
+        // MAX_PHASES; the library sorts have a panic path, which the
+        // firmware images must not contain).
+        let first = |p: &(usize, isize, usize)| p.1 * s as isize + p.0 as isize;
         let mut sorted = phase;
         let mut rank = [0usize; MAX_PHASES];
-        for (r, &i) in order.iter().take(n).enumerate() {
-            *sorted.get_mut(r)? = *phase.get(i)?;
+        let mut placed = [false; MAX_PHASES];
+        for (r, slot) in sorted.iter_mut().enumerate().take(n) {
+            let mut best: Option<(usize, isize)> = None;
+            for (i, (p, done)) in phase.iter().zip(&placed).enumerate().take(n) {
+                if !done && best.is_none_or(|(_, f)| first(p) < f) {
+                    best = Some((i, first(p)));
+                }
+            }
+            let (i, _) = best?;
+            *slot = *phase.get(i)?;
+            *placed.get_mut(i)? = true;
             *rank.get_mut(i)? = r;
         }
         for t in tap.iter_mut().take(kw) {
