@@ -1,6 +1,8 @@
 //! Data movement: concatenation into slices, strided copies (Slice, Transpose,
 //! Expand) and constant padding.
 
+use core::num::NonZeroUsize;
+
 use crate::error::ensure;
 use crate::shape::{self, Shape, MAX_RANK};
 use crate::{Element, Error};
@@ -78,37 +80,47 @@ impl Strided {
     }
 }
 
-/// Strided copy.
+/// Strided copy. fp16 to fp16 copies bit patterns, which is what widening
+/// and narrowing each value gives for every finite value (activations are
+/// finite: every kernel saturates its fp16 stores).
 pub fn strided<I: Element, O: Element>(p: &Strided, x: &[I], y: &mut [O]) -> Result<(), Error> {
     ensure(p.check(x.len(), y.len()), "strided")?;
-    if y.is_empty() {
-        return Ok(());
+    if let (Some(x), Some(y)) = (I::f16_bits(x), O::f16_bits_mut(y)) {
+        return walk(p, x, y, |v| v);
     }
+    walk(p, x, y, |v| O::from_f32(v.to_f32()))
+}
+
+/// The copy of [`strided`], each element converted by `f`. The last two
+/// axes are the inner loops (a short last axis, such as the two phases an
+/// interleave alternates, then does not start each row over).
+fn walk<S: Copy, D>(p: &Strided, x: &[S], y: &mut [D], f: impl Fn(S) -> D) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "strided" };
-    // Non-zero so the row split provably cannot panic.
-    let Some(inner_nz) = core::num::NonZeroUsize::new(p.out[MAX_RANK - 1]) else { return Ok(()) };
-    let inner = inner_nz.get();
-    let step = p.strides[MAX_RANK - 1];
+    let [.., rows, inner] = p.out;
+    let [.., row_step, step] = p.strides;
+    // Non-zero so the splits provably cannot panic.
+    let (Some(inner), Some(block)) = (NonZeroUsize::new(inner), NonZeroUsize::new(rows * inner)) else {
+        return Ok(());
+    };
     let mut idx = [0usize; MAX_RANK];
-    let mut rows = y.chunks_exact_mut(inner_nz.get());
-    loop {
+    for out in y.chunks_exact_mut(block.get()) {
         let base = p.start + shape::offset(&idx, &p.strides);
-        let row = rows.next().ok_or(bad)?;
-        if step == 1 {
-            let src = x.get(base as usize..base as usize + inner).ok_or(bad)?;
-            for (d, s) in row.iter_mut().zip(src) {
-                *d = O::from_f32(s.to_f32());
-            }
-        } else {
-            for (t, d) in row.iter_mut().enumerate() {
-                let at = base + t as isize * step;
-                *d = O::from_f32(x.get(at as usize).ok_or(bad)?.to_f32());
+        for (r, row) in out.chunks_exact_mut(inner.get()).enumerate() {
+            let at = base + r as isize * row_step;
+            if step == 1 {
+                let src = x.get(at as usize..at as usize + inner.get()).ok_or(bad)?;
+                for (d, s) in row.iter_mut().zip(src) {
+                    *d = f(*s);
+                }
+            } else {
+                for (t, d) in row.iter_mut().enumerate() {
+                    *d = f(*x.get((at + t as isize * step) as usize).ok_or(bad)?);
+                }
             }
         }
-        if !shape::next_outer(&mut idx, &p.out) {
-            return Ok(());
-        }
+        shape::next_leading(&mut idx, &p.out, MAX_RANK - 2);
     }
+    Ok(())
 }
 
 /// `y[o, j, i] = x[o, table[j], i]`: ONNX Gather with constant indices
@@ -262,6 +274,35 @@ mod tests {
         // Out-of-bounds strides are refused.
         let p = Strided { out: [1, 1, 1, 1, 4, 4], x_len: 12, start: 0, strides: [0, 0, 0, 0, 4, 1] };
         assert!(strided(&p, &x, &mut [0f32; 16]).is_err());
+    }
+
+    #[test]
+    fn interleave_phases_in_six_axes() {
+        // x: 8 phase planes [2, 3, 4] (phase (pz, py, px) = 4pz + 2py + px);
+        // y: [4, 6, 8] with y[2z + pz, 2m + py, 2c + px] = x[phase][z, m, c].
+        let plane = 2 * 3 * 4;
+        let x = iota(8 * plane);
+        let p = Strided {
+            out: [2, 2, 3, 2, 4, 2],
+            x_len: 8 * plane,
+            start: 0,
+            strides: [12, 4 * plane as isize, 4, 2 * plane as isize, 1, plane as isize],
+        };
+        let mut want = vec![0f32; 8 * plane];
+        for (z, m, c, q) in
+            (0..2).flat_map(|z| (0..3).flat_map(move |m| (0..4).flat_map(move |c| (0..8).map(move |q| (z, m, c, q)))))
+        {
+            let (pz, py, px) = (q / 4, q / 2 % 2, q % 2);
+            want[((2 * z + pz) * 6 + 2 * m + py) * 8 + 2 * c + px] = x[q * plane + (z * 3 + m) * 4 + c];
+        }
+        let mut y = vec![0f32; 8 * plane];
+        strided(&p, &x, &mut y).unwrap();
+        assert_eq!(y, want);
+        // fp16 to fp16 (bit copies) gives the same.
+        let xh: Vec<half::f16> = x.iter().map(|v| half::f16::from_f32(*v)).collect();
+        let mut yh = vec![half::f16::ZERO; 8 * plane];
+        strided(&p, &xh, &mut yh).unwrap();
+        assert!(yh.iter().zip(&want).all(|(a, b)| a.to_f32() == *b));
     }
 
     #[test]

@@ -35,7 +35,14 @@ pub const fn strides(s: &Shape) -> Shape {
 /// (the last axis is the kernels' inner loop). Returns false when done.
 #[inline]
 pub(crate) fn next_outer(idx: &mut Shape, s: &Shape) -> bool {
-    let mut axis = MAX_RANK - 1;
+    next_leading(idx, s, MAX_RANK - 1)
+}
+
+/// Advance the multi-index `idx` over the first `axes` axes of `s` (the
+/// others are inner loops). Returns false when done.
+#[inline]
+pub(crate) fn next_leading(idx: &mut Shape, s: &Shape, axes: usize) -> bool {
+    let mut axis = axes.min(MAX_RANK);
     while axis > 0 {
         axis -= 1;
         idx[axis] += 1;
