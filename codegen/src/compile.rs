@@ -280,7 +280,7 @@ fn ranking_node(g: &ir::Graph) -> Option<&ir::Node> {
 impl Compiled {
     /// Total multiply-accumulates.
     pub fn macs(&self) -> u64 {
-        self.program.steps.iter().map(|s| s.kernel.macs()).sum()
+        self.program.steps.iter().map(|s| s.macs).sum()
     }
 
     /// Input of the first TopK node (or fused top-k regression), if the graph has one.

@@ -1,7 +1,8 @@
 //! Lowering: the optimised graph to a program of runtime kernel calls.
 //!
 //! Every node becomes one step (a Concat becomes one placement step per
-//! input; views become no step at all and share their source's buffer). Each
+//! input, a transposed convolution computed by phases two; views become no
+//! step at all and share their source's buffer). Each
 //! step carries the runtime's own parameter struct, so the lengths the
 //! generator plans are checked by the same `const fn check` the kernel uses.
 
@@ -14,6 +15,9 @@ use crate::ir::{BinaryOp, CompareOp, Graph, Node, Op, TensorId, UnaryOp};
 use crate::passes::precision::Storage;
 use crate::resolve;
 use crate::weights::{ConvBlocking, Format, Weights};
+use phases::PhaseSplit;
+
+mod phases;
 
 /// A kernel input: a runtime tensor or a blob entry.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -141,6 +145,10 @@ pub struct Step {
     pub inputs: Vec<Operand>,
     /// Output tensors (alias roots).
     pub outputs: Vec<TensorId>,
+    /// The model's multiply-accumulates this step computes (by the `totals:`
+    /// contract; the kernel's own count except for a transposed convolution
+    /// computed by phases).
+    pub macs: u64,
 }
 
 /// Facts about a runtime tensor the later stages need.
@@ -267,6 +275,7 @@ pub fn lower(
             kernel,
             inputs: vec![],
             outputs: vec![input.tensor],
+            macs: 0,
         });
     }
     let disparity = (!generic).then(|| g.outputs.first().map(|o| roots[*o])).flatten();
@@ -428,6 +437,7 @@ impl Ctx<'_> {
             ksize: p.kernel.iter().product(),
             transposed,
             winograd: false,
+            phases: false,
         };
         Ok(Operand::Weight(self.weights.conv_blocked(self.g, t, self.weight_format, b)))
     }
@@ -481,6 +491,36 @@ impl Ctx<'_> {
         })
     }
 
+    /// Transposed convolution `node` computed by `split`: the ordinary
+    /// convolution to the phase channels, into a work buffer, then the copy
+    /// that interleaves them into the output.
+    fn by_phases(&mut self, node: &Node, split: &PhaseSplit) -> std::result::Result<Vec<Step>, Diagnostic> {
+        let t = self.constant_weight(node, 1)?;
+        let p = &split.conv;
+        let b = ConvBlocking {
+            groups: 1,
+            cin_g: p.c_in,
+            cout_g: p.c_out,
+            ksize: p.kernel.iter().product(),
+            transposed: false,
+            winograd: false,
+            phases: true,
+        };
+        let w = self.weights.conv_phases(self.g, t, self.weight_format, b, |onnx| split.weights(onnx));
+        let mut inputs = vec![self.runtime(node, 0)?, Operand::Weight(w)];
+        if let Some(bias) = node.input(2) {
+            self.weight(node, 2, Format::F32)?;
+            inputs.push(Operand::Weight(self.weights.repeated(self.g, bias, Format::F32, split.phases())));
+        }
+        let storage = self.fused_storage(node, &[])?;
+        let phases = self.scratch(node, "phases", p.y_len(), storage);
+        let mut conv = self.step(node, Kernel::Conv(*p), inputs);
+        conv.outputs = vec![phases];
+        conv.macs = split.transposed.macs(true) as u64;
+        let interleave = self.step(node, Kernel::Strided(split.interleave()), vec![Operand::Tensor(phases)]);
+        Ok(vec![conv, interleave])
+    }
+
     /// The one storage type of a fused kernel's activations (its output's),
     /// or an error naming the tensor stored otherwise (e.g. kept in f32).
     fn fused_storage(&self, node: &Node, activations: &[usize]) -> std::result::Result<Storage, Diagnostic> {
@@ -518,7 +558,8 @@ impl Ctx<'_> {
 
     fn step(&self, node: &Node, kernel: Kernel, inputs: Vec<Operand>) -> Step {
         let outputs = node.outputs.iter().map(|o| self.roots[*o]).collect();
-        Step { node: node.name.clone(), op_type: node.op_type.clone(), kernel, inputs, outputs }
+        let macs = kernel.macs();
+        Step { node: node.name.clone(), op_type: node.op_type.clone(), kernel, inputs, outputs, macs }
     }
 
     fn node(&mut self, node: &Node) -> std::result::Result<Vec<Step>, Diagnostic> {
@@ -530,6 +571,9 @@ impl Ctx<'_> {
             Op::Conv(a) | Op::ConvTranspose(a) => {
                 let transposed = matches!(node.op, Op::ConvTranspose(_));
                 let p = Self::conv_params(node, a, &x_shape(0), &x_shape(1), transposed)?;
+                if let Some(split) = transposed.then(|| PhaseSplit::of(&p)).flatten() {
+                    return self.by_phases(node, &split);
+                }
                 let wino = (self.winograd && !transposed && by_winograd(&p))
                     .then_some(Winograd { conv: p, bands: self.bands });
                 let w = match wino {

@@ -67,7 +67,7 @@ pub fn rows(c: &Compiled) -> Vec<Row> {
                 output: t.name.clone(),
                 shape: format!("{:?}", t.shape),
                 dtype: storage.map_or("-".into(), |s| format!("{s:?}").to_lowercase()),
-                macs: s.kernel.macs(),
+                macs: s.macs,
                 params,
                 offset: c.offsets[out].map_or("-".into(), |o| o.to_string()),
                 bytes: t.numel() * storage.map_or(0, |s| s.bytes()),

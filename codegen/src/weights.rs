@@ -93,7 +93,18 @@ pub struct Weights {
 }
 
 /// What an entry is indexed by: its source tensor, format and layout.
-type Key = (TensorId, Format, Option<ConvBlocking>);
+type Key = (TensorId, Format, Arrangement);
+
+/// How an entry's values are laid out from its source tensor's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+enum Arrangement {
+    /// As in the model.
+    Plain,
+    /// Each value repeated this many times in a row.
+    Repeated(usize),
+    /// A convolution's weights, blocked.
+    Conv(ConvBlocking),
+}
 
 /// The geometry a convolution's weights are re-laid out for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -110,6 +121,36 @@ pub struct ConvBlocking {
     pub transposed: bool,
     /// Transformed for F(2x2, 3x3) ([`Weights::conv_winograd`]).
     pub winograd: bool,
+    /// A transposed convolution's weights re-laid out for the ordinary
+    /// convolution to its phases ([`Weights::conv_phases`]).
+    pub phases: bool,
+}
+
+/// ONNX convolution weights (`[c_out, c_in / groups, taps..]`, or for a
+/// transposed convolution `[c_in, c_out / groups, taps..]`) in the runtime's
+/// blocked order: each tap's weights of a channel block contiguous.
+fn blocked(onnx: &[f64], b: ConvBlocking) -> Vec<f64> {
+    let ConvBlocking { groups, cin_g, cout_g, ksize, transposed, .. } = b;
+    let mut values = vec![0.0; rt::conv::blocked_len(groups, cin_g, cout_g, ksize)];
+    for gi in 0..groups {
+        for oc in 0..cout_g {
+            for ci in 0..cin_g {
+                for tap in 0..ksize {
+                    let src = if transposed {
+                        ((gi * cin_g + ci) * cout_g + oc) * ksize + tap
+                    } else {
+                        ((gi * cout_g + oc) * cin_g + ci) * ksize + tap
+                    };
+                    let (start, nb) = rt::conv::blocked_start(gi, oc, cin_g, cout_g, ksize);
+                    let dst = start + (ci * ksize + tap) * nb + oc % rt::conv::OC_BLOCK;
+                    if let (Some(d), Some(v)) = (values.get_mut(dst), onnx.get(src)) {
+                        *d = *v;
+                    }
+                }
+            }
+        }
+    }
+    values
 }
 
 /// Blob alignment of every entry (bytes).
@@ -118,45 +159,55 @@ pub const ALIGN: usize = 64;
 impl Weights {
     /// The entry for constant tensor `t` in `format`, added on first use.
     pub fn tensor(&mut self, g: &Graph, t: TensorId, format: Format) -> usize {
-        if let Some(i) = self.index.get(&(t, format, None)) {
+        self.repeated(g, t, format, 1)
+    }
+
+    /// The entry for constant tensor `t` in `format` with each value
+    /// repeated `times` times in a row (a bias shared by a channel's phases),
+    /// added on first use.
+    pub fn repeated(&mut self, g: &Graph, t: TensorId, format: Format, times: usize) -> usize {
+        let arrangement = if times == 1 { Arrangement::Plain } else { Arrangement::Repeated(times) };
+        if let Some(i) = self.index.get(&(t, format, arrangement)) {
             return *i;
         }
-        let values = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
+        let values: Vec<f64> = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
         // A zero bias a fusion added for a convolution without one is no parameter.
         let made = g.tensor(t).name.ends_with(crate::passes::ZERO_BIAS);
         let params = if made { 0 } else { values.len() };
-        self.add(g, (t, format, None), values, params)
+        let values = values.iter().flat_map(|v| std::iter::repeat_n(*v, times)).collect();
+        self.add(g, (t, format, arrangement), values, params)
     }
 
     /// The entry for the weights `t` of a convolution, re-laid out in the
     /// runtime's [`Blocked`](cgi_stereo_runtime::conv::WeightLayout::Blocked)
     /// order, added on first use.
     pub fn conv_blocked(&mut self, g: &Graph, t: TensorId, format: Format, b: ConvBlocking) -> usize {
-        if let Some(i) = self.index.get(&(t, format, Some(b))) {
+        if let Some(i) = self.index.get(&(t, format, Arrangement::Conv(b))) {
             return *i;
         }
         let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
-        let ConvBlocking { groups, cin_g, cout_g, ksize, transposed, .. } = b;
-        let mut values = vec![0.0; rt::conv::blocked_len(groups, cin_g, cout_g, ksize)];
-        for gi in 0..groups {
-            for oc in 0..cout_g {
-                for ci in 0..cin_g {
-                    for tap in 0..ksize {
-                        let src = if transposed {
-                            ((gi * cin_g + ci) * cout_g + oc) * ksize + tap
-                        } else {
-                            ((gi * cout_g + oc) * cin_g + ci) * ksize + tap
-                        };
-                        let (start, nb) = rt::conv::blocked_start(gi, oc, cin_g, cout_g, ksize);
-                        let dst = start + (ci * ksize + tap) * nb + oc % rt::conv::OC_BLOCK;
-                        if let (Some(d), Some(v)) = (values.get_mut(dst), onnx.get(src)) {
-                            *d = *v;
-                        }
-                    }
-                }
-            }
+        let values = blocked(&onnx, b);
+        self.add(g, (t, format, Arrangement::Conv(b)), values, onnx.len())
+    }
+
+    /// The entry for the weights `t` of a transposed convolution computed by
+    /// the ordinary convolution `b` (`phases` set) to its phases: `phases`
+    /// maps the ONNX values to that convolution's in ONNX order; blocked as
+    /// [`Self::conv_blocked`] blocks them, added on first use.
+    pub fn conv_phases(
+        &mut self,
+        g: &Graph,
+        t: TensorId,
+        format: Format,
+        b: ConvBlocking,
+        phases: impl FnOnce(&[f64]) -> Vec<f64>,
+    ) -> usize {
+        if let Some(i) = self.index.get(&(t, format, Arrangement::Conv(b))) {
+            return *i;
         }
-        self.add(g, (t, format, Some(b)), values, onnx.len())
+        let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
+        let values = blocked(&phases(&onnx), b);
+        self.add(g, (t, format, Arrangement::Conv(b)), values, onnx.len())
     }
 
     /// The entry for the 3x3 weights `t` (`[c_out, c_in, 3, 3]`, or `[c_out,
@@ -168,8 +219,16 @@ impl Weights {
     /// (`[16][kd][c_in][nb]` per block of `nb` output channels).
     pub fn conv_winograd(&mut self, g: &Graph, t: TensorId, format: Format, k: &rt::conv::winograd::Winograd) -> usize {
         let (c_in, c_out, kd, taps) = (k.conv.c_in, k.conv.c_out, k.conv.kernel[0], k.taps());
-        let b = ConvBlocking { groups: 1, cin_g: taps, cout_g: c_out, ksize: 16, transposed: false, winograd: true };
-        if let Some(i) = self.index.get(&(t, format, Some(b))) {
+        let b = ConvBlocking {
+            groups: 1,
+            cin_g: taps,
+            cout_g: c_out,
+            ksize: 16,
+            transposed: false,
+            winograd: true,
+            phases: false,
+        };
+        if let Some(i) = self.index.get(&(t, format, Arrangement::Conv(b))) {
             return *i;
         }
         /// `G` of F(2x2, 3x3).
@@ -192,7 +251,7 @@ impl Weights {
                 }
             }
         }
-        self.add(g, (t, format, Some(b)), values, onnx.len())
+        self.add(g, (t, format, Arrangement::Conv(b)), values, onnx.len())
     }
 
     /// A new entry for the values of tensor `t` (in the layout `key` names),

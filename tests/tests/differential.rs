@@ -263,3 +263,54 @@ fn random_graphs_agree_with_tract() {
     );
     assert!(compared >= 950, "only {compared} graphs compared");
 }
+
+/// Transposed convolutions of stride 2, kernel 4 and padding 1 to one
+/// channel block of phases (3D to 1 channel, 2D to 2, 1D to 4, with and
+/// without bias and activation) are computed by the phase convolution and its
+/// interleaving copy, and agree with tract like every other graph.
+#[test]
+fn transposed_convolutions_by_phases_agree_with_tract() {
+    let cases: [(&[usize], usize, bool); 4] =
+        [(&[1, 3, 3, 4, 5], 1, true), (&[1, 3, 5, 6], 2, false), (&[1, 2, 7], 4, true), (&[1, 4, 2, 3, 2], 1, false)];
+    for (seed, (x_shape, c_out, bias)) in cases.into_iter().enumerate() {
+        let n = x_shape.len() - 2;
+        let c_in = x_shape[1] as i64;
+        let mut r = Rng(seed as u64 + 11);
+        let mut m = ModelBuilder::new();
+        m.input("x", &x_shape.iter().map(|d| Some(*d as i64)).collect::<Vec<_>>());
+        let w_dims: Vec<i64> = [c_in, c_out as i64].into_iter().chain(std::iter::repeat_n(4, n)).collect();
+        m.init_f32("w", &w_dims, r.vec(w_dims.iter().product::<i64>() as usize));
+        let mut inputs = vec!["x", "w"];
+        if bias {
+            m.init_f32("b", &[c_out as i64], r.vec(c_out));
+            inputs.push("b");
+        }
+        let attrs = vec![("strides", Attr::Ints(vec![2; n])), ("pads", Attr::Ints(vec![1; 2 * n]))];
+        m.node("up", "ConvTranspose", &inputs, &["t"], attrs);
+        m.node("act", "LeakyRelu", &["t"], &["y"], vec![("alpha", Attr::Float(0.1))]);
+        m.output("y");
+        let bytes = m.bytes();
+        let x = r.vec(x_shape.iter().product());
+        let plan = tract_onnx::onnx()
+            .model_for_read(&mut bytes.as_slice())
+            .and_then(|m| m.into_optimized())
+            .and_then(|m| m.into_runnable())
+            .expect("tract loads the graph");
+        let reference = plan.run(tvec!(Tensor::from_shape(x_shape, &x).expect("input").into())).expect("tract runs");
+        let want: Vec<f32> = reference[0].to_plain_array_view::<f32>().expect("f32 output").iter().copied().collect();
+        let src = parse::decode(&bytes, std::path::Path::new("phases.onnx")).expect("decode");
+        let mut options = Options::generic(vec![x_shape.to_vec()]);
+        options.f32_reference = true;
+        let compiled = compile::compile_source(&src, &options).expect("compile");
+        let kernels: Vec<&str> = compiled.program.steps.iter().map(|s| s.kernel.name()).collect();
+        assert!(
+            kernels.contains(&"strided") && !kernels.contains(&"conv_transpose"),
+            "{x_shape:?} to {c_out}: not computed by phases ({kernels:?})"
+        );
+        let got = execute::run_generic(&compiled, &[&x], &mut cgi_stereo_runtime::NoProbe).expect("run");
+        assert_eq!(got[0].len(), want.len(), "{x_shape:?}: output size");
+        for (i, (g, w)) in got[0].iter().zip(&want).enumerate() {
+            assert!((g - w).abs() <= 1e-4 * w.abs() + 1e-5, "{x_shape:?} to {c_out}: y[{i}] = {g}, tract {w}");
+        }
+    }
+}
