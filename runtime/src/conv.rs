@@ -791,8 +791,15 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     // A row's horizontal taps read the converted row of their phase (one
     // at stride 1) at successive offsets, where the phases allow it.
     let row_phases = if transposed { None } else { RowPhases::new(kw, dx, p.pad[2], sx) };
-    let reuse = row_phases.is_some();
     let spacing = row_phases.as_ref().and_then(RowPhases::spacing);
+    // With several phases, each horizontal tap's offset from the panel row
+    // of its row's first phase.
+    let mut tap_offsets = [0usize; phases::MAX_KW];
+    if let Some(ph) = &row_phases {
+        for (o, &(i, off)) in tap_offsets.iter_mut().zip(ph.taps()) {
+            *o = i * ROW + off;
+        }
+    }
     let lay = Layout { layout: p.layout, transposed, cin_g, cout_g, ksize };
     // A transposed convolution of stride s computes its output columns in s
     // phases: columns `r, r + s, ..` receive exactly the taps `kx` with
@@ -847,7 +854,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
             // convolution (which read overlapping input rows).
             let joint = phases > 1 && phases <= SETS && blocks * phases <= SUPER && ow % step == 0;
             let (outer, inner) = if joint { (1, phases) } else { (phases, 1) };
-            let rows_per = if reuse { SUPER.checked_div(blocks).unwrap_or(1).clamp(1, SETS) } else { 1 };
+            let rows_per = if row_phases.is_some() { SUPER.checked_div(blocks).unwrap_or(1).clamp(1, SETS) } else { 1 };
             let mut zy = part.rows.start;
             while zy < part.rows.end {
                 let (oz, oy) = (zy / oh_nz, zy % oh_nz);
@@ -893,7 +900,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                         let shared = (count > 1 && hi - lo <= HALO as isize && count <= PANEL_TAPS)
                             .then(|| shared.get(..count).unwrap_or_default());
                         // Where each phase of a row is gathered from for this tile.
-                        let mut phase_from = [(0isize, NonZeroUsize::MIN, 0usize); phases::MAX_PHASES];
+                        let mut phase_from = [(0isize, 0usize); phases::MAX_PHASES];
                         if let Some(ph) = &row_phases {
                             for (i, f) in phase_from.iter_mut().enumerate().take(ph.len()) {
                                 *f = ph.gather(i, t0);
@@ -970,9 +977,9 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                         if !panel.fits_rows(ph.len(), kw) {
                                             flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
                                         }
-                                        if let (Some(spacing), [(from, step, extra), ..]) = (spacing, phase_from) {
+                                        if let (Some(spacing), [(from, extra), ..]) = (spacing, phase_from) {
                                             let slot = panel.row()?;
-                                            if step.get() == 1 {
+                                            if sx.get() == 1 {
                                                 // The common case, with the stride a constant.
                                                 gather::<I, ISA>(row, start, slot, from, 1, n + extra, &mut span);
                                             } else {
@@ -981,7 +988,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                                     start,
                                                     slot,
                                                     from,
-                                                    step.get(),
+                                                    sx.get(),
                                                     n + extra,
                                                     &mut span,
                                                 );
@@ -992,13 +999,13 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                             continue;
                                         }
                                         let first_row = panel.rows_used();
-                                        for &(from, step, extra) in phase_from.iter().take(ph.len()) {
+                                        for &(from, extra) in phase_from.iter().take(ph.len()) {
                                             let slot = panel.row()?;
-                                            gather::<I, ISA>(row, start, slot, from, step.get(), n + extra, &mut span);
+                                            gather::<I, ISA>(row, start, slot, from, sx.get(), n + extra, &mut span);
                                         }
-                                        let mut offs = [0usize; phases::MAX_KW];
-                                        for (o, &(i, off)) in offs.iter_mut().zip(ph.taps()) {
-                                            *o = (first_row + i) * ROW + off;
+                                        let mut offs = tap_offsets;
+                                        for o in offs.iter_mut() {
+                                            *o += first_row * ROW;
                                         }
                                         let offs = offs.get(..kw).unwrap_or_default();
                                         for &(q, tap0) in readers {

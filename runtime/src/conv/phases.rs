@@ -109,13 +109,13 @@ impl RowPhases {
     }
 
     /// Where phase `i`'s gather starts for a tile from output column `t0`
-    /// (an input column, negative in the padding), its step and its lanes
-    /// past the tile.
+    /// (an input column, negative in the padding) and its lanes past the
+    /// tile; it steps by the stride.
     #[inline(always)]
-    pub(super) fn gather(&self, i: usize, t0: usize) -> (isize, NonZeroUsize, usize) {
+    pub(super) fn gather(&self, i: usize, t0: usize) -> (isize, usize) {
         let (phi, o, extra) = self.phase.get(i).copied().unwrap_or_default();
         let s = self.stride.get() as isize;
-        ((t0 as isize + o) * s + phi as isize, self.stride, extra)
+        ((t0 as isize + o) * s + phi as isize, extra)
     }
 
     /// Per tap `kx`, its phase and lane offset into that phase's stretch.
@@ -148,7 +148,7 @@ mod tests {
     fn stride_one_is_one_phase_at_the_tap_offsets() {
         let p = RowPhases::new(5, 2, 4, nz(1)).unwrap();
         assert_eq!(p.len(), 1);
-        assert_eq!(p.gather(0, 64), (60, nz(1), 8));
+        assert_eq!(p.gather(0, 64), (60, 8));
         assert_eq!(p.taps(), &[(0, 0), (0, 2), (0, 4), (0, 6), (0, 8)]);
         assert_eq!(p.spacing(), Some(2));
         assert_eq!(RowPhases::new(1, 1, 0, nz(2)).unwrap().spacing(), Some(0));
@@ -159,14 +159,14 @@ mod tests {
         // Taps read columns 2t - 1, 2t, 2t + 1: odd (from 2 * (t0 - 1) + 1) first.
         let p = RowPhases::new(3, 1, 1, nz(2)).unwrap();
         assert_eq!(p.len(), 2);
-        assert_eq!(p.gather(0, 10), (19, nz(2), 1));
-        assert_eq!(p.gather(1, 10), (20, nz(2), 0));
+        assert_eq!(p.gather(0, 10), (19, 1));
+        assert_eq!(p.gather(1, 10), (20, 0));
         assert_eq!(p.taps(), &[(0, 0), (1, 0), (0, 1)]);
         assert_eq!(p.spacing(), None);
         // Without padding the even columns come first and serve taps 0 and 2.
         let p = RowPhases::new(3, 1, 0, nz(2)).unwrap();
-        assert_eq!(p.gather(0, 0), (0, nz(2), 1));
-        assert_eq!(p.gather(1, 0), (1, nz(2), 0));
+        assert_eq!(p.gather(0, 0), (0, 1));
+        assert_eq!(p.gather(1, 0), (1, 0));
         assert_eq!(p.taps(), &[(0, 0), (1, 0), (0, 1)]);
     }
 
