@@ -506,7 +506,7 @@ impl Ctx<'_> {
             winograd: false,
             phases: true,
         };
-        let w = self.weights.conv_phases(self.g, t, self.weight_format, b, |onnx| split.weights(onnx));
+        let w = self.weights.conv_relaid(self.g, t, self.weight_format, b, |onnx| split.weights(onnx));
         let mut inputs = vec![self.runtime(node, 0)?, Operand::Weight(w)];
         if let Some(bias) = node.input(2) {
             self.weight(node, 2, Format::F32)?;

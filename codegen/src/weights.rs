@@ -122,7 +122,7 @@ pub struct ConvBlocking {
     /// Transformed for F(2x2, 3x3) ([`Weights::conv_winograd`]).
     pub winograd: bool,
     /// A transposed convolution's weights re-laid out for the ordinary
-    /// convolution to its phases ([`Weights::conv_phases`]).
+    /// convolution to its phases ([`Weights::conv_relaid`]).
     pub phases: bool,
 }
 
@@ -182,31 +182,27 @@ impl Weights {
     /// runtime's [`Blocked`](cgi_stereo_runtime::conv::WeightLayout::Blocked)
     /// order, added on first use.
     pub fn conv_blocked(&mut self, g: &Graph, t: TensorId, format: Format, b: ConvBlocking) -> usize {
-        if let Some(i) = self.index.get(&(t, format, Arrangement::Conv(b))) {
-            return *i;
-        }
-        let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
-        let values = blocked(&onnx, b);
-        self.add(g, (t, format, Arrangement::Conv(b)), values, onnx.len())
+        self.conv_relaid(g, t, format, b, <[f64]>::to_vec)
     }
 
-    /// The entry for the weights `t` of a transposed convolution computed by
-    /// the ordinary convolution `b` (`phases` set) to its phases: `phases`
-    /// maps the ONNX values to that convolution's in ONNX order; blocked as
-    /// [`Self::conv_blocked`] blocks them, added on first use.
-    pub fn conv_phases(
+    /// The entry for the weights `t`, mapped by `relayout` from their ONNX
+    /// values to the ONNX-ordered weights of convolution `b` (a transposed
+    /// convolution's to those of the ordinary convolution to its phases,
+    /// `b.phases`), then blocked as [`Self::conv_blocked`] blocks them, added
+    /// on first use.
+    pub fn conv_relaid(
         &mut self,
         g: &Graph,
         t: TensorId,
         format: Format,
         b: ConvBlocking,
-        phases: impl FnOnce(&[f64]) -> Vec<f64>,
+        relayout: impl FnOnce(&[f64]) -> Vec<f64>,
     ) -> usize {
         if let Some(i) = self.index.get(&(t, format, Arrangement::Conv(b))) {
             return *i;
         }
         let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
-        let values = blocked(&phases(&onnx), b);
+        let values = blocked(&relayout(&onnx), b);
         self.add(g, (t, format, Arrangement::Conv(b)), values, onnx.len())
     }
 
