@@ -17,7 +17,7 @@
 
 use core::num::NonZeroUsize;
 
-use crate::conv::{conv_par, Conv};
+use crate::conv::{self, conv_par, Conv};
 use crate::element::{narrow_slice, widen_slice};
 use crate::error::ensure;
 use crate::parallel::{run_each, split_units, Parallel, MAX_TASKS};
@@ -249,67 +249,80 @@ struct Band<'a, E> {
 }
 
 /// The band's rows of the correlation plane into `slot` (as many rows as it
-/// holds), `acc` the same rows in f32: on AVX2 where the CPU has it (std
-/// builds on x86_64; the same operations, so the same bits), else as
+/// holds), `acc` the same rows in f32: on AVX-512 or AVX2 where the CPU has
+/// it (std builds on x86_64; the same operations, so the same bits), else as
 /// compiled.
 #[allow(unsafe_code)]
 fn correlation_rows<E: Element>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("f16c") {
-        // SAFETY: the CPU reports the features the function enables.
-        return unsafe { correlation_rows_avx2(band, acc, slot) };
+    if std::is_x86_feature_detected!("f16c") {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU reports the features the function enables.
+            return unsafe { correlation_rows_avx512(band, acc, slot) };
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU reports the features the function enables.
+            return unsafe { correlation_rows_avx2(band, acc, slot) };
+        }
     }
-    correlation_rows_body(band, acc, slot)
+    correlation_rows_body::<E, { conv::BASE_ISA }>(band, acc, slot)
+}
+
+/// [`correlation_rows_body`] compiled for AVX-512F and F16C.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx512f,f16c")]
+fn correlation_rows_avx512<E: Element>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
+    correlation_rows_body::<E, { conv::AVX512 }>(band, acc, slot)
 }
 
 /// [`correlation_rows_body`] compiled for AVX2 and F16C.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[target_feature(enable = "avx2,f16c")]
 fn correlation_rows_avx2<E: Element>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
-    correlation_rows_body(band, acc, slot)
+    correlation_rows_body::<E, { conv::AVX2 }>(band, acc, slot)
 }
 
 /// The loops of [`correlation_rows`]: per channel and row the product of
 /// the left row and the right row shifted by `d`, summed over channels
 /// (multiply, then add: no fused step, so every build gives the same bits),
 /// then scaled by both inverse norms and `1 / C` and narrowed.
+/// Rows are widened by `ISA`'s conversions, inlined rather than called per
+/// 64 values.
 #[inline(always)]
-fn correlation_rows_body<E: Element>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
+fn correlation_rows_body<E: Element, const ISA: u8>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
     let Band { p, left, right, inv: (inv_l, inv_r), d, first } = band;
     // Rows by index and `get`, dividing only by non-zero sizes: nothing here
     // can panic.
     let (Some(hw), Some(wn)) = (NonZeroUsize::new(p.plane()), NonZeroUsize::new(p.width)) else { return };
     let w = wn.get();
     let rows = acc.len().min(slot.len()) / wn;
-    acc.fill(0.0);
     // Rows are widened COLS columns at a time, so that the products vectorise.
     const COLS: usize = 64;
     let (mut lf, mut rf) = ([0f32; COLS], [0f32; COLS]);
-    for (lc, rc) in left.chunks_exact(hw.get()).zip(right.chunks_exact(hw.get())) {
-        for j in 0..rows {
-            let at = (first + j) * w;
+    let scale = 1.0 / p.channels as f32;
+    let mut out = [0f32; COLS];
+    // Row by row, all channels of a row before the next, so the row's sums
+    // stay in the first-level cache.
+    for j in 0..rows {
+        let at = (first + j) * w;
+        let a = acc.get_mut(j * w + d..(j + 1) * w).unwrap_or_default();
+        a.fill(0.0);
+        for (lc, rc) in left.chunks_exact(hw.get()).zip(right.chunks_exact(hw.get())) {
             let (l, r) = (lc.get(at + d..at + w).unwrap_or_default(), rc.get(at..at + w).unwrap_or_default());
-            let a = acc.get_mut(j * w + d..(j + 1) * w).unwrap_or_default();
             for ((a, l), r) in a.chunks_mut(COLS).zip(l.chunks(COLS)).zip(r.chunks(COLS)) {
-                widen_slice(l, &mut lf);
-                widen_slice(r, &mut rf);
+                conv::load::<E, ISA>(l, &mut lf);
+                conv::load::<E, ISA>(r, &mut rf);
                 for ((a, l), r) in a.iter_mut().zip(&lf).zip(&rf) {
                     *a += l * r;
                 }
             }
         }
-    }
-    let scale = 1.0 / p.channels as f32;
-    let mut out = [0f32; COLS];
-    for j in 0..rows {
-        let at = (first + j) * w;
         let (il, ir) = (inv_l.get(at + d..at + w).unwrap_or_default(), inv_r.get(at..at + w).unwrap_or_default());
-        let a = acc.get(j * w + d..(j + 1) * w).unwrap_or_default();
         let s = slot.get_mut(j * w..(j + 1) * w).unwrap_or_default();
         let Some((head, tail)) = s.split_at_mut_checked(d) else { continue };
         head.fill(E::default());
         for (((s, a), il), ir) in tail.chunks_mut(COLS).zip(a.chunks(COLS)).zip(il.chunks(COLS)).zip(ir.chunks(COLS)) {
-            for (((o, a), il), ir) in out.iter_mut().zip(a).zip(il).zip(ir) {
+            for (((o, a), il), ir) in out.iter_mut().zip(a.iter()).zip(il).zip(ir) {
                 *o = *a * il * ir * scale;
             }
             narrow_slice(out.get(..s.len()).unwrap_or_default(), s);

@@ -209,15 +209,16 @@ impl Conv {
 /// element by element.
 #[inline(always)]
 #[allow(unsafe_code)]
-fn load<E: Element, const ISA: u8>(src: &[E], dst: &mut [f32]) {
+pub(crate) fn load<E: Element, const ISA: u8>(src: &[E], dst: &mut [f32]) {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     if let Some(bits) = E::f16_bits(src) {
         match ISA {
-            // SAFETY: ISA is AVX512 only inside `run_image_avx512`, entered
-            // after the CPU reported AVX-512F and F16C.
+            // SAFETY: ISA is AVX512 only inside functions entered after the
+            // CPU reported AVX-512F and F16C (`run_image_avx512`, the AFV's
+            // `correlation_rows_avx512`).
             AVX512 => return unsafe { crate::f16c::widen_avx512(bits, dst) },
-            // SAFETY: ISA is AVX2 only inside `run_image_avx2`, entered after
-            // the CPU reported AVX2 and F16C.
+            // SAFETY: ISA is AVX2 only inside functions entered after the CPU
+            // reported AVX2 and F16C (`run_image_avx2`, `correlation_rows_avx2`).
             AVX2 => return unsafe { crate::f16c::widen_f16c(bits, dst) },
             _ => {}
         }
@@ -684,19 +685,19 @@ fn run_image<I: Element, W: Element, O: Element, R: Rows<O>>(
 const PORTABLE: u8 = 0;
 /// Inner kernel: AVX2, 8 lanes.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
-const AVX2: u8 = 1;
+pub(crate) const AVX2: u8 = 1;
 /// Inner kernel: AVX-512F, 16 lanes.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
-const AVX512: u8 = 2;
+pub(crate) const AVX512: u8 = 2;
 /// Inner kernel: NEON, 4 lanes (baseline on aarch64).
 #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
 const NEON: u8 = 3;
 
 /// The inner kernel without run-time detection.
 #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
-const BASE_ISA: u8 = NEON;
+pub(crate) const BASE_ISA: u8 = NEON;
 #[cfg(not(all(target_arch = "aarch64", target_feature = "neon")))]
-const BASE_ISA: u8 = PORTABLE;
+pub(crate) const BASE_ISA: u8 = PORTABLE;
 
 /// [`run_image_body`] compiled for AVX-512F.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
