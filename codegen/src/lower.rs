@@ -508,8 +508,8 @@ impl Ctx<'_> {
         };
         let w = self.weights.conv_relaid(self.g, t, self.weight_format, b, |onnx| split.weights(onnx));
         let mut inputs = vec![self.runtime(node, 0)?, Operand::Weight(w)];
-        if let Some(bias) = node.input(2) {
-            self.weight(node, 2, Format::F32)?;
+        if node.input(2).is_some() {
+            let bias = self.constant_weight(node, 2)?;
             inputs.push(Operand::Weight(self.weights.repeated(self.g, bias, Format::F32, split.phases())));
         }
         let storage = self.fused_storage(node, &[])?;

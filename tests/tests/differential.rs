@@ -307,6 +307,11 @@ fn transposed_convolutions_by_phases_agree_with_tract() {
             kernels.contains(&"strided") && !kernels.contains(&"conv_transpose"),
             "{x_shape:?} to {c_out}: not computed by phases ({kernels:?})"
         );
+        // The blob holds the weights and the bias once each (re-laid out, repeated per phase).
+        let stored = |name: &str| compiled.program.weights.entries.iter().filter(|e| e.name == name).count();
+        assert_eq!((stored("w"), stored("b")), (1, usize::from(bias)), "{x_shape:?}: blob entries");
+        let params = w_dims.iter().product::<i64>() as usize + if bias { c_out } else { 0 };
+        assert_eq!(compiled.program.weights.params(), params, "{x_shape:?}: parameters");
         let got = execute::run_generic(&compiled, &[&x], &mut cgi_stereo_runtime::NoProbe).expect("run");
         assert_eq!(got[0].len(), want.len(), "{x_shape:?}: output size");
         for (i, (g, w)) in got[0].iter().zip(&want).enumerate() {
