@@ -38,9 +38,15 @@ use super::{AVX2, AVX512};
 use crate::parallel::{bands, run_each, Parallel, Planes, Rows, MAX_TASKS};
 use crate::{Element, Error};
 
-/// Tiles of one tile row transformed and multiplied together (the lanes of
-/// the products: three AVX2 vectors, six NEON ones).
-pub const TILES: usize = 24;
+/// Tiles of one tile row transformed and multiplied together: the lanes of
+/// the products, two AVX-512 vectors (the register kernel's widest chunk),
+/// four AVX2 ones, eight NEON ones. With 24 (three AVX2 vectors) AVX-512
+/// computed 32 lanes for 24 and widened each panel's weights for fewer
+/// tiles: at 256x512 on one AVX-512 core the Winograd convolutions took
+/// 62.9 ms in all with 24, 48.8-50.2 ms with 32 (sums of per-step minima).
+/// The output rows of a chunk (`2 * TILES` columns) fill one [`TILE`] line.
+pub const TILES: usize = 32;
+const _: () = assert!(2 * TILES <= TILE);
 /// Positions of the transformed 4x4 tile.
 pub const POSITIONS: usize = 16;
 /// Output channels (four blocks) from which [`Winograd::pays_off`].
@@ -92,7 +98,8 @@ impl Winograd {
     /// do, and the direct form then computes several rows per converted input
     /// row. On the AVX2 EPYC at 256x512 the hourglass's 3x3x3 convolutions
     /// 16 -> 16 at 24x32x64 took 25.1 ms direct and 28.5 ms so; those 32 -> 32
-    /// at 12x16x32, 13.7 and 10.1 ms.
+    /// at 12x16x32, 13.7 and 10.1 ms. On one AVX-512 core with [`TILES`] at
+    /// 32, the 16 -> 16 ones took 4.0-4.2 ms direct and 4.5-4.8 ms so.
     pub const fn pays_off(c: &Conv) -> bool {
         c.c_out >= MIN_CHANNELS
     }
@@ -315,8 +322,8 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
 }
 
 /// Tiles per chunk of a tile row of `tiles_x`: as many chunks as [`TILES`]
-/// needs, of equal size rounded up to whole 8-lane vectors (32 tiles go as
-/// 16 + 16, not 24 + 8, whose second chunk would keep the register kernels at
+/// needs, of equal size rounded up to whole 8-lane vectors (40 tiles go as
+/// 24 + 16, not 32 + 8, whose second chunk would keep the register kernels at
 /// one vector of lanes). Not zero, so that the loop's `step_by` cannot
 /// panic (the no_std images link no panic).
 const fn chunk_tiles(tiles_x: usize) -> NonZeroUsize {

@@ -204,7 +204,7 @@ fn odd_sizes_and_every_padding() {
 
 #[test]
 fn wide_rows_span_tile_chunks_and_many_input_channels_span_panels() {
-    // 150 columns: 75 tiles, four chunks of up to 24; 70 input channels: two panels.
+    // 150 columns: 75 tiles, three chunks of up to 32; 70 input channels: two panels.
     case(7, params(70, 12, [4, 150], [1, 1], [1, 1], Activation::None), true);
     case(8, params(6, 8, [6, 98], [1, 1], [1, 1], Activation::Relu), true);
 }
@@ -225,14 +225,15 @@ fn three_dimensional_kernels_sum_their_depth_taps() {
 
 #[test]
 fn tile_rows_are_cut_into_even_chunks() {
-    assert_eq!(chunk_tiles(32).get(), 16);
-    assert_eq!(chunk_tiles(26).get(), 16);
+    assert_eq!(chunk_tiles(40).get(), 24);
+    assert_eq!(chunk_tiles(32).get(), 32);
+    assert_eq!(chunk_tiles(26).get(), 32);
     assert_eq!(chunk_tiles(24).get(), 24);
     assert_eq!(chunk_tiles(8).get(), 8);
     assert_eq!(chunk_tiles(3).get(), 8);
-    assert_eq!(chunk_tiles(75).get(), 24);
-    // 64 columns: two chunks of 16 tiles, the same bits as any other cut.
-    case(13, params(6, 8, [4, 64], [1, 1], [1, 1], Activation::None), true);
+    assert_eq!(chunk_tiles(75).get(), 32);
+    // 80 columns: two chunks of 24 and 16 tiles, the same bits as any other cut.
+    case(13, params(6, 8, [4, 80], [1, 1], [1, 1], Activation::None), true);
 }
 
 #[test]
