@@ -1,7 +1,10 @@
 //! Element-wise unary and broadcasting binary operations.
 
+use core::num::NonZeroUsize;
+
 use crate::conv::Activation;
 use crate::error::ensure;
+use crate::parallel::{split_units, Parallel, Sequential};
 use crate::shape::{self, Shape, MAX_RANK};
 use crate::{Element, Error};
 
@@ -103,41 +106,52 @@ fn broadcast_strides(x: &Shape, out: &Shape) -> [isize; MAX_RANK] {
 
 /// Broadcasting binary operation.
 pub fn binary<A: Element, B: Element, O: Element>(p: &Binary, a: &[A], b: &[B], y: &mut [O]) -> Result<(), Error> {
-    ensure(p.check(a.len(), b.len(), y.len()), "binary")?;
-    // One loop per common operator, so that the operator is not matched per
-    // element and the loops vectorise; the rest share the generic loop.
-    match p.op {
-        BinaryOp::Add => binary_with(p, a, b, y, |x, z| x + z),
-        BinaryOp::Sub => binary_with(p, a, b, y, |x, z| x - z),
-        BinaryOp::Mul => binary_with(p, a, b, y, |x, z| x * z),
-        BinaryOp::Div => binary_with(p, a, b, y, |x, z| x / z),
-        op => binary_with(p, a, b, y, |x, z| op.apply(x, z)),
-    }
+    binary_par(&Sequential, p, a, b, y)
 }
 
-#[inline(always)]
-fn binary_with<A: Element, B: Element, O: Element>(
+/// [`binary`] with the output rows (last axis) split over `par`'s tasks;
+/// each element is computed alike for any split.
+pub fn binary_par<Q: Parallel + ?Sized, A: Element, B: Element, O: Element>(
+    par: &Q,
     p: &Binary,
     a: &[A],
     b: &[B],
     y: &mut [O],
+) -> Result<(), Error> {
+    ensure(p.check(a.len(), b.len(), y.len()), "binary")?;
+    // Non-zero so the row split provably cannot panic (an empty output has
+    // nothing to compute).
+    let Some(inner) = NonZeroUsize::new(p.out[MAX_RANK - 1]) else { return Ok(()) };
+    // One loop per common operator, so that the operator is not matched per
+    // element and the loops vectorise; the rest share the generic loop.
+    split_units(par, y, inner, |first, rows| match p.op {
+        BinaryOp::Add => binary_rows(p, a, b, first, rows, |x, z| x + z),
+        BinaryOp::Sub => binary_rows(p, a, b, first, rows, |x, z| x - z),
+        BinaryOp::Mul => binary_rows(p, a, b, first, rows, |x, z| x * z),
+        BinaryOp::Div => binary_rows(p, a, b, first, rows, |x, z| x / z),
+        op => binary_rows(p, a, b, first, rows, |x, z| op.apply(x, z)),
+    })
+}
+
+/// Output rows `first..` of a checked `p` (as many as `y` holds whole).
+#[inline(always)]
+fn binary_rows<A: Element, B: Element, O: Element>(
+    p: &Binary,
+    a: &[A],
+    b: &[B],
+    first: usize,
+    y: &mut [O],
     f: impl Fn(f32, f32) -> f32,
 ) -> Result<(), Error> {
-    if shape::numel(&p.out) == 0 {
-        return Ok(());
-    }
+    let Some(inner_nz) = NonZeroUsize::new(p.out[MAX_RANK - 1]) else { return Ok(()) };
     let sa = broadcast_strides(&p.a, &p.out);
     let sb = broadcast_strides(&p.b, &p.out);
-    // Non-zero so the row split provably cannot panic.
-    let Some(inner_nz) = core::num::NonZeroUsize::new(p.out[MAX_RANK - 1]) else { return Ok(()) };
     let inner = inner_nz.get();
     let (ia, ib) = (sa[MAX_RANK - 1] as usize, sb[MAX_RANK - 1] as usize);
-    let mut idx = [0usize; MAX_RANK];
-    let mut rows = y.chunks_exact_mut(inner_nz.get());
-    loop {
+    let mut idx = shape::row_index(first, &p.out);
+    for row in y.chunks_exact_mut(inner) {
         let oa = shape::offset(&idx, &sa) as usize;
         let ob = shape::offset(&idx, &sb) as usize;
-        let row = rows.next().ok_or(Error::Shape { kernel: "binary" })?;
         let ra = a.get(oa..oa + if ia == 1 { inner } else { 1 }).ok_or(Error::Shape { kernel: "binary" })?;
         let rb = b.get(ob..ob + if ib == 1 { inner } else { 1 }).ok_or(Error::Shape { kernel: "binary" })?;
         match (ia, ib) {
@@ -167,6 +181,7 @@ fn binary_with<A: Element, B: Element, O: Element>(
             return Ok(());
         }
     }
+    Ok(())
 }
 
 /// `y = cond ? a : b` with numpy broadcasting of all three (ONNX Where).
@@ -332,6 +347,27 @@ mod tests {
                     assert_eq!(y[(i * 3 + j) * 4 + k], want);
                 }
             }
+        }
+    }
+
+    /// Split over 2 to 7 tasks (run last to first), with rows of several
+    /// outer axes and both operands broadcast, the output is the sequential
+    /// one: each task starts its rows at the right multi-index.
+    #[test]
+    fn a_split_over_tasks_gives_the_sequential_output() {
+        // a: [2, 1, 5, 7], b: [1, 3, 1, 7] -> [2, 3, 5, 7]: 30 rows of 7.
+        let p = Binary { op: BinaryOp::Mul, out: [1, 1, 2, 3, 5, 7], a: [1, 1, 2, 1, 5, 7], b: [1, 1, 1, 3, 1, 7] };
+        let (a, b) = (to_f16(&values(3, 70)), values(4, 21));
+        let mut want = vec![f16::ZERO; 210];
+        binary(&p, &a, &b, &mut want).unwrap();
+        for (i, w) in want.iter().enumerate() {
+            let (j, k, l, m) = (i / 105, i / 35 % 3, i / 7 % 5, i % 7);
+            assert_eq!(w.to_f32(), f16::from_f32(a[(j * 5 + l) * 7 + m].to_f32() * b[k * 7 + m]).to_f32());
+        }
+        for tasks in 2..8 {
+            let mut y = vec![f16::ZERO; 210];
+            binary_par(&crate::testutil::Backwards(tasks), &p, &a, &b, &mut y).unwrap();
+            assert_eq!(y, want, "{tasks} tasks");
         }
     }
 

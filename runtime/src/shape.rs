@@ -31,6 +31,23 @@ pub const fn strides(s: &Shape) -> Shape {
     st
 }
 
+/// The multi-index of row `row` of `s` (rows: the last axis; the index's
+/// last axis is 0), in the order [`next_outer`] walks them; past the last
+/// row the leading axis runs past its extent.
+pub(crate) fn row_index(row: usize, s: &Shape) -> Shape {
+    let mut idx = [0; MAX_RANK];
+    let mut rest = row;
+    let mut axis = MAX_RANK - 1;
+    while axis > 1 {
+        axis -= 1;
+        // `checked_*`: an extent of 0 (no rows) gives no division to panic on.
+        idx[axis] = rest.checked_rem(s[axis]).unwrap_or(0);
+        rest = rest.checked_div(s[axis]).unwrap_or(0);
+    }
+    idx[0] = rest;
+    idx
+}
+
 /// Advance the multi-index `idx` over the first `MAX_RANK - 1` axes of `s`
 /// (the last axis is the kernels' inner loop). Returns false when done.
 #[inline]

@@ -219,14 +219,11 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                         format!("par, &P, {}, {}, {b_expr}, y0{work}", in_exprs[0], in_exprs[1]),
                     )
                 }
-                Kernel::Binary(_) | Kernel::ContextUpsample(_) => {
-                    // The context upsampling splits its rows over the tasks.
-                    let par = if matches!(k, Kernel::ContextUpsample(_)) { "par, " } else { "" };
-                    (
-                        format!("P.check({}, {}, {})", in_lens[0], in_lens[1], out_lens[0]),
-                        format!("{par}&P, {}, {}, y0", in_exprs[0], in_exprs[1]),
-                    )
-                }
+                // Both split their output rows over the tasks.
+                Kernel::Binary(_) | Kernel::ContextUpsample(_) => (
+                    format!("P.check({}, {}, {})", in_lens[0], in_lens[1], out_lens[0]),
+                    format!("par, &P, {}, {}, y0", in_exprs[0], in_exprs[1]),
+                ),
                 Kernel::Select(_) => (
                     format!("P.check({}, {}, {}, {})", in_lens[0], in_lens[1], in_lens[2], out_lens[0]),
                     format!("&P, {}, {}, {}, y0", in_exprs[0], in_exprs[1], in_exprs[2]),

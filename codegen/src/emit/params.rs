@@ -227,7 +227,7 @@ pub fn function(k: &Kernel) -> &'static str {
         Kernel::Tensor { .. } => "rt::elementwise::unary",
         Kernel::Conv(_) => "rt::conv::conv_par",
         Kernel::ConvTranspose(_) => "rt::conv::conv_transpose_par",
-        Kernel::Binary(_) => "rt::elementwise::binary",
+        Kernel::Binary(_) => "rt::elementwise::binary_par",
         Kernel::ContextUpsample(_) => "rt::context::context_upsample_par",
         Kernel::Cgf(_) => "rt::cgf::cgf_par",
         Kernel::TopKRegression(_) => "rt::topk::regression_par",
