@@ -31,16 +31,29 @@ impl Place {
     }
 }
 
-/// Concatenation placement (one input).
+/// Concatenation placement (one input). Between fp16 tensors the values
+/// are copied as bit patterns, as [`strided`] copies them (the network's
+/// one concatenation at 256x512, two 2 MiB halves: 1.5 ms converting each
+/// value through f32).
 pub fn place<I: Element, O: Element>(p: &Place, x: &[I], y: &mut [O]) -> Result<(), Error> {
     ensure(p.check(x.len(), y.len()), "place")?;
+    if let (Some(x), Some(y)) = (I::f16_bits(x), O::f16_bits_mut(y)) {
+        return place_with(p, x, y, |d, s| d.iter_mut().zip(s).for_each(|(d, s)| *d = *s));
+    }
+    place_with(p, x, y, |d, s| {
+        for (d, s) in d.iter_mut().zip(s) {
+            *d = O::from_f32(s.to_f32());
+        }
+    })
+}
+
+/// The chunks of [`place`], each copied by `copy` (equal lengths).
+fn place_with<S, D>(p: &Place, x: &[S], y: &mut [D], copy: impl Fn(&mut [D], &[S])) -> Result<(), Error> {
     for o in 0..p.outer {
         let src = x.get(o * p.chunk..(o + 1) * p.chunk).ok_or(Error::Shape { kernel: "place" })?;
         let at = o * p.out_chunk + p.offset;
         let dst = y.get_mut(at..at + p.chunk).ok_or(Error::Shape { kernel: "place" })?;
-        for (d, s) in dst.iter_mut().zip(src) {
-            *d = O::from_f32(s.to_f32());
-        }
+        copy(dst, src);
     }
     Ok(())
 }
@@ -256,6 +269,16 @@ mod tests {
         place(&Place { outer: 2, chunk: 3, out_chunk: 9, offset: 6 }, &b, &mut y).unwrap();
         assert_eq!(&y[..9], &[0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 100.0, 101.0, 102.0]);
         assert_eq!(&y[9..], &[6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 103.0, 104.0, 105.0]);
+        // The same between fp16 tensors (bit copies), and from f32 into fp16 (rounded).
+        let (a16, b16) = (crate::testutil::to_f16(&a), crate::testutil::to_f16(&b));
+        let mut y16 = vec![half::f16::ZERO; 18];
+        place(&Place { outer: 2, chunk: 6, out_chunk: 9, offset: 0 }, &a16, &mut y16).unwrap();
+        place(&Place { outer: 2, chunk: 3, out_chunk: 9, offset: 6 }, &b16, &mut y16).unwrap();
+        assert_eq!(y16.iter().map(|v| v.to_f32()).collect::<Vec<_>>(), y);
+        let mut y16 = vec![half::f16::ZERO; 18];
+        place(&Place { outer: 2, chunk: 6, out_chunk: 9, offset: 0 }, &[0.1f32; 12], &mut y16).unwrap();
+        assert_eq!(y16[1], half::f16::from_f32(0.1));
+        assert!(place(&Place { outer: 2, chunk: 6, out_chunk: 9, offset: 4 }, &a16, &mut y16).is_err());
     }
 
     #[test]
