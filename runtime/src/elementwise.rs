@@ -122,15 +122,61 @@ pub fn binary_par<Q: Parallel + ?Sized, A: Element, B: Element, O: Element>(
     // Non-zero so the row split provably cannot panic (an empty output has
     // nothing to compute).
     let Some(inner) = NonZeroUsize::new(p.out[MAX_RANK - 1]) else { return Ok(()) };
+    // Without broadcasting every element stands alone: split anywhere (the
+    // generator gives such an operation one axis, so a row split would not
+    // split it at all).
+    let flat = p.a == p.out && p.b == p.out;
+    let unit = if flat { FLAT_UNIT } else { inner };
     // One loop per common operator, so that the operator is not matched per
     // element and the loops vectorise; the rest share the generic loop.
-    split_units(par, y, inner, |first, rows| match p.op {
-        BinaryOp::Add => binary_rows(p, a, b, first, rows, |x, z| x + z),
-        BinaryOp::Sub => binary_rows(p, a, b, first, rows, |x, z| x - z),
-        BinaryOp::Mul => binary_rows(p, a, b, first, rows, |x, z| x * z),
-        BinaryOp::Div => binary_rows(p, a, b, first, rows, |x, z| x / z),
-        op => binary_rows(p, a, b, first, rows, |x, z| op.apply(x, z)),
+    split_units(par, y, unit, |first, part| {
+        let (a, b) = if flat {
+            let at = first * FLAT_UNIT.get();
+            (a.get(at..).unwrap_or_default(), b.get(at..).unwrap_or_default())
+        } else {
+            (a, b)
+        };
+        binary_part(p, a, b, (!flat).then_some(first), part)
     })
+}
+
+/// Elements per unit of a split of an operation without broadcasting.
+const FLAT_UNIT: NonZeroUsize = NonZeroUsize::new(256).unwrap();
+
+/// Output rows `first..` of a checked `p` into `y`, or with `None` the
+/// elements of `y` from those of `a` and `b` with no broadcasting.
+fn binary_part<A: Element, B: Element, O: Element>(
+    p: &Binary,
+    a: &[A],
+    b: &[B],
+    first: Option<usize>,
+    y: &mut [O],
+) -> Result<(), Error> {
+    let Some(first) = first else {
+        match p.op {
+            BinaryOp::Add => same_shape(a, b, y, |x, z| x + z),
+            BinaryOp::Sub => same_shape(a, b, y, |x, z| x - z),
+            BinaryOp::Mul => same_shape(a, b, y, |x, z| x * z),
+            BinaryOp::Div => same_shape(a, b, y, |x, z| x / z),
+            op => same_shape(a, b, y, |x, z| op.apply(x, z)),
+        }
+        return Ok(());
+    };
+    match p.op {
+        BinaryOp::Add => binary_rows(p, a, b, first, y, |x, z| x + z),
+        BinaryOp::Sub => binary_rows(p, a, b, first, y, |x, z| x - z),
+        BinaryOp::Mul => binary_rows(p, a, b, first, y, |x, z| x * z),
+        BinaryOp::Div => binary_rows(p, a, b, first, y, |x, z| x / z),
+        op => binary_rows(p, a, b, first, y, |x, z| op.apply(x, z)),
+    }
+}
+
+/// `y = f(a, b)` element by element (the shorter's length).
+#[inline(always)]
+fn same_shape<A: Element, B: Element, O: Element>(a: &[A], b: &[B], y: &mut [O], f: impl Fn(f32, f32) -> f32) {
+    for ((d, x), z) in y.iter_mut().zip(a).zip(b) {
+        *d = O::from_f32(f(x.to_f32(), z.to_f32()));
+    }
 }
 
 /// Output rows `first..` of a checked `p` (as many as `y` holds whole).
@@ -368,6 +414,19 @@ mod tests {
             let mut y = vec![f16::ZERO; 210];
             binary_par(&crate::testutil::Backwards(tasks), &p, &a, &b, &mut y).unwrap();
             assert_eq!(y, want, "{tasks} tasks");
+        }
+        // Without broadcasting, one axis of 1000 (split inside the row).
+        let p = Binary {
+            op: BinaryOp::Sub,
+            out: [1, 1, 1, 1, 1, 1000],
+            a: [1, 1, 1, 1, 1, 1000],
+            b: [1, 1, 1, 1, 1, 1000],
+        };
+        let (a, b) = (values(5, 1000), to_f16(&values(6, 1000)));
+        for tasks in 1..5 {
+            let mut y = vec![0f32; 1000];
+            binary_par(&crate::testutil::Backwards(tasks), &p, &a, &b, &mut y).unwrap();
+            assert!(y.iter().enumerate().all(|(i, v)| *v == a[i] - b[i].to_f32()), "{tasks} tasks");
         }
     }
 
