@@ -109,8 +109,9 @@ pub fn binary<A: Element, B: Element, O: Element>(p: &Binary, a: &[A], b: &[B], 
     binary_par(&Sequential, p, a, b, y)
 }
 
-/// [`binary`] with the output rows (last axis) split over `par`'s tasks;
-/// each element is computed alike for any split.
+/// [`binary`] split over `par`'s tasks: by output rows (last axis) where an
+/// operand is broadcast, by runs of elements where none is; each element is
+/// computed alike for any split.
 pub fn binary_par<Q: Parallel + ?Sized, A: Element, B: Element, O: Element>(
     par: &Q,
     p: &Binary,
@@ -127,8 +128,6 @@ pub fn binary_par<Q: Parallel + ?Sized, A: Element, B: Element, O: Element>(
     // split it at all).
     let flat = p.a == p.out && p.b == p.out;
     let unit = if flat { FLAT_UNIT } else { inner };
-    // One loop per common operator, so that the operator is not matched per
-    // element and the loops vectorise; the rest share the generic loop.
     split_units(par, y, unit, |first, part| {
         let (a, b) = if flat {
             let at = first * FLAT_UNIT.get();
@@ -144,7 +143,9 @@ pub fn binary_par<Q: Parallel + ?Sized, A: Element, B: Element, O: Element>(
 const FLAT_UNIT: NonZeroUsize = NonZeroUsize::new(256).unwrap();
 
 /// Output rows `first..` of a checked `p` into `y`, or with `None` the
-/// elements of `y` from those of `a` and `b` with no broadcasting.
+/// elements of `y` from those of `a` and `b` with no broadcasting. One loop
+/// per common operator, so that the operator is not matched per element and
+/// the loops vectorise; the rest share the generic loop.
 fn binary_part<A: Element, B: Element, O: Element>(
     p: &Binary,
     a: &[A],
