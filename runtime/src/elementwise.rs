@@ -135,25 +135,26 @@ pub fn binary_par<Q: Parallel + ?Sized, A: Element, B: Element, O: Element>(
         } else {
             (a, b)
         };
-        binary_part(p, a, b, (!flat).then_some(first), part)
+        binary_part(p, a, b, (!flat).then_some((first, inner)), part)
     })
 }
 
 /// Elements per unit of a split of an operation without broadcasting.
 const FLAT_UNIT: NonZeroUsize = NonZeroUsize::new(256).unwrap();
 
-/// Output rows `first..` of a checked `p` into `y`, or with `None` the
-/// elements of `y` from those of `a` and `b` with no broadcasting. One loop
+/// Output rows `first..` (of `inner` elements) of a checked `p` into `y`, or
+/// with `None` the elements of `y` from those of `a` and `b` with no
+/// broadcasting. One loop
 /// per common operator, so that the operator is not matched per element and
 /// the loops vectorise; the rest share the generic loop.
 fn binary_part<A: Element, B: Element, O: Element>(
     p: &Binary,
     a: &[A],
     b: &[B],
-    first: Option<usize>,
+    rows: Option<(usize, NonZeroUsize)>,
     y: &mut [O],
 ) -> Result<(), Error> {
-    let Some(first) = first else {
+    let Some((first, inner)) = rows else {
         match p.op {
             BinaryOp::Add => same_shape(a, b, y, |x, z| x + z),
             BinaryOp::Sub => same_shape(a, b, y, |x, z| x - z),
@@ -164,11 +165,11 @@ fn binary_part<A: Element, B: Element, O: Element>(
         return Ok(());
     };
     match p.op {
-        BinaryOp::Add => binary_rows(p, a, b, first, y, |x, z| x + z),
-        BinaryOp::Sub => binary_rows(p, a, b, first, y, |x, z| x - z),
-        BinaryOp::Mul => binary_rows(p, a, b, first, y, |x, z| x * z),
-        BinaryOp::Div => binary_rows(p, a, b, first, y, |x, z| x / z),
-        op => binary_rows(p, a, b, first, y, |x, z| op.apply(x, z)),
+        BinaryOp::Add => binary_rows(p, a, b, (first, inner), y, |x, z| x + z),
+        BinaryOp::Sub => binary_rows(p, a, b, (first, inner), y, |x, z| x - z),
+        BinaryOp::Mul => binary_rows(p, a, b, (first, inner), y, |x, z| x * z),
+        BinaryOp::Div => binary_rows(p, a, b, (first, inner), y, |x, z| x / z),
+        op => binary_rows(p, a, b, (first, inner), y, |x, z| op.apply(x, z)),
     }
 }
 
@@ -180,20 +181,20 @@ fn same_shape<A: Element, B: Element, O: Element>(a: &[A], b: &[B], y: &mut [O],
     }
 }
 
-/// Output rows `first..` of a checked `p` (as many as `y` holds whole).
+/// Output rows `first..` of a checked `p`, `inner` (its last axis) elements
+/// each (as many as `y` holds whole).
 #[inline(always)]
 fn binary_rows<A: Element, B: Element, O: Element>(
     p: &Binary,
     a: &[A],
     b: &[B],
-    first: usize,
+    (first, inner): (usize, NonZeroUsize),
     y: &mut [O],
     f: impl Fn(f32, f32) -> f32,
 ) -> Result<(), Error> {
-    let Some(inner_nz) = NonZeroUsize::new(p.out[MAX_RANK - 1]) else { return Ok(()) };
     let sa = broadcast_strides(&p.a, &p.out);
     let sb = broadcast_strides(&p.b, &p.out);
-    let inner = inner_nz.get();
+    let inner = inner.get();
     let (ia, ib) = (sa[MAX_RANK - 1] as usize, sb[MAX_RANK - 1] as usize);
     let mut idx = shape::row_index(first, &p.out);
     for row in y.chunks_exact_mut(inner) {
