@@ -1,6 +1,9 @@
 //! Camera input: interleaved 8-bit RGB to the network's normalised planar input.
 
+use core::num::NonZeroUsize;
+
 use crate::error::ensure;
+use crate::parallel::{split_units, Parallel, Sequential};
 use crate::{Element, Error};
 
 /// An `h x w` interleaved RGB8 image (`h * w * 3` bytes, row-major).
@@ -23,17 +26,35 @@ impl Rgb8 {
 /// `(v / 255 - mean[c]) / std[c]` of every byte, computed by the generator in
 /// f32, so the result equals normalising in f32 and rounding once.
 pub fn rgb8_to_planar<O: Element>(p: &Rgb8, lut: &[f32], x: &[u8], y: &mut [O]) -> Result<(), Error> {
+    rgb8_to_planar_par(&Sequential, p, lut, x, y)
+}
+
+/// [`rgb8_to_planar`] with the output rows (of every channel plane) split
+/// over `par`'s tasks; each value is the same for any split.
+pub fn rgb8_to_planar_par<Q: Parallel + ?Sized, O: Element>(
+    par: &Q,
+    p: &Rgb8,
+    lut: &[f32],
+    x: &[u8],
+    y: &mut [O],
+) -> Result<(), Error> {
     ensure(p.check(x.len(), lut.len(), y.len()), "rgb8_to_planar")?;
-    let plane = p.h * p.w;
-    for c in 0..3 {
-        let table = lut.get(c * 256..(c + 1) * 256).ok_or(Error::Shape { kernel: "rgb8_to_planar" })?;
-        let dst = y.get_mut(c * plane..(c + 1) * plane).ok_or(Error::Shape { kernel: "rgb8_to_planar" })?;
-        for (d, px) in dst.iter_mut().zip(x.chunks_exact(3)) {
-            let v = px.get(c).map_or(0, |v| *v as usize);
-            *d = O::from_f32(table.get(v).copied().unwrap_or(0.0));
+    // Non-zero so the row split and the plane index provably cannot panic.
+    let (Some(w), Some(h)) = (NonZeroUsize::new(p.w), NonZeroUsize::new(p.h)) else { return Ok(()) };
+    split_units(par, y, w, |first, part| {
+        let bad = Error::Shape { kernel: "rgb8_to_planar" };
+        for (r, dst) in (first..).zip(part.chunks_exact_mut(w.get())) {
+            // Output row `r` is row `r % h` of channel plane `r / h`.
+            let (c, row) = (r / h, r % h);
+            let table = lut.get(c * 256..(c + 1) * 256).ok_or(bad)?;
+            let src = x.get(row * w.get() * 3..(row + 1) * w.get() * 3).ok_or(bad)?;
+            for (d, px) in dst.iter_mut().zip(src.chunks_exact(3)) {
+                let v = px.get(c).map_or(0, |v| *v as usize);
+                *d = O::from_f32(table.get(v).copied().unwrap_or(0.0));
+            }
         }
-    }
-    Ok(())
+        Ok(())
+    })
 }
 
 /// The two input images of one inference, in one of the supported formats.
@@ -74,6 +95,20 @@ pub fn convert<O: Element>(
     lut: &[f32],
     y: &mut [O],
 ) -> Result<(), Error> {
+    convert_par(&Sequential, images, index, h, w, lut, y)
+}
+
+/// [`convert`] with the output split over `par`'s tasks (by rows of `w`
+/// values); each value is the same for any split.
+pub fn convert_par<Q: Parallel + ?Sized, O: Element>(
+    par: &Q,
+    images: &Images<'_>,
+    index: usize,
+    h: usize,
+    w: usize,
+    lut: &[f32],
+    y: &mut [O],
+) -> Result<(), Error> {
     let n = 3 * h * w;
     ensure(y.len() == n, "input")?;
     fn pick<T>(index: usize, left: T, right: T) -> T {
@@ -83,24 +118,33 @@ pub fn convert<O: Element>(
             right
         }
     }
+    // Non-zero so the split provably cannot panic (an empty image has
+    // nothing to convert).
+    let Some(unit) = NonZeroUsize::new(w) else { return Ok(()) };
     match *images {
         Images::F32 { left, right } => {
             let x = pick(index, left, right);
             ensure(x.len() == n, "input")?;
-            for (d, s) in y.iter_mut().zip(x) {
-                *d = O::from_f32(finite_or_zero(*s));
-            }
-            Ok(())
+            split_units(par, y, unit, |first, part| {
+                let src = x.get(first * unit.get()..).unwrap_or_default();
+                for (d, s) in part.iter_mut().zip(src) {
+                    *d = O::from_f32(finite_or_zero(*s));
+                }
+                Ok(())
+            })
         }
         Images::F16 { left, right } => {
             let x = pick(index, left, right);
             ensure(x.len() == n, "input")?;
-            for (d, s) in y.iter_mut().zip(x) {
-                *d = O::from_f32(finite_or_zero(s.to_f32()));
-            }
-            Ok(())
+            split_units(par, y, unit, |first, part| {
+                let src = x.get(first * unit.get()..).unwrap_or_default();
+                for (d, s) in part.iter_mut().zip(src) {
+                    *d = O::from_f32(finite_or_zero(s.to_f32()));
+                }
+                Ok(())
+            })
         }
-        Images::Rgb8 { left, right } => rgb8_to_planar(&Rgb8 { h, w }, lut, pick(index, left, right), y),
+        Images::Rgb8 { left, right } => rgb8_to_planar_par(par, &Rgb8 { h, w }, lut, pick(index, left, right), y),
     }
 }
 
@@ -148,6 +192,31 @@ mod tests {
                 let want = f16::from_f32((x[px * 3 + c] as f32 / 255.0 - mean[c]) / std[c]);
                 assert_eq!(y[c * 2 + px], want);
             }
+        }
+    }
+
+    #[test]
+    fn a_split_over_tasks_gives_every_format_its_planar_values() {
+        // 5 x 7 pixels: 15 output rows of 7, split over 1 to 7 tasks.
+        let (h, w) = (5, 7);
+        let lut: Vec<f32> = (0..768).map(|i| i as f32 * 0.25 - 96.0).collect();
+        let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 256) as u8).collect();
+        let floats: Vec<f32> = crate::testutil::values(9, h * w * 3).iter().map(|v| v * 4.0).collect();
+        let halves = crate::testutil::to_f16(&floats);
+        for tasks in 1..8 {
+            let par = crate::testutil::Backwards(tasks);
+            let mut y = vec![0f32; h * w * 3];
+            convert_par(&par, &Images::Rgb8 { left: &rgb, right: &[] }, 0, h, w, &lut, &mut y).unwrap();
+            for (k, v) in y.iter().enumerate() {
+                let (c, px) = (k / (h * w), k % (h * w));
+                assert_eq!(*v, lut[c * 256 + rgb[px * 3 + c] as usize], "rgb8, {tasks} tasks, value {k}");
+            }
+            let mut y = vec![f16::ZERO; h * w * 3];
+            convert_par(&par, &Images::F32 { left: &[], right: &floats }, 1, h, w, &lut, &mut y).unwrap();
+            assert_eq!(y, halves, "f32, {tasks} tasks");
+            let mut y = vec![0f32; h * w * 3];
+            convert_par(&par, &Images::F16 { left: &halves, right: &[] }, 0, h, w, &lut, &mut y).unwrap();
+            assert!(y.iter().zip(&halves).all(|(a, b)| *a == b.to_f32()), "f16, {tasks} tasks");
         }
     }
 }

@@ -4,6 +4,7 @@
 use core::num::NonZeroUsize;
 
 use crate::error::ensure;
+use crate::parallel::{split_units, Parallel, Sequential};
 use crate::shape::{self, Shape, MAX_RANK};
 use crate::{Element, Error};
 
@@ -36,26 +37,58 @@ impl Place {
 /// one concatenation at 256x512, two 2 MiB halves: 1.5 ms converting each
 /// value through f32).
 pub fn place<I: Element, O: Element>(p: &Place, x: &[I], y: &mut [O]) -> Result<(), Error> {
+    place_par(&Sequential, p, x, y)
+}
+
+/// [`place`] split over `par`'s tasks: by outer rows, or where there is one
+/// (the network's concatenation along channels) by runs of the chunk.
+pub fn place_par<Q: Parallel + ?Sized, I: Element, O: Element>(
+    par: &Q,
+    p: &Place,
+    x: &[I],
+    y: &mut [O],
+) -> Result<(), Error> {
     ensure(p.check(x.len(), y.len()), "place")?;
     if let (Some(x), Some(y)) = (I::f16_bits(x), O::f16_bits_mut(y)) {
-        return place_with(p, x, y, |d, s| d.iter_mut().zip(s).for_each(|(d, s)| *d = *s));
+        return place_split(par, p, x, y, |d, s| d.iter_mut().zip(s).for_each(|(d, s)| *d = *s));
     }
-    place_with(p, x, y, |d, s| {
+    place_split(par, p, x, y, |d, s| {
         for (d, s) in d.iter_mut().zip(s) {
             *d = O::from_f32(s.to_f32());
         }
     })
 }
 
-/// The chunks of [`place`], each copied by `copy` (equal lengths).
-fn place_with<S, D>(p: &Place, x: &[S], y: &mut [D], copy: impl Fn(&mut [D], &[S])) -> Result<(), Error> {
-    for o in 0..p.outer {
-        let src = x.get(o * p.chunk..(o + 1) * p.chunk).ok_or(Error::Shape { kernel: "place" })?;
-        let at = o * p.out_chunk + p.offset;
-        let dst = y.get_mut(at..at + p.chunk).ok_or(Error::Shape { kernel: "place" })?;
-        copy(dst, src);
+/// Elements per unit of a split of one chunk.
+const CHUNK_UNIT: NonZeroUsize = NonZeroUsize::new(1024).unwrap();
+
+/// The split of [`place_par`], each piece copied by `copy` (equal lengths).
+fn place_split<Q: Parallel + ?Sized, S: Sync, D: Send>(
+    par: &Q,
+    p: &Place,
+    x: &[S],
+    y: &mut [D],
+    copy: impl Fn(&mut [D], &[S]) + Sync,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "place" };
+    if p.outer == 1 {
+        // One chunk: its slice of the output is contiguous.
+        let dst = y.get_mut(p.offset..p.offset + p.chunk).ok_or(bad)?;
+        return split_units(par, dst, CHUNK_UNIT, |first, part| {
+            copy(part, x.get(first * CHUNK_UNIT.get()..).unwrap_or_default());
+            Ok(())
+        });
     }
-    Ok(())
+    // Non-zero so the row split provably cannot panic.
+    let Some(rows) = NonZeroUsize::new(p.out_chunk) else { return Ok(()) };
+    split_units(par, y, rows, |first, part| {
+        for (o, row) in (first..).zip(part.chunks_exact_mut(rows.get())) {
+            let src = x.get(o * p.chunk..(o + 1) * p.chunk).ok_or(bad)?;
+            let dst = row.get_mut(p.offset..p.offset + p.chunk).ok_or(bad)?;
+            copy(dst, src);
+        }
+        Ok(())
+    })
 }
 
 /// `y[idx] = x[start + sum(idx[k] * strides[k])]`: Slice (any steps), Transpose
@@ -97,17 +130,35 @@ impl Strided {
 /// and narrowing each value gives for every finite value (activations are
 /// finite: every kernel saturates its fp16 stores).
 pub fn strided<I: Element, O: Element>(p: &Strided, x: &[I], y: &mut [O]) -> Result<(), Error> {
+    strided_par(&Sequential, p, x, y)
+}
+
+/// [`strided`] split over `par`'s tasks by blocks of its last two output
+/// axes (each element is copied alike for any split).
+pub fn strided_par<Q: Parallel + ?Sized, I: Element, O: Element>(
+    par: &Q,
+    p: &Strided,
+    x: &[I],
+    y: &mut [O],
+) -> Result<(), Error> {
     ensure(p.check(x.len(), y.len()), "strided")?;
     if let (Some(x), Some(y)) = (I::f16_bits(x), O::f16_bits_mut(y)) {
-        return walk(p, x, y, |v| v);
+        return walk(par, p, x, y, |v| v);
     }
-    walk(p, x, y, |v| O::from_f32(v.to_f32()))
+    walk(par, p, x, y, |v| O::from_f32(v.to_f32()))
 }
 
 /// The copy of [`strided`], each element converted by `f`. The last two
 /// axes are the inner loops (a short last axis, such as the two phases an
-/// interleave alternates, then does not start each row over).
-fn walk<S: Copy, D>(p: &Strided, x: &[S], y: &mut [D], f: impl Fn(S) -> D) -> Result<(), Error> {
+/// interleave alternates, then does not start each row over); the blocks
+/// they form are split over `par`'s tasks.
+fn walk<Q: Parallel + ?Sized, S: Copy + Sync, D: Send>(
+    par: &Q,
+    p: &Strided,
+    x: &[S],
+    y: &mut [D],
+    f: impl Fn(S) -> D + Sync,
+) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "strided" };
     let [.., rows, inner] = p.out;
     let [.., row_step, step] = p.strides;
@@ -115,25 +166,29 @@ fn walk<S: Copy, D>(p: &Strided, x: &[S], y: &mut [D], f: impl Fn(S) -> D) -> Re
     let (Some(inner), Some(block)) = (NonZeroUsize::new(inner), NonZeroUsize::new(rows * inner)) else {
         return Ok(());
     };
-    let mut idx = [0usize; MAX_RANK];
-    for out in y.chunks_exact_mut(block.get()) {
-        let base = p.start + shape::offset(&idx, &p.strides);
-        for (r, row) in out.chunks_exact_mut(inner.get()).enumerate() {
-            let at = base + r as isize * row_step;
-            if step == 1 {
-                let src = x.get(at as usize..at as usize + inner.get()).ok_or(bad)?;
-                for (d, s) in row.iter_mut().zip(src) {
-                    *d = f(*s);
-                }
-            } else {
-                for (t, d) in row.iter_mut().enumerate() {
-                    *d = f(*x.get((at + t as isize * step) as usize).ok_or(bad)?);
+    split_units(par, y, block, |first, part| {
+        // The multi-index of block `first` (its row `first * rows`, whose
+        // index on the next-to-last axis is 0).
+        let mut idx = shape::row_index(first * rows, &p.out);
+        for out in part.chunks_exact_mut(block.get()) {
+            let base = p.start + shape::offset(&idx, &p.strides);
+            for (r, row) in out.chunks_exact_mut(inner.get()).enumerate() {
+                let at = base + r as isize * row_step;
+                if step == 1 {
+                    let src = x.get(at as usize..at as usize + inner.get()).ok_or(bad)?;
+                    for (d, s) in row.iter_mut().zip(src) {
+                        *d = f(*s);
+                    }
+                } else {
+                    for (t, d) in row.iter_mut().enumerate() {
+                        *d = f(*x.get((at + t as isize * step) as usize).ok_or(bad)?);
+                    }
                 }
             }
+            shape::next_leading(&mut idx, &p.out, MAX_RANK - 2);
         }
-        shape::next_leading(&mut idx, &p.out, MAX_RANK - 2);
-    }
-    Ok(())
+        Ok(())
+    })
 }
 
 /// `y[o, j, i] = x[o, table[j], i]`: ONNX Gather with constant indices
@@ -326,6 +381,44 @@ mod tests {
         let mut yh = vec![half::f16::ZERO; 8 * plane];
         strided(&p, &xh, &mut yh).unwrap();
         assert!(yh.iter().zip(&want).all(|(a, b)| a.to_f32() == *b));
+        // Split over tasks (24 blocks of 8: parts start inside the outer axes).
+        for tasks in 2..8 {
+            let par = crate::testutil::Backwards(tasks);
+            let mut y = vec![0f32; 8 * plane];
+            strided_par(&par, &p, &x, &mut y).unwrap();
+            assert_eq!(y, want, "{tasks} tasks");
+            let mut yh = vec![half::f16::ZERO; 8 * plane];
+            strided_par(&par, &p, &xh, &mut yh).unwrap();
+            assert!(yh.iter().zip(&want).all(|(a, b)| a.to_f32() == *b), "fp16, {tasks} tasks");
+        }
+    }
+
+    #[test]
+    fn a_split_placement_writes_only_its_slice() {
+        // Outer rows (3 of 10, the input at 4..7) and one long chunk (split
+        // inside it: 2500 elements at 1000..3500 of 5000), over 1 to 7 tasks.
+        let cases = [
+            (Place { outer: 3, chunk: 3, out_chunk: 10, offset: 4 }, 30),
+            (Place { outer: 1, chunk: 2500, out_chunk: 5000, offset: 1000 }, 5000),
+        ];
+        for (p, n) in cases {
+            // Integers below 2048, exact in fp16.
+            let x: Vec<f32> = iota(p.outer * p.chunk).iter().map(|v| v % 2000.0).collect();
+            let xh = crate::testutil::to_f16(&x);
+            for tasks in 1..8 {
+                let par = crate::testutil::Backwards(tasks);
+                let mut y = vec![-1f32; n];
+                place_par(&par, &p, &x, &mut y).unwrap();
+                let mut yh = vec![half::f16::from_f32(-1.0); n];
+                place_par(&par, &p, &xh, &mut yh).unwrap();
+                for (i, (v, h)) in y.iter().zip(&yh).enumerate() {
+                    let (o, j) = (i / p.out_chunk, i % p.out_chunk);
+                    let want =
+                        if (p.offset..p.offset + p.chunk).contains(&j) { x[o * p.chunk + j - p.offset] } else { -1.0 };
+                    assert_eq!((*v, h.to_f32()), (want, want), "{p:?}, {tasks} tasks, element {i}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -196,7 +196,7 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
             let lut = &p.weights.entries[p.rgb_lut];
             lines.push(format!("const _: () = assert!({} == 3 * {h} * {w});", out_lens[0]));
             lines.push(format!(
-                "{f}(&images, {index}, {h}, {w}, rt::arena::blob::<f32>(w, {}, {})?, y0)?;",
+                "{f}(par, &images, {index}, {h}, {w}, rt::arena::blob::<f32>(w, {}, {})?, y0)?;",
                 lut.offset,
                 lut.len()
             ));
@@ -271,7 +271,7 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                         in_exprs[0], in_exprs[1], in_exprs[2], in_exprs[3], in_exprs[4], in_exprs[5], in_exprs[6], in_exprs[7]
                     ),
                 ),
-                Kernel::Softmax(_) | Kernel::TopKRegression(_) => {
+                Kernel::Softmax(_) | Kernel::TopKRegression(_) | Kernel::Place(_) | Kernel::Strided(_) => {
                     (format!("P.check({}, {})", in_lens[0], out_lens[0]), format!("par, &P, {}, y0", in_exprs[0]))
                 }
                 Kernel::Resize(_) | Kernel::Gather(_) => (

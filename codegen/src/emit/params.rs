@@ -223,7 +223,7 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
 /// The kernel function a step calls.
 pub fn function(k: &Kernel) -> &'static str {
     match k {
-        Kernel::Input { .. } => "rt::image::convert",
+        Kernel::Input { .. } => "rt::image::convert_par",
         Kernel::Tensor { .. } => "rt::elementwise::unary",
         Kernel::Conv(_) => "rt::conv::conv_par",
         Kernel::ConvTranspose(_) => "rt::conv::conv_transpose_par",
@@ -236,8 +236,8 @@ pub fn function(k: &Kernel) -> &'static str {
         Kernel::Softmax(_) => "rt::softmax::softmax_par",
         Kernel::TopK(_) => "rt::topk::topk",
         Kernel::Resize(_) => "rt::resize::resize_nearest",
-        Kernel::Place(_) => "rt::layout::place",
-        Kernel::Strided(_) => "rt::layout::strided",
+        Kernel::Place(_) => "rt::layout::place_par",
+        Kernel::Strided(_) => "rt::layout::strided_par",
         Kernel::Pad(_) => "rt::layout::pad",
         Kernel::Gather(_) => "rt::layout::gather",
         Kernel::Select(_) => "rt::elementwise::select",
