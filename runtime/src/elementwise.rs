@@ -3,6 +3,7 @@
 use core::num::NonZeroUsize;
 
 use crate::conv::Activation;
+use crate::element::{narrow_slice, widen_slice};
 use crate::error::ensure;
 use crate::parallel::{split_units, Parallel, Sequential};
 use crate::shape::{self, Shape, MAX_RANK};
@@ -173,11 +174,23 @@ fn binary_part<A: Element, B: Element, O: Element>(
     }
 }
 
-/// `y = f(a, b)` element by element (the shorter's length).
+/// Elements that [`same_shape`] widens, computes and narrows at a time.
+const CHUNK: usize = 256;
+
+/// `y = f(a, b)` element by element (`y`'s length; `a` and `b` are at least
+/// as long), in chunks converted by [`widen_slice`] and [`narrow_slice`]
+/// (vector conversions where the target has them; the same values as
+/// converting each element).
 #[inline(always)]
 fn same_shape<A: Element, B: Element, O: Element>(a: &[A], b: &[B], y: &mut [O], f: impl Fn(f32, f32) -> f32) {
-    for ((d, x), z) in y.iter_mut().zip(a).zip(b) {
-        *d = O::from_f32(f(x.to_f32(), z.to_f32()));
+    let (mut fa, mut fb) = ([0f32; CHUNK], [0f32; CHUNK]);
+    for ((d, x), z) in y.chunks_mut(CHUNK).zip(a.chunks(CHUNK)).zip(b.chunks(CHUNK)) {
+        widen_slice(x, &mut fa);
+        widen_slice(z, &mut fb);
+        for (u, v) in fa.iter_mut().zip(&fb) {
+            *u = f(*u, *v);
+        }
+        narrow_slice(&fa, d);
     }
 }
 
@@ -203,11 +216,7 @@ fn binary_rows<A: Element, B: Element, O: Element>(
         let ra = a.get(oa..oa + if ia == 1 { inner } else { 1 }).ok_or(Error::Shape { kernel: "binary" })?;
         let rb = b.get(ob..ob + if ib == 1 { inner } else { 1 }).ok_or(Error::Shape { kernel: "binary" })?;
         match (ia, ib) {
-            (1, 1) => {
-                for ((d, x), z) in row.iter_mut().zip(ra).zip(rb) {
-                    *d = O::from_f32(f(x.to_f32(), z.to_f32()));
-                }
-            }
+            (1, 1) => same_shape(ra, rb, row, &f),
             (1, _) => {
                 let z = rb.first().map_or(0.0, |v| v.to_f32());
                 for (d, x) in row.iter_mut().zip(ra) {

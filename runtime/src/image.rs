@@ -43,14 +43,23 @@ pub fn rgb8_to_planar_par<Q: Parallel + ?Sized, O: Element>(
     let (Some(w), Some(h)) = (NonZeroUsize::new(p.w), NonZeroUsize::new(p.h)) else { return Ok(()) };
     split_units(par, y, w, |first, part| {
         let bad = Error::Shape { kernel: "rgb8_to_planar" };
+        // The current channel's table, already in the output type (each
+        // entry rounded as the value it stands for would be).
+        let (mut table, mut loaded) = ([O::default(); 256], None);
         for (r, dst) in (first..).zip(part.chunks_exact_mut(w.get())) {
             // Output row `r` is row `r % h` of channel plane `r / h`.
             let (c, row) = (r / h, r % h);
-            let table = lut.get(c * 256..(c + 1) * 256).ok_or(bad)?;
+            if loaded != Some(c) {
+                let values = lut.get(c * 256..(c + 1) * 256).ok_or(bad)?;
+                for (t, v) in table.iter_mut().zip(values) {
+                    *t = O::from_f32(*v);
+                }
+                loaded = Some(c);
+            }
             let src = x.get(row * w.get() * 3..(row + 1) * w.get() * 3).ok_or(bad)?;
             for (d, px) in dst.iter_mut().zip(src.chunks_exact(3)) {
-                let v = px.get(c).map_or(0, |v| *v as usize);
-                *d = O::from_f32(table.get(v).copied().unwrap_or(0.0));
+                // A byte indexes the 256 entries: no bounds check remains.
+                *d = px.get(c).and_then(|v| table.get(usize::from(*v))).copied().unwrap_or_default();
             }
         }
         Ok(())
