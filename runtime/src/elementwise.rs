@@ -145,9 +145,9 @@ const FLAT_UNIT: NonZeroUsize = NonZeroUsize::new(256).unwrap();
 
 /// Output rows `first..` (of `inner` elements) of a checked `p` into `y`, or
 /// with `None` the elements of `y` from those of `a` and `b` with no
-/// broadcasting. One loop
-/// per common operator, so that the operator is not matched per element and
-/// the loops vectorise; the rest share the generic loop.
+/// broadcasting. One loop per common operator, so that the operator is not
+/// matched per element and the loops vectorise; the rest share the generic
+/// loop.
 fn binary_part<A: Element, B: Element, O: Element>(
     p: &Binary,
     a: &[A],

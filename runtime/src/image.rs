@@ -131,30 +131,29 @@ pub fn convert_par<Q: Parallel + ?Sized, O: Element>(
     // nothing to convert).
     let Some(unit) = NonZeroUsize::new(w) else { return Ok(()) };
     match *images {
-        Images::F32 { left, right } => {
-            let x = pick(index, left, right);
-            ensure(x.len() == n, "input")?;
-            split_units(par, y, unit, |first, part| {
-                let src = x.get(first * unit.get()..).unwrap_or_default();
-                for (d, s) in part.iter_mut().zip(src) {
-                    *d = O::from_f32(finite_or_zero(*s));
-                }
-                Ok(())
-            })
-        }
-        Images::F16 { left, right } => {
-            let x = pick(index, left, right);
-            ensure(x.len() == n, "input")?;
-            split_units(par, y, unit, |first, part| {
-                let src = x.get(first * unit.get()..).unwrap_or_default();
-                for (d, s) in part.iter_mut().zip(src) {
-                    *d = O::from_f32(finite_or_zero(s.to_f32()));
-                }
-                Ok(())
-            })
-        }
+        Images::F32 { left, right } => floats(par, pick(index, left, right), unit, y, |s| *s),
+        Images::F16 { left, right } => floats(par, pick(index, left, right), unit, y, |s| s.to_f32()),
         Images::Rgb8 { left, right } => rgb8_to_planar_par(par, &Rgb8 { h, w }, lut, pick(index, left, right), y),
     }
+}
+
+/// `y = finite_or_zero(value(x))` element by element (equal lengths), split
+/// over `par`'s tasks in runs of `unit`: the planar float formats.
+fn floats<Q: Parallel + ?Sized, S: Sync, O: Element>(
+    par: &Q,
+    x: &[S],
+    unit: NonZeroUsize,
+    y: &mut [O],
+    value: impl Fn(&S) -> f32 + Sync,
+) -> Result<(), Error> {
+    ensure(x.len() == y.len(), "input")?;
+    split_units(par, y, unit, |first, part| {
+        let src = x.get(first * unit.get()..).unwrap_or_default();
+        for (d, s) in part.iter_mut().zip(src) {
+            *d = O::from_f32(finite_or_zero(value(s)));
+        }
+        Ok(())
+    })
 }
 
 /// NaN to 0, ±inf to ±65504 (f16's largest), anything else unchanged.
