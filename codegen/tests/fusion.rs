@@ -174,15 +174,18 @@ fn inverted_residual() -> Model {
 fn an_expansion_and_its_depthwise_reader_stream_bit_identically() {
     let m = inverted_residual();
     let src = parse::decode(&m.bytes(), std::path::Path::new("ir.onnx")).expect("decodes");
-    let build = |on: bool| {
+    let build = |expand: bool, pairs: bool| {
         let mut o = Options::new(H, W);
-        o.passes.fuse_expand_depthwise = on;
-        o.passes.stream_conv_pairs = on;
+        o.passes.fuse_expand_depthwise = expand;
+        o.passes.stream_conv_pairs = pairs;
         compile_source(&src, &o).expect("compiles")
     };
-    let (fused, unfused) = (build(true), build(false));
-    let kinds: Vec<&str> = fused.program.steps.iter().map(|s| s.kernel.name()).collect();
-    assert_eq!(kinds, ["input", "input", "conv_pair", "conv"]);
+    let (fused, unfused) = (build(true, true), build(false, false));
+    let kinds = |c: &Compiled| c.program.steps.iter().map(|s| s.kernel.name()).collect::<Vec<_>>();
+    assert_eq!(kinds(&fused), ["input", "input", "conv_pair", "conv"]);
+    // The other pairs' pass leaves an inverted residual to this one: with
+    // it off, the expanded tensor is whole.
+    assert_eq!(kinds(&build(false, true)), ["input", "input", "conv", "conv", "conv"]);
     assert_eq!(fused.macs(), unfused.macs());
     // The 18-channel expanded tensor is gone: only a few rows of it are kept.
     let expanded = 18 * H * W * 2;

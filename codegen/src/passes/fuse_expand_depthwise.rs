@@ -47,7 +47,7 @@ pub(super) fn geometry(
 }
 
 /// The depthwise reader of expansion node `i`, if `i` starts a pair.
-fn pair(g: &Graph, i: usize) -> Option<(usize, [ConvAttrs; 2])> {
+pub(super) fn pair(g: &Graph, i: usize) -> Option<(usize, [ConvAttrs; 2])> {
     let a = &g.nodes[i];
     let (aa, ga, cin, cout) = conv2d(g, a)?;
     let y = *a.outputs.first()?;

@@ -19,10 +19,15 @@
 //! qualifies (`Conv_3679`, `Conv_3696`); the arena grows from 7,199,744 to
 //! 8,799,232 bytes (4 threads).
 //!
-//! Runs after `fuse_expand_depthwise`, so inverted-residual pairs keep their
-//! own label; in a chain `a -> b -> c` the first qualifying pair is taken.
+//! Inverted-residual pairs (an expansion read by a depthwise convolution) are
+//! `fuse_expand_depthwise`'s: this pass leaves them alone, so that turning
+//! that pass off computes their expanded tensors whole, as its option says
+//! (before, this pass streamed the same pairs under another label, so the
+//! option changed nothing). In a chain `a -> b -> c` the first qualifying
+//! pair is taken: with the expansions whole, in CGI-Stereo that is each
+//! depthwise convolution with its 1x1 projection.
 
-use super::fuse_expand_depthwise::{apply, conv2d, geometry};
+use super::fuse_expand_depthwise::{apply, conv2d, geometry, pair as inverted_residual};
 use crate::error::Result;
 use crate::ir::{ConvAttrs, Graph, Node, Op};
 use crate::lower::computes_by_winograd;
@@ -46,10 +51,14 @@ pub fn run(g: &mut Graph, winograd: bool) -> Result<usize> {
 }
 
 /// The reader `j` of convolution `i` when streaming the two lowers their peak
-/// (and, with `winograd`, neither is computed by F(2x2, 3x3)).
+/// (and, with `winograd`, neither is computed by F(2x2, 3x3)), unless the two
+/// are an inverted residual.
 fn pair(g: &Graph, i: usize, winograd: bool) -> Option<usize> {
     let a = &g.nodes[i];
     conv2d(g, a)?;
+    if inverted_residual(g, i).is_some() {
+        return None;
+    }
     let (x, mid) = (a.input(0)?, *a.outputs.first()?);
     if g.is_output(mid) {
         return None;
