@@ -148,6 +148,14 @@ impl Builder {
         self
     }
 
+    /// Let each streamed convolution pair compute several output rows per
+    /// step where its larger work memory keeps the peak of live bytes
+    /// (default on; off streams every pair one row at a time). Same output.
+    pub fn pair_rows(mut self, on: bool) -> Self {
+        self.options.pair_rows = on;
+        self
+    }
+
     /// Calibrate precision on `pairs` synthetic stereo pairs (default 0: off):
     /// every tensor that would overflow fp16 or fall mostly in its subnormal
     /// range in the all-f32 build is kept in f32 (see [`crate::calibrate`]).

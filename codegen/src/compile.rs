@@ -55,6 +55,10 @@ pub struct Options {
     /// Compute a tensor made from the input images alone a second time for
     /// its last reader where that lowers the peak ([`plan::recompute`]).
     pub recompute: bool,
+    /// Let each streamed convolution pair compute as many output rows per
+    /// step as keeps the peak of live bytes ([`plan::pair_rows`]); off streams
+    /// every pair one row at a time.
+    pub pair_rows: bool,
     /// The most threads (tasks) the kernel is meant to run with (default 1):
     /// each streamed convolution pair, Winograd convolution and CGF block
     /// gets work memory for that many bands (of rows, tile rows or levels)
@@ -87,6 +91,7 @@ impl Options {
             calibrate: 0,
             schedule: true,
             recompute: true,
+            pair_rows: true,
             threads: 1,
             winograd: false,
         }
@@ -216,6 +221,9 @@ pub fn compile_source(src: &Source, options: &Options) -> Result<Compiled> {
         }
     }
     plan::choose_in_place(&mut program);
+    if options.pair_rows {
+        plan::pair_rows::widen(&mut program);
+    }
     let buffers = plan::lifetimes(&program);
     let placed = plan::searched_greedy(&buffers.requests);
     plan::validate::validate(&buffers.requests, &placed)

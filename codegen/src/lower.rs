@@ -664,7 +664,7 @@ impl Ctx<'_> {
                 let a = Self::conv_params(node, &c[0], &x_shape(0), &x_shape(1), false)?;
                 let mid = [1, a.c_out, a.output[1], a.output[2]];
                 let b = Self::conv_params(node, &c[1], &mid, &x_shape(3), *transposed)?;
-                let p = rt::pair::ConvPair { a, b, transposed: *transposed, bands: self.bands };
+                let p = rt::pair::ConvPair { a, b, transposed: *transposed, bands: self.bands, rows: 1 };
                 let out = node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
                 let act_storage = self.fused_storage(node, &[0])?;
                 let inputs = vec![

@@ -1,7 +1,7 @@
 //! `cgi-stereo-codegen`: inspect a model's plan or generate its module.
 //!
 //! ```text
-//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--winograd] [--calibrate N] [--threads N]
+//! cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--no-pair-rows] [--winograd] [--calibrate N] [--threads N]
 //! cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [same options]
 //! ```
 
@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use cgi_stereo_codegen::{report, Builder};
 
 const USAGE: &str = "usage:
-  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--winograd] [--calibrate N] [--threads N]
-  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--winograd] [--calibrate N] [--threads N]";
+  cgi-stereo-codegen inspect MODEL.onnx --resolution HxW [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--no-pair-rows] [--winograd] [--calibrate N] [--threads N]
+  cgi-stereo-codegen generate MODEL.onnx --resolution HxW --out DIR [--name NAME] [--no-fold-bn] [--no-fuse-act] [--no-fuse-afv] [--no-fuse-cgf] [--no-fuse-expand] [--no-stream-pairs] [--no-fuse-context] [--no-fuse-topk] [--no-schedule] [--no-recompute] [--no-pair-rows] [--winograd] [--calibrate N] [--threads N]";
 
 struct Args {
     command: String,
@@ -30,6 +30,7 @@ struct Args {
     fuse_topk: bool,
     schedule: bool,
     recompute: bool,
+    pair_rows: bool,
     winograd: bool,
     calibrate: usize,
     threads: usize,
@@ -70,6 +71,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
         fuse_topk: true,
         schedule: true,
         recompute: true,
+        pair_rows: true,
         winograd: false,
         calibrate: 0,
         threads: 1,
@@ -91,6 +93,7 @@ fn parse(args: &[String]) -> Result<Args, String> {
             "--no-fuse-topk" => a.fuse_topk = false,
             "--no-schedule" => a.schedule = false,
             "--no-recompute" => a.recompute = false,
+            "--no-pair-rows" => a.pair_rows = false,
             "--winograd" => a.winograd = true,
             "--calibrate" => {
                 let v = value("--calibrate")?;
@@ -137,6 +140,7 @@ fn main() -> ExitCode {
         .fuse_topk_regression(args.fuse_topk)
         .schedule_for_memory(args.schedule)
         .recompute_for_memory(args.recompute)
+        .pair_rows(args.pair_rows)
         .winograd(args.winograd)
         .calibrate(args.calibrate)
         .threads(args.threads);

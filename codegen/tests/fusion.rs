@@ -152,6 +152,13 @@ fn a_block_whose_correlation_is_read_elsewhere_stays_unfused() {
 
 /// left -> 1x1 expansion 3 -> 18 (ReLU6) -> depthwise 3x3 (ReLU6) -> 1x1 to one channel.
 fn inverted_residual() -> Model {
+    let mut m = inverted_residual_to("p");
+    m.node("sq", "Squeeze", &["p", "axes"], &["disparity"], vec![]).output("disparity");
+    m
+}
+
+/// [`inverted_residual`] up to its one-channel projection, named `out`.
+fn inverted_residual_to(out: &str) -> Model {
     let mut m = Model::new();
     images(&mut m)
         .init_f32("we", &[18, 3, 1, 1], (0..54).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.1).collect())
@@ -164,9 +171,7 @@ fn inverted_residual() -> Model {
         .node("e6", "Clip", &["e", "lo", "hi"], &["e_a"], vec![])
         .node("dw", "Conv", &["e_a", "wd"], &["d"], vec![("group", A::Int(18)), ("pads", A::Ints(vec![1; 4]))])
         .node("d6", "Clip", &["d", "lo", "hi"], &["d_a"], vec![])
-        .node("project", "Conv", &["d_a", "wp"], &["p"], vec![])
-        .node("sq", "Squeeze", &["p", "axes"], &["disparity"], vec![])
-        .output("disparity");
+        .node("project", "Conv", &["d_a", "wp"], &[out], vec![]);
     m
 }
 
@@ -197,6 +202,49 @@ fn an_expansion_and_its_depthwise_reader_stream_bit_identically() {
     );
     let (a, b) = (run(&fused), run(&unfused));
     assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "fused and unfused differ");
+}
+
+/// The rows per step of the pair in `c` (the one `conv_pair` step).
+fn pair_rows(c: &Compiled) -> usize {
+    let pairs: Vec<usize> = c
+        .program
+        .steps
+        .iter()
+        .filter_map(|s| match &s.kernel {
+            cgi_stereo_codegen::lower::Kernel::ConvPair(p) => Some(p.rows),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(pairs.len(), 1, "one streamed pair");
+    pairs[0]
+}
+
+#[test]
+fn a_pair_below_the_peak_computes_its_rows_at_once_and_one_at_the_peak_streams_them() {
+    // The inverted residual alone: its step is the arena's peak, so any
+    // more work memory would raise it.
+    let build = |m: &Model, rows: bool| {
+        let src = parse::decode(&m.bytes(), std::path::Path::new("ir.onnx")).expect("decodes");
+        let mut o = Options::new(H, W);
+        o.pair_rows = rows;
+        compile_source(&src, &o).expect("compiles")
+    };
+    assert_eq!(pair_rows(&build(&inverted_residual(), true)), 1);
+    // With a 48-channel layer after it the peak is there, and the pair has
+    // room for all its rows: the arena stays, the output's bits too.
+    let mut tail = inverted_residual_to("p");
+    tail.init_f32("ww", &[48, 1, 3, 3], (0..432).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.05).collect())
+        .init_f32("wn", &[1, 48, 1, 1], (0..48).map(|i| (i as f32 - 24.0) * 0.01).collect())
+        .node("wide", "Conv", &["p", "ww"], &["w48"], vec![("pads", A::Ints(vec![1; 4]))])
+        .node("narrow", "Conv", &["w48", "wn"], &["n"], vec![])
+        .node("sq", "Squeeze", &["n", "axes"], &["disparity"], vec![])
+        .output("disparity");
+    let (wide, narrow) = (build(&tail, true), build(&tail, false));
+    assert_eq!(pair_rows(&narrow), 1);
+    assert!(pair_rows(&wide) >= H, "{} rows per step", pair_rows(&wide));
+    assert_eq!(wide.plan.arena_bytes, narrow.plan.arena_bytes);
+    let (a, b) = (run(&wide), run(&narrow));
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "whole and streamed differ");
 }
 
 /// left -> 3x3 convolution 3 -> `mid` (LeakyReLU) -> 3x3 convolution `mid` -> 16

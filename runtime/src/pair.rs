@@ -3,12 +3,16 @@
 //! expansion to 6x the channels, then a depthwise 3x3), whose expanded tensor
 //! is the largest activation of the feature network.
 //!
-//! For each output row of the second convolution `b`, the rows of `a`'s output
-//! it reads are kept in a window of `b.kernel[1]` rows (rows shared with the
-//! previous output row are moved, not recomputed); each new row of `a` is
-//! computed from a window of its own input rows. Both convolutions run through
-//! [`conv_par`] on those windows, so every output element is accumulated in
-//! the same order as by the unfused pair and the result is bit-identical.
+//! The output rows of the second convolution `b` are computed
+//! [`ConvPair::rows`] at a time: the rows of `a`'s output they read are kept
+//! in a window (rows shared with the previous step are moved, not
+//! recomputed), and the new rows of `a` are computed from a window of their
+//! own input rows. Both convolutions run through [`conv_par`] on those
+//! windows, so every output element is accumulated in the same order as by
+//! the unfused pair and the result is bit-identical. With `rows` covering the
+//! whole output, `a`'s output is computed whole into the work memory (the
+//! unfused pair, with the intermediate tensor as work memory): the generator
+//! chooses that where the arena's peak allows it.
 //!
 //! With more than one task and [`ConvPair::bands`] above 1, the output rows
 //! are cut into bands that run as whole streams at once, each on its own part
@@ -36,8 +40,13 @@ pub struct ConvPair {
     /// superpixel head: 4x4, stride 2).
     pub transposed: bool,
     /// Bands of output rows that may be computed at once (at least 1), each
-    /// with its own work memory: the work is [`Self::band_work_len`] times this.
+    /// with its own work memory: the work is [`Self::band_work_len`] times
+    /// this (unless [`Self::whole`]).
     pub bands: usize,
+    /// Output rows computed per step (at least 1; exactly 1 for a transposed
+    /// `b`, which streams row by row). More rows move the window's shared
+    /// rows and call the kernels less often, for more work memory.
+    pub rows: usize,
 }
 
 /// A 2D convolution of one image.
@@ -57,15 +66,51 @@ const fn one_row(c: &Conv) -> Conv {
     }
 }
 
+/// Input rows that `n >= 1` consecutive output rows of `c` read, from the
+/// first one's first tap to the last one's last.
+const fn window_rows(c: &Conv, n: usize) -> usize {
+    (n - 1) * c.stride[1] + (c.kernel[1] - 1) * c.dilation[1] + 1
+}
+
+/// `c` for `n` output rows on a compact window of `rows` input rows whose
+/// first row is the first output row's first tap (no row padding: rows
+/// outside `c`'s input are zero rows of the window).
+const fn row_window(c: &Conv, rows: usize, n: usize) -> Conv {
+    Conv { input: [1, rows, c.input[2]], output: [1, n, c.output[2]], pad: [0, 0, c.pad[2]], ..*c }
+}
+
 impl ConvPair {
-    /// Work elements for [`Self::bands`] bands at once.
+    /// Work elements: `a`'s whole output when [`Self::whole`], else
+    /// [`Self::band_work_len`] for each of [`Self::bands`] bands.
     pub const fn work_len(&self) -> usize {
+        if self.whole() {
+            return self.a.y_len();
+        }
         self.band_work_len() * if self.bands > 1 { self.bands } else { 1 }
     }
 
-    /// Work elements of one band: `a`'s input window and output row, `b`'s
-    /// input window and output row. For a transposed `b`: `a`'s input window,
-    /// a ring of `a`'s output rows, `b`'s window of them and its output row.
+    /// True when one step computes every output row (`rows` at least `b`'s
+    /// output rows): `a`'s output is then computed whole, and each
+    /// convolution splits its output channels over the tasks (no bands).
+    pub const fn whole(&self) -> bool {
+        !self.transposed && self.rows >= self.b.output[1]
+    }
+
+    /// Rows per step as the kernel runs them: `rows`, at least 1 and at most
+    /// `b`'s output rows.
+    const fn step_rows(&self) -> usize {
+        let n = min(self.rows, self.b.output[1]);
+        if n > 1 {
+            n
+        } else {
+            1
+        }
+    }
+
+    /// Work elements of one band: `a`'s input window and new output rows
+    /// for one call, `b`'s input window and output rows for one step of
+    /// [`Self::rows`]. For a transposed `b`: `a`'s input window, a ring of `a`'s
+    /// output rows, `b`'s window of them and its output row.
     pub const fn band_work_len(&self) -> usize {
         let (a, b) = (&self.a, &self.b);
         if self.transposed {
@@ -73,10 +118,16 @@ impl ConvPair {
             let chunk = a.c_in * a.kernel[1] * chunk_cols(a) + a.c_out * min(COLS, a.output[2]);
             return chunk + 2 * ring + b.c_out * b.output[2];
         }
-        a.c_in * a.kernel[1] * a.input[2]
-            + a.c_out * a.output[2]
-            + b.c_in * b.kernel[1] * b.input[2]
-            + b.c_out * b.output[2]
+        let (n, fresh) = (self.step_rows(), self.new_rows());
+        let win = window_rows(b, n);
+        a.c_in * window_rows(a, fresh) * a.input[2] + a.c_out * (fresh + win) * a.output[2] + b.c_out * n * b.output[2]
+    }
+
+    /// Rows of `a` computed per call: those a step adds to the window after
+    /// the first (the first step computes its window in calls of this many).
+    const fn new_rows(&self) -> usize {
+        let win = window_rows(&self.b, self.step_rows());
+        min(self.step_rows() * self.b.stride[1], win)
     }
 
     /// Multiply-accumulates of both convolutions.
@@ -100,19 +151,17 @@ impl ConvPair {
             && bb == b.c_out
             && b.kernel[1] > 0
             && b.stride[1] > 0
+            && a.kernel[1] > 0
+            && a.stride[1] > 0
+            && self.rows > 0
+            && (self.rows == 1 || !self.transposed)
             && work == self.work_len()
     }
 }
 
-/// Fill the compact window `win` (`[c, k, w]`) with rows `first + t * step`
-/// (`t < k`) of `x` (`[c, h, w]`), zero rows outside `0..h`.
-#[allow(clippy::too_many_arguments)]
-fn gather_rows<E: Element>(x: &[E], h: usize, w: NonZeroUsize, k: usize, first: isize, step: usize, win: &mut [E]) {
-    gather_window(x, h, w, (0, w), k, first, step, win);
-}
-
-/// [`gather_rows`] of the columns `cols.0..cols.0 + cols.1` only: `win` is
-/// `[c, k, cols.1]`.
+/// Fill the compact window `win` (`[c, k, cols.1]`) with the columns
+/// `cols.0..cols.0 + cols.1` of rows `first + t * step` (`t < k`) of `x`
+/// (`[c, h, w]`), zero rows outside `0..h`.
 #[allow(clippy::too_many_arguments)]
 fn gather_window<E: Element>(
     x: &[E],
@@ -147,22 +196,19 @@ fn gather_window<E: Element>(
 
 /// Copy one output row `row` (`[c, w]`, `c` planes) into row `at` of `y`.
 fn put_output_row<E: Copy>(row: &[E], w: NonZeroUsize, c: usize, at: usize, y: &mut impl Rows<E>) {
-    for (plane, src) in row.chunks_exact(w.get()).take(c).enumerate() {
-        if let Some(dst) = y.row_mut(plane, at) {
-            for (d, s) in dst.iter_mut().zip(src) {
-                *d = *s;
-            }
-        }
-    }
+    put_output_rows(row, w, 1, c, at, y);
 }
 
-/// Copy row `src` (`[c, w]`) into row `slot` of the window `win` (`[c, k, w]`).
-fn put_row<E: Copy>(src: &[E], w: NonZeroUsize, k: usize, slot: usize, win: &mut [E]) {
-    let Some(chan) = NonZeroUsize::new(k * w.get()) else { return };
-    for (c, wc) in win.chunks_exact_mut(chan.get()).enumerate() {
-        let s = src.get(c * w.get()..(c + 1) * w.get()).unwrap_or_default();
-        for (d, v) in wc.get_mut(slot * w.get()..).unwrap_or_default().iter_mut().zip(s) {
-            *d = *v;
+/// Copy `n` output rows `rows` (`[c, n, w]`, `c` planes) into rows `at..at + n` of `y`.
+fn put_output_rows<E: Copy>(rows: &[E], w: NonZeroUsize, n: usize, c: usize, at: usize, y: &mut impl Rows<E>) {
+    let Some(plane_len) = NonZeroUsize::new(n * w.get()) else { return };
+    for (plane, src) in rows.chunks_exact(plane_len.get()).take(c).enumerate() {
+        for (t, row) in src.chunks_exact(w.get()).enumerate() {
+            if let Some(dst) = y.row_mut(plane, at + t) {
+                for (d, s) in dst.iter_mut().zip(row) {
+                    *d = *s;
+                }
+            }
         }
     }
 }
@@ -313,6 +359,9 @@ pub fn conv_pair_par<Q: Parallel + ?Sized, E: Element, W: Element>(
 ) -> Result<(), Error> {
     let ok = p.check(x.len(), a_wb.0.len(), a_wb.1.len(), b_wb.0.len(), b_wb.1.len(), y.len(), work.len());
     ensure(ok, "conv_pair")?;
+    if p.whole() {
+        return whole(par, p, x, a_wb, b_wb, y, work);
+    }
     let bad = Error::Shape { kernel: "conv_pair" };
     let b = &p.b;
     let (planes, rows, width) = (b.c_out, b.output[1], b.output[2]);
@@ -356,53 +405,97 @@ fn stream<Q: Parallel + ?Sized, E: Element, W: Element>(
     }
     let bad = Error::Shape { kernel: "conv_pair" };
     let (a, b) = (&p.a, &p.b);
-    let (ar, br) = (one_row(a), one_row(b));
     let (xw, aw, bw) = (
         NonZeroUsize::new(a.input[2]).ok_or(bad)?,
         NonZeroUsize::new(a.output[2]).ok_or(bad)?,
         NonZeroUsize::new(b.output[2]).ok_or(bad)?,
     );
-    let (ka, kb) = (a.kernel[1], b.kernel[1]);
-    let (xwin, rest) = work.split_at_mut_checked(ar.x_len()).ok_or(bad)?;
-    let (arow, rest) = rest.split_at_mut_checked(ar.y_len()).ok_or(bad)?;
-    let (bwin, brow) = rest.split_at_mut_checked(br.x_len()).ok_or(bad)?;
-    let (sb, db) = (b.stride[1], b.dilation[1]);
-    let first_row = band.start;
-    for yo in band {
-        for j in 0..kb {
-            // Row `j` of b's window: a's output row `yo * sb - pad + j * db`.
-            let r = (yo * sb + j * db) as isize - b.pad[1] as isize;
-            // With unit dilation, windows of consecutive rows overlap by `kb - sb` rows.
-            if yo > first_row && db == 1 && j + sb < kb {
-                let Some(chan) = NonZeroUsize::new(kb * aw.get()) else { return Err(bad) };
-                for wc in bwin.chunks_exact_mut(chan.get()) {
-                    let (lo, hi) = wc.split_at_mut_checked((j + 1) * aw.get()).ok_or(bad)?;
-                    let src = hi.get((sb - 1) * aw.get()..).unwrap_or_default();
-                    for (d, s) in lo.get_mut(j * aw.get()..).unwrap_or_default().iter_mut().zip(src) {
-                        *d = *s;
-                    }
-                }
-                continue;
-            }
-            match usize::try_from(r) {
-                Ok(r) if r < a.output[1] => {
-                    let first = (r * a.stride[1]) as isize - a.pad[1] as isize;
-                    gather_rows(x, a.input[1], xw, ka, first, a.dilation[1], xwin);
-                    conv_par(par, &ar, xwin, a_wb.0, Some(a_wb.1), arow)?;
-                    put_row(arow, aw, kb, j, bwin);
-                }
-                _ => {
-                    let Some(chan) = NonZeroUsize::new(kb * aw.get()) else { return Err(bad) };
-                    for wc in bwin.chunks_exact_mut(chan.get()) {
-                        wc.get_mut(j * aw.get()..(j + 1) * aw.get()).unwrap_or_default().fill(E::default());
-                    }
-                }
+    let step = NonZeroUsize::new(p.step_rows()).ok_or(bad)?;
+    let win = window_rows(b, step.get());
+    let fresh = NonZeroUsize::new(p.new_rows()).ok_or(bad)?;
+    let (xwin, rest) = work.split_at_mut_checked(a.c_in * window_rows(a, fresh.get()) * xw.get()).ok_or(bad)?;
+    let (arows, rest) = rest.split_at_mut_checked(a.c_out * fresh.get() * aw.get()).ok_or(bad)?;
+    let (bwin, brows) = rest.split_at_mut_checked(a.c_out * win * aw.get()).ok_or(bad)?;
+    let chan = NonZeroUsize::new(win * aw.get()).ok_or(bad)?;
+    // Window rows shared by consecutive full steps: the last `win - step * stride`.
+    let (advance, carry) = (step.get() * b.stride[1], win.saturating_sub(step.get() * b.stride[1]));
+    let mut yo = band.start;
+    while yo < band.end {
+        let n = step.get().min(band.end - yo);
+        // Window row `j` is a's output row `top + j`; rows outside `0..a.output[1]` are zeros.
+        let top = (yo * b.stride[1]) as isize - b.pad[1] as isize;
+        let need = window_rows(b, n);
+        let kept = if yo > band.start { carry.min(need) } else { 0 };
+        if kept > 0 {
+            for wc in bwin.chunks_exact_mut(chan.get()) {
+                wc.copy_within(advance * aw.get()..(advance + kept) * aw.get(), 0);
             }
         }
-        conv_par(par, &br, bwin, b_wb.0, Some(b_wb.1), brow)?;
-        put_output_row(brow, bw, b.c_out, yo, y);
+        let mut j = kept;
+        while j < need {
+            let r = top + j as isize;
+            let Ok(r) = usize::try_from(r) else {
+                zero_rows(bwin, chan, aw, j..j + 1);
+                j += 1;
+                continue;
+            };
+            if r >= a.output[1] {
+                zero_rows(bwin, chan, aw, j..need);
+                break;
+            }
+            // Rows `r..r + m` of a: up to the window's end, a's last row and `fresh` rows.
+            let m = (need - j).min(a.output[1] - r).min(fresh.get());
+            let first = (r * a.stride[1]) as isize - a.pad[1] as isize;
+            let part = if first <= 0 {
+                // Rows from the top: x itself, the padding as in the whole convolution.
+                let c = Conv { output: [1, m, aw.get()], pad: [0, first.unsigned_abs(), a.pad[2]], ..*a };
+                let out = arows.get_mut(..c.y_len()).ok_or(bad)?;
+                conv_par(par, &c, x, a_wb.0, Some(a_wb.1), out)?;
+                out
+            } else {
+                let k = window_rows(a, m);
+                let c = row_window(a, k, m);
+                let xs = xwin.get_mut(..c.x_len()).ok_or(bad)?;
+                gather_window(x, a.input[1], xw, (0, xw), k, first, 1, xs);
+                let out = arows.get_mut(..c.y_len()).ok_or(bad)?;
+                conv_par(par, &c, xs, a_wb.0, Some(a_wb.1), out)?;
+                out
+            };
+            let len = NonZeroUsize::new(m * aw.get()).ok_or(bad)?;
+            for (wc, src) in bwin.chunks_exact_mut(chan.get()).zip(part.chunks_exact(len.get())) {
+                wc.get_mut(j * aw.get()..(j + m) * aw.get()).ok_or(bad)?.copy_from_slice(src);
+            }
+            j += m;
+        }
+        let c = row_window(b, win, n);
+        let out = brows.get_mut(..c.y_len()).ok_or(bad)?;
+        conv_par(par, &c, bwin, b_wb.0, Some(b_wb.1), out)?;
+        put_output_rows(out, bw, n, b.c_out, yo, y);
+        yo += n;
     }
     Ok(())
+}
+
+/// The whole pair at once: `a`'s output into `work`, then `b` on it.
+fn whole<Q: Parallel + ?Sized, E: Element, W: Element>(
+    par: &Q,
+    p: &ConvPair,
+    x: &[E],
+    a_wb: (&[W], &[f32]),
+    b_wb: (&[W], &[f32]),
+    y: &mut [E],
+    work: &mut [E],
+) -> Result<(), Error> {
+    conv_par(par, &p.a, x, a_wb.0, Some(a_wb.1), work)?;
+    conv_par(par, &p.b, work, b_wb.0, Some(b_wb.1), y)
+}
+
+/// Zero rows `rows` of every channel of the window `win` (channels of
+/// `chan` elements, rows of `w`).
+fn zero_rows<E: Element>(win: &mut [E], chan: NonZeroUsize, w: NonZeroUsize, rows: Range<usize>) {
+    for wc in win.chunks_exact_mut(chan.get()) {
+        wc.get_mut(rows.start * w.get()..rows.end * w.get()).unwrap_or_default().fill(E::default());
+    }
 }
 
 #[cfg(test)]
@@ -465,23 +558,26 @@ mod tests {
             let mut want = vec![f16::ZERO; b.y_len()];
             conv(&a, &x, &wa, Some(&ba), &mut mid).unwrap();
             conv(&b, &mid, &wb, Some(&bb), &mut want).unwrap();
-            every_split(ConvPair { a, b, transposed: false, bands: 1 }, &x, (&wa, &ba), (&wb, &bb), &want, i);
+            every_split(ConvPair { a, b, transposed: false, bands: 1, rows: 1 }, &x, (&wa, &ba), (&wb, &bb), &want, i);
         }
     }
 
     /// Run the pair sequentially and with 2 to 4 tasks (run last to first)
-    /// for every band count up to 5, and compare each output bit for bit with
-    /// `want`.
+    /// for every band count up to 5 and (unless `b` is transposed) every
+    /// number of rows per step up to one more than `b`'s output rows, and
+    /// compare each output bit for bit with `want`. The work memory starts
+    /// out as NaN, so a row the kernel reads but never wrote shows.
     fn every_split(p: ConvPair, x: &[f16], a_wb: (&[f16], &[f32]), b_wb: (&[f16], &[f32]), want: &[f16], case: usize) {
         let want: Vec<u16> = want.iter().map(|v| v.to_bits()).collect();
-        for bands in 1..=5 {
-            let p = ConvPair { bands, ..p };
+        let most_rows = if p.transposed { 1 } else { p.b.output[1] + 1 };
+        for (bands, rows) in (1..=5).flat_map(|b| (1..=most_rows).map(move |r| (b, r))) {
+            let p = ConvPair { bands, rows, ..p };
             for tasks in 1..=4 {
                 let mut got = vec![f16::ZERO; p.b.y_len()];
-                let mut work = vec![f16::ZERO; p.work_len()];
+                let mut work = vec![f16::NAN; p.work_len()];
                 conv_pair_par(&crate::testutil::Backwards(tasks), &p, x, a_wb, b_wb, &mut got, &mut work).unwrap();
                 let got: Vec<u16> = got.iter().map(|v| v.to_bits()).collect();
-                assert_eq!(got, want, "case {case}, {bands} bands, {tasks} tasks");
+                assert_eq!(got, want, "case {case}, {bands} bands, {rows} rows per step, {tasks} tasks");
             }
         }
     }
@@ -522,7 +618,7 @@ mod tests {
             let mut want = vec![f16::ZERO; b.y_len()];
             conv(&a, &x, &wa, Some(&ba), &mut mid).unwrap();
             crate::conv::conv_transpose(&b, &mid, &wb, Some(&bb), &mut want).unwrap();
-            every_split(ConvPair { a, b, transposed: true, bands: 1 }, &x, (&wa, &ba), (&wb, &bb), &want, i);
+            every_split(ConvPair { a, b, transposed: true, bands: 1, rows: 1 }, &x, (&wa, &ba), (&wb, &bb), &want, i);
         }
     }
 
@@ -530,7 +626,7 @@ mod tests {
     fn wrong_lengths_are_refused() {
         let a = conv2d(4, 24, 1, [9, 13], 1, 1, 0, 1);
         let b = conv2d(24, 24, 24, [9, 13], 3, 2, 1, 1);
-        let p = ConvPair { a, b, transposed: false, bands: 2 };
+        let p = ConvPair { a, b, transposed: false, bands: 2, rows: 3 };
         let v = vec![0f32; 10_000];
         let mut y = vec![0f32; b.y_len()];
         let mut work = vec![0f32; p.work_len() + 1];

@@ -83,8 +83,8 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
             format!("rt::conv::winograd::Winograd {{ conv: {}, bands: {} }}", conv(&p.conv), p.bands),
         ),
         Kernel::ConvPair(p) => {
-            let (a, b, t, n) = (conv(&p.a), conv(&p.b), p.transposed, p.bands);
-            ("rt::pair::ConvPair", format!("rt::pair::ConvPair {{ a: {a}, b: {b}, transposed: {t}, bands: {n} }}"))
+            let (a, b, t, n, r) = (conv(&p.a), conv(&p.b), p.transposed, p.bands, p.rows);
+            ("rt::pair::ConvPair", format!("rt::pair::ConvPair {{ a: {a}, b: {b}, transposed: {t}, bands: {n}, rows: {r} }}"))
         }
         Kernel::Afv(p) => (
             "rt::afv::Afv",

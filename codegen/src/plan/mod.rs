@@ -1,10 +1,12 @@
 //! Static memory planning. [`schedule`] first orders the steps to lower the
 //! peak of live bytes, [`recompute`] makes some tensors twice where keeping
-//! them would raise it; the placement then sees only buffer sizes and lifetimes
+//! them would raise it, [`pair_rows`] then lets the streamed convolution
+//! pairs compute several rows per step where the peak allows; the placement then sees only buffer sizes and lifetimes
 //! (step intervals), never the IR: [`lifetimes`] derives the requests from a
 //! lowered program, [`searched_greedy`] places them, and
 //! [`validate`](validate::validate) checks the result independently.
 
+pub mod pair_rows;
 pub mod recompute;
 pub mod schedule;
 pub mod validate;
