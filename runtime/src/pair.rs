@@ -428,7 +428,15 @@ fn stream<Q: Parallel + ?Sized, E: Element, W: Element>(
         let kept = if yo > band.start { carry.min(need) } else { 0 };
         if kept > 0 {
             for wc in bwin.chunks_exact_mut(chan.get()) {
-                wc.copy_within(advance * aw.get()..(advance + kept) * aw.get(), 0);
+                // Forward, element by element through `get` (the ranges overlap
+                // when more rows are kept than the window advances; `copy_within`
+                // could panic, which the no_std images must not be able to).
+                for i in 0..kept * aw.get() {
+                    let Some(v) = wc.get(advance * aw.get() + i).copied() else { break };
+                    if let Some(d) = wc.get_mut(i) {
+                        *d = v;
+                    }
+                }
             }
         }
         let mut j = kept;
@@ -462,8 +470,13 @@ fn stream<Q: Parallel + ?Sized, E: Element, W: Element>(
                 out
             };
             let len = NonZeroUsize::new(m * aw.get()).ok_or(bad)?;
-            for (wc, src) in bwin.chunks_exact_mut(chan.get()).zip(part.chunks_exact(len.get())) {
-                wc.get_mut(j * aw.get()..(j + m) * aw.get()).ok_or(bad)?.copy_from_slice(src);
+            // Channel by channel through `get` (zipping two chunk iterators divides
+            // by their chunk sizes, see `gather_window`).
+            for (c, src) in part.chunks_exact(len.get()).enumerate() {
+                let at = c * chan.get() + j * aw.get();
+                for (d, v) in bwin.get_mut(at..at + len.get()).ok_or(bad)?.iter_mut().zip(src) {
+                    *d = *v;
+                }
             }
             j += m;
         }
