@@ -12,8 +12,10 @@
 //! it at one row where none does. Whole is tried first because it is the
 //! fastest (fewest kernel calls, no window moves; in a scratch timing of the
 //! feature network's pairs, one core, 3-20 % faster than one row per step)
-//! and, with several bands, not larger than a band's rows each. The output
-//! is the same for any choice (the kernel's loop order does not depend on it).
+//! and, in a build for several bands, smaller than giving each band all its
+//! rows (every band would hold its window of the first convolution's output
+//! and a copy of its new rows). The output is the same for any choice (the
+//! kernel's loop order does not depend on it).
 
 use super::{lifetimes, lower_bound, searched_greedy};
 use crate::lower::{Kernel, Program};
