@@ -194,11 +194,6 @@ fn gather_window<E: Element>(
     }
 }
 
-/// Copy one output row `row` (`[c, w]`, `c` planes) into row `at` of `y`.
-fn put_output_row<E: Copy>(row: &[E], w: NonZeroUsize, c: usize, at: usize, y: &mut impl Rows<E>) {
-    put_output_rows(row, w, 1, c, at, y);
-}
-
 /// Copy `n` output rows `rows` (`[c, n, w]`, `c` planes) into rows `at..at + n` of `y`.
 fn put_output_rows<E: Copy>(rows: &[E], w: NonZeroUsize, n: usize, c: usize, at: usize, y: &mut impl Rows<E>) {
     let Some(plane_len) = NonZeroUsize::new(n * w.get()) else { return };
@@ -338,7 +333,7 @@ fn transposed_pair<Q: Parallel + ?Sized, E: Element, W: Element>(
         let win = bwin.get(..row.x_len()).ok_or(bad)?;
         let out = brow.get_mut(..row.y_len()).ok_or(bad)?;
         conv_transpose_par(par, &row, win, b_wb.0, Some(b_wb.1), out)?;
-        put_output_row(out, bw, b.c_out, oy, y);
+        put_output_rows(out, bw, 1, b.c_out, oy, y);
     }
     Ok(())
 }
@@ -360,7 +355,9 @@ pub fn conv_pair_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     let ok = p.check(x.len(), a_wb.0.len(), a_wb.1.len(), b_wb.0.len(), b_wb.1.len(), y.len(), work.len());
     ensure(ok, "conv_pair")?;
     if p.whole() {
-        return whole(par, p, x, a_wb, b_wb, y, work);
+        // `a`'s output whole into `work`, then `b` on it.
+        conv_par(par, &p.a, x, a_wb.0, Some(a_wb.1), work)?;
+        return conv_par(par, &p.b, work, b_wb.0, Some(b_wb.1), y);
     }
     let bad = Error::Shape { kernel: "conv_pair" };
     let b = &p.b;
@@ -487,20 +484,6 @@ fn stream<Q: Parallel + ?Sized, E: Element, W: Element>(
         yo += n;
     }
     Ok(())
-}
-
-/// The whole pair at once: `a`'s output into `work`, then `b` on it.
-fn whole<Q: Parallel + ?Sized, E: Element, W: Element>(
-    par: &Q,
-    p: &ConvPair,
-    x: &[E],
-    a_wb: (&[W], &[f32]),
-    b_wb: (&[W], &[f32]),
-    y: &mut [E],
-    work: &mut [E],
-) -> Result<(), Error> {
-    conv_par(par, &p.a, x, a_wb.0, Some(a_wb.1), work)?;
-    conv_par(par, &p.b, work, b_wb.0, Some(b_wb.1), y)
 }
 
 /// Zero rows `rows` of every channel of the window `win` (channels of
