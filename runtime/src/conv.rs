@@ -745,6 +745,9 @@ fn run_image_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     if depthwise::applies(p, transposed) {
         return depthwise::run::<I, W, O, R, ISA>(p, x, w, b, y, part);
     }
+    if pointwise::applies(p, transposed) {
+        return pointwise::run::<I, W, O, R, ISA>(p, x, w, b, y, part);
+    }
     run_general::<I, W, O, R, ISA>(p, x, w, b, y, transposed, part)
 }
 
@@ -1590,6 +1593,7 @@ fn apply_taps<I: Element, W: Element, const ISA: u8>(
 
 mod depthwise;
 mod phases;
+mod pointwise;
 #[cfg(any(all(feature = "std", target_arch = "x86_64"), all(target_arch = "aarch64", target_feature = "neon")))]
 mod simd;
 pub mod winograd;

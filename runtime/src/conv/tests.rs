@@ -551,3 +551,59 @@ fn mismatched_lengths_are_errors() {
     assert!(conv(&Conv { groups: 0, ..p }, &x, &w, None, &mut y).is_err());
     assert!(conv(&Conv { stride: [1, 0, 1], ..p }, &x, &w, None, &mut y).is_err());
 }
+
+/// The pointwise kernel gives the general loop's bits (f16 and f32 values;
+/// more input channels than a panel chunk; partial channel blocks, one
+/// channel, more channels than a superblock; tiles across row ends; 3D; an
+/// activation), whole and split over tasks by rows or channels.
+#[test]
+fn pointwise_kernel_gives_the_general_loops_bits() {
+    let cases: [(usize, usize, [usize; 3]); 7] = [
+        (40, 20, [1, 9, 10]),
+        (70, 70, [1, 3, 150]),
+        (100, 1, [1, 5, 33]),
+        (16, 96, [1, 6, 20]),
+        (24, 13, [3, 5, 7]),
+        (33, 9, [1, 1, 200]),
+        (8, 200, [1, 4, 8]),
+    ];
+    for (seed, (c_in, c_out, dims)) in cases.into_iter().enumerate() {
+        let p = Conv {
+            batch: 1,
+            c_in,
+            c_out,
+            groups: 1,
+            input: dims,
+            output: dims,
+            kernel: [1; 3],
+            stride: [1; 3],
+            dilation: [1; 3],
+            pad: [0; 3],
+            act: Activation::Clip(-0.5, 0.75),
+            layout: WeightLayout::Onnx,
+        };
+        assert!(pointwise::applies(&p, false), "case {seed}");
+        let rows = dims[0] * dims[1];
+        let all = Part { channels: 0..c_out, rows: 0..rows };
+        let b = values(seed as u64 + 60, c_out);
+        let (x, w) = (values(seed as u64 + 50, p.x_len()), values(seed as u64 + 55, p.w_len()));
+        let (mut pw, mut general) = (vec![0f32; p.y_len()], vec![0f32; p.y_len()]);
+        conv(&p, &x, &w, Some(&b), &mut pw).unwrap();
+        let mut planes = crate::parallel::Planes::new(&mut general, 0, rows, dims[2]);
+        run_general::<f32, f32, f32, _, PORTABLE>(&p, &x, &w, Some(&b), &mut planes, false, all.clone()).unwrap();
+        let differ = pw.iter().zip(&general).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+        assert_eq!(differ, 0, "f32 case {seed}: values differing from the general loop");
+        let (x, w) = (to_f16(&x), to_f16(&w));
+        let mut general = vec![f16::ZERO; p.y_len()];
+        let mut planes = crate::parallel::Planes::new(&mut general, 0, rows, dims[2]);
+        run_general::<f16, f16, f16, _, PORTABLE>(&p, &x, &w, Some(&b), &mut planes, false, all).unwrap();
+        let pb = Conv { layout: WeightLayout::Blocked, ..p };
+        let blocked = to_blocked(&p, &w, false);
+        for tasks in [1, 2, 3, 7] {
+            let mut pw = vec![f16::ZERO; p.y_len()];
+            conv_par(&Backwards(tasks), &pb, &x, &blocked, Some(&b), &mut pw).unwrap();
+            let differ = pw.iter().zip(&general).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+            assert_eq!(differ, 0, "f16 case {seed}, {tasks} tasks: values differing from the general loop");
+        }
+    }
+}

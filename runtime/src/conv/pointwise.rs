@@ -1,0 +1,137 @@
+//! Pointwise convolutions (1x1x1 kernel, stride 1, no padding, one group: the
+//! expansions and projections of the inverted residuals, the 1x1 layers of
+//! the attention and fusion blocks): a matrix product over the pixels, so a
+//! tile is [`TILE`] consecutive pixels of the flattened plane, across row
+//! ends, and an output row narrower than a tile (16 or 32 columns at the
+//! coarse scales) does not leave most of the lanes idle. Each tile's input
+//! channels are widened [`CHUNK`] at a time into one panel that every channel
+//! block of up to [`SUPER`] reads in the register kernels, without the
+//! general loop's per-row tap lists, phases and flushes.
+//!
+//! The taps (the input channels) are applied in the general loop's order
+//! with the same rounding, so the bits are the same.
+
+use core::num::NonZeroUsize;
+
+use super::{apply_taps, init_block, load, store, Conv, Layout, Part, Reads, Run, OC_BLOCK, SUPER, TILE};
+use crate::parallel::Rows;
+use crate::{Element, Error};
+
+/// Input channels widened into one panel (8 KiB of f32).
+const CHUNK: usize = 32;
+
+/// Whether [`run`] computes `p`: a (non-transposed) convolution with a
+/// 1x1x1 kernel, unit stride, no padding and one group, that has at most as
+/// many output channels as input channels or rows narrower than a tile.
+/// The general loop stays faster for the expansions of wide rows (one
+/// AVX-512 core, best of 30: 24->144 at 64x128 0.99 against 1.28 ms, 16->96
+/// at 128x256 2.8 against 5.4 ms; 32->192 at 32x64 0.38 against 0.44),
+/// where this kernel wins on narrow rows (160->960 at 8x16 0.53 against 0.94,
+/// 96->576 at 16x32 0.82 against 1.22) and on the projections (32->16 at
+/// 128x256 0.55-0.67 against 0.79, 576->96 at 16x32 0.66-0.72 against 0.83,
+/// 960->160 at 8x16 0.48 against 0.92).
+pub(super) const fn applies(p: &Conv, transposed: bool) -> bool {
+    !transposed
+        && p.groups == 1
+        && p.kernel[0] == 1
+        && p.kernel[1] == 1
+        && p.kernel[2] == 1
+        && p.stride[0] == 1
+        && p.stride[1] == 1
+        && p.stride[2] == 1
+        && p.pad[0] == 0
+        && p.pad[1] == 0
+        && p.pad[2] == 0
+        && p.input[0] == p.output[0]
+        && p.input[1] == p.output[1]
+        && p.input[2] == p.output[2]
+        && (p.c_in >= p.c_out || p.output[2] < TILE)
+}
+
+/// The output channels and rows of `part`, as a product of the weights with
+/// the part's pixels.
+#[inline(always)]
+pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut R,
+    part: Part,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "conv" };
+    let ow = NonZeroUsize::new(p.output[2]).ok_or(bad)?;
+    let plane = p.output[0] * p.output[1] * ow.get();
+    let lay = Layout { layout: p.layout, transposed: false, cin_g: p.c_in, cout_g: p.c_out, ksize: 1 };
+    let mut panel = [[0f32; TILE]; CHUNK];
+    let mut offsets = [0usize; CHUNK];
+    for (i, o) in offsets.iter_mut().enumerate() {
+        *o = i * TILE;
+    }
+    let mut ws = [[0f32; OC_BLOCK]; CHUNK];
+    let mut acc = [[[0f32; TILE]; OC_BLOCK]; SUPER];
+    let (first, last) = (part.rows.start * ow.get(), part.rows.end * ow.get());
+    for sb in part.channels.clone().step_by(OC_BLOCK * SUPER) {
+        let sb_end = part.channels.end.min(sb + OC_BLOCK * SUPER);
+        let blocks = (sb_end - sb).div_ceil(OC_BLOCK);
+        for q0 in (first..last).step_by(TILE) {
+            let n = TILE.min(last - q0);
+            for (j, a) in acc.iter_mut().enumerate().take(blocks) {
+                let oc0 = sb + j * OC_BLOCK;
+                init_block(a, b, oc0, OC_BLOCK.min(sb_end - oc0), n);
+            }
+            for c0 in (0..p.c_in).step_by(CHUNK) {
+                let k = CHUNK.min(p.c_in - c0);
+                for (i, row) in panel.iter_mut().enumerate().take(k) {
+                    let at = (c0 + i) * plane + q0;
+                    let src = x.get(at..at + n).ok_or(bad)?;
+                    load::<I, ISA>(src, row.get_mut(..n).unwrap_or_default());
+                }
+                let reads = Reads::new(panel.as_flattened(), offsets.get(..k).unwrap_or_default());
+                let taps = [Run { first: 0, len: k, linear: c0 }];
+                for (j, a) in acc.iter_mut().enumerate().take(blocks) {
+                    let oc0 = sb + j * OC_BLOCK;
+                    let nb = OC_BLOCK.min(sb_end - oc0);
+                    let ws = ws.get_mut(..k).unwrap_or_default();
+                    lay.widen_taps::<W, ISA>(w, (0, oc0, nb), &taps, ws);
+                    apply_taps::<I, W, ISA>(a, &reads, ws, nb, n);
+                }
+            }
+            let at = (q0 / ow, q0 % ow);
+            for (j, a) in acc.iter().enumerate().take(blocks) {
+                let oc0 = sb + j * OC_BLOCK;
+                store_tile::<O, R, ISA>(a, y, p, (oc0, OC_BLOCK.min(sb_end - oc0)), at, n, ow)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Apply the activation to lanes `..n` of the `nb` channels of `acc` and
+/// store them at `n` pixels from `(row, col)` on of channels `oc0..`, row
+/// piece by row piece.
+#[inline(always)]
+fn store_tile<O: Element, R: Rows<O>, const ISA: u8>(
+    acc: &[[f32; TILE]; OC_BLOCK],
+    y: &mut R,
+    p: &Conv,
+    (oc0, nb): (usize, usize),
+    (row, col): (usize, usize),
+    n: usize,
+    ow: NonZeroUsize,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "conv" };
+    let mut out = [0f32; TILE];
+    for (o, a) in acc.iter().enumerate().take(nb) {
+        p.act.apply_all(a, &mut out, n);
+        let (mut lane, mut row, mut col) = (0, row, col);
+        while lane < n {
+            let len = (ow.get() - col).min(n - lane);
+            let line = y.row_mut(oc0 + o, row).ok_or(bad)?;
+            let dst = line.get_mut(col..col + len).ok_or(bad)?;
+            store::<O, ISA>(out.get(lane..lane + len).unwrap_or_default(), dst);
+            (lane, row, col) = (lane + len, row + 1, 0);
+        }
+    }
+    Ok(())
+}
