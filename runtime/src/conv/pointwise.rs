@@ -1,6 +1,6 @@
 //! Pointwise convolutions (1x1x1 kernel, stride 1, no padding, one group: the
-//! expansions and projections of the inverted residuals, the 1x1 layers of
-//! the attention and fusion blocks): a matrix product over the pixels, so a
+//! projections of the inverted residuals and, where rows are narrow, their
+//! expansions; see [`applies`] for which): a matrix product over the pixels, so a
 //! tile is [`TILE`] consecutive pixels of the flattened plane, across row
 //! ends, and an output row narrower than a tile (16 or 32 columns at the
 //! coarse scales) does not leave most of the lanes idle. Each tile's input
