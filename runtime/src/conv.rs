@@ -18,6 +18,7 @@ use crate::fma::mul_add;
 use crate::parallel::{bands, run_each, Parallel, Planes, Rows, Sequential, MAX_TASKS};
 use crate::{Element, Error};
 use phases::RowPhases;
+use tap_order::TapOrder;
 
 /// Output channels accumulated together.
 pub const OC_BLOCK: usize = 8;
@@ -451,6 +452,39 @@ fn store_block<O: Element, R: Rows<O>, const ISA: u8>(
     Ok(())
 }
 
+/// Apply the activation and store the two phases of a transposed
+/// convolution of stride 2 for a channel block: lane `t` of `acc.0` goes to
+/// column `ox0 + 2 * t` and of `acc.1` to `ox0 + 2 * t + 1` of output row
+/// `row`, interleaved in f32 and stored as one stretch of `2 * n` columns
+/// (one vector store per 16 columns where [`store_block`] stores one value
+/// at a time).
+#[inline(always)]
+fn store_phase_pair<O: Element, R: Rows<O>, const ISA: u8>(
+    acc: (&[[f32; TILE]; OC_BLOCK], &[[f32; TILE]; OC_BLOCK]),
+    y: &mut R,
+    act: Activation,
+    (oc0, nb): (usize, usize),
+    row: usize,
+    ox0: usize,
+    n: usize,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "conv" };
+    let mut out = [[0f32; TILE]; 2];
+    let mut wide = [0f32; 2 * TILE];
+    for (o, (a0, a1)) in acc.0.iter().zip(acc.1).enumerate().take(nb) {
+        let [e, d] = &mut out;
+        act.apply_all(a0, e, n);
+        act.apply_all(a1, d, n);
+        for ((pair, &e), &d) in wide.as_chunks_mut::<2>().0.iter_mut().zip(e.iter()).zip(d.iter()) {
+            *pair = [e, d];
+        }
+        let line = y.row_mut(oc0 + o, row).ok_or(bad)?;
+        let dst = line.get_mut(ox0..ox0 + 2 * n).ok_or(bad)?;
+        store::<O, ISA>(wide.get(..2 * n).unwrap_or_default(), dst);
+    }
+    Ok(())
+}
+
 /// Input coordinate `o * stride + k * dilation - pad`, if inside `0..len`.
 #[inline(always)]
 fn in_coord(o: usize, k: usize, stride: NonZeroUsize, dilation: usize, pad: usize, len: usize) -> Option<usize> {
@@ -837,6 +871,11 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
         // then, each input row converted for fewer; see [`WEIGHT_CACHE`]).
         let fit = room.len().checked_div(per_block).unwrap_or(0);
         let cached = fit > 0 && fit >= (SUPER / 2).min((hi - lo).div_ceil(OC_BLOCK));
+        // Where a tap's weights are: a transposed convolution's cached by
+        // phase (see [`tap_order`]).
+        let phase_order = if cached && transposed { TapOrder::phases(p.kernel, p.stride, p.dilation) } else { None };
+        let order = phase_order.as_ref();
+        let linear = |ci: usize, tap: usize| order.map_or(ci * ksize + tap, |o| o.linear(cin_g, ci, tap));
         let sb_blocks = if cached { fit.min(SUPER) } else { SUPER };
         for sb in (lo..hi).step_by(OC_BLOCK * sb_blocks) {
             let sb_end = hi.min(sb + OC_BLOCK * sb_blocks);
@@ -847,7 +886,16 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                 for j in 0..blocks {
                     let nb = OC_BLOCK.min(sb_end - (sb + j * OC_BLOCK));
                     let dst = room.get_mut(j * per_block..(j + 1) * per_block).unwrap_or_default();
-                    lay.widen_taps::<W, ISA>(w, (g, ob0 + j * OC_BLOCK, nb), &whole, dst);
+                    let block = (g, ob0 + j * OC_BLOCK, nb);
+                    match order {
+                        Some(o) => {
+                            for (ci, tap) in (0..cin_g).flat_map(|ci| (0..ksize).map(move |t| (ci, t))) {
+                                let one = [Run { first: o.linear(cin_g, ci, tap), len: 1, linear: ci * ksize + tap }];
+                                lay.widen_taps::<W, ISA>(w, block, &one, dst);
+                            }
+                        }
+                        None => lay.widen_taps::<W, ISA>(w, block, &whole, dst),
+                    }
                 }
                 room.get(..blocks * per_block).unwrap_or_default()
             });
@@ -932,7 +980,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                             let len = n + (hi - lo) as usize;
                                             gather::<I, ISA>(row, start, slot, lo, 1, len, &mut span);
                                             for &(q, off, kx) in shared {
-                                                panel.tap(q, off, (ci, tap0 + kx));
+                                                panel.tap(q, off, linear(ci, tap0 + kx));
                                             }
                                             continue;
                                         }
@@ -944,7 +992,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                                 }
                                                 let slot = panel.row()?;
                                                 gather::<I, ISA>(row, start, slot, f, 1, n, &mut span);
-                                                panel.tap(q, 0, (ci, tap0 + kx));
+                                                panel.tap(q, 0, linear(ci, tap0 + kx));
                                             }
                                         }
                                     }
@@ -1025,13 +1073,24 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                         let from = (t0 * sx.get() + kx * dx) as isize - p.pad[2] as isize;
                                         gather::<I, ISA>(row, start, slot, from, sx.get(), n, &mut span);
                                         for &(q, tap0) in readers {
-                                            panel.tap(q, 0, (ci, tap0 + kx));
+                                            panel.tap(q, 0, ci * ksize + tap0 + kx);
                                         }
                                     }
                                 }
                             }
                         }
                         flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                        if transposed && sets == 2 && step.get() == 2 {
+                            // The two phases of the row side by side: one
+                            // contiguous store per channel, lanes interleaved.
+                            for j in 0..blocks {
+                                let oc0 = sb + j * OC_BLOCK;
+                                let nb = OC_BLOCK.min(sb_end - oc0);
+                                let (Some(a0), Some(a1)) = (acc.get(j), acc.get(blocks + j)) else { continue };
+                                store_phase_pair::<O, R, ISA>((a0, a1), y, p.act, (oc0, nb), zy, first(0), n)?;
+                            }
+                            continue;
+                        }
                         for q in 0..sets {
                             let row = if transposed { zy } else { zy + q };
                             for j in 0..blocks {
@@ -1319,7 +1378,7 @@ struct Taps {
     /// every method that adds or removes taps, so that [`Reads`] need not
     /// look for it.
     most: usize,
-    /// The taps in runs of consecutive `(ci, tap)` (found as taps are added,
+    /// The taps in runs of consecutive weights (found as taps are added,
     /// once for all the channel blocks the panel is applied to): the only
     /// record of each tap's input channel and kernel position.
     runs: [Run; PANEL_TAPS],
@@ -1330,8 +1389,9 @@ struct Taps {
     ksize: usize,
 }
 
-/// Taps `first..first + len` of a list, whose `(ci, tap)` are consecutive
-/// from `ci * ksize + tap == linear`.
+/// Taps `first..first + len` of a list, whose weights are consecutive from
+/// `linear`: `ci * ksize + tap` in the weights' order, or the cache index a
+/// [`TapOrder`] gives.
 #[derive(Clone, Copy, Default, PartialEq)]
 struct Run {
     first: usize,
@@ -1351,16 +1411,16 @@ impl Taps {
         Taps { offsets: [0; PANEL_TAPS], n_taps: 0, most: 0, runs: [Run::default(); PANEL_TAPS], n_runs: 0, ksize }
     }
 
-    /// Add a tap reading from flat offset `offset`, for input channel and
-    /// kernel position `tap`.
+    /// Add a tap reading from flat offset `offset`, whose weights are at
+    /// `linear` (`ci * ksize + tap`, or where a [`TapOrder`] puts them).
     #[inline(always)]
-    fn push(&mut self, offset: usize, tap: (usize, usize)) {
+    fn push(&mut self, offset: usize, linear: usize) {
         let k = self.n_taps;
         let Some(off) = self.offsets.get_mut(k) else { return };
         *off = offset;
         self.n_taps += 1;
         self.most = self.most.max(offset);
-        self.extend_runs(k, 1, tap.0 * self.ksize + tap.1);
+        self.extend_runs(k, 1, linear);
     }
 }
 
@@ -1453,13 +1513,13 @@ impl Panel {
         Ok(row)
     }
 
-    /// Add a tap of set `q` reading the last row from column `offset`, for
-    /// input channel and kernel position `tap`.
+    /// Add a tap of set `q` reading the last row from column `offset`, whose
+    /// weights are at `linear` (see [`Taps::push`]).
     #[inline(always)]
-    fn tap(&mut self, q: usize, offset: usize, tap: (usize, usize)) {
+    fn tap(&mut self, q: usize, offset: usize, linear: usize) {
         let at = (self.n_rows - 1) * ROW + offset;
         if let Some(list) = self.lists.get_mut(q) {
-            list.push(at, tap);
+            list.push(at, linear);
             self.most_taps = self.most_taps.max(list.n_taps);
         }
     }
@@ -1596,6 +1656,7 @@ mod phases;
 mod pointwise;
 #[cfg(any(all(feature = "std", target_arch = "x86_64"), all(target_arch = "aarch64", target_feature = "neon")))]
 mod simd;
+mod tap_order;
 pub mod winograd;
 
 #[cfg(test)]
