@@ -12,6 +12,8 @@
 //! taps of a row away from the image's edges are one contiguous stretch of
 //! the cache, which a flush reads in place.
 
+use core::num::NonZeroUsize;
+
 /// Kernels of at most this many positions have a phase order (4x4x4, the
 /// hourglass's transposed 3D convolutions).
 const MAX_TAPS: usize = 64;
@@ -30,16 +32,22 @@ impl TapOrder {
     /// positions or a zero stride.
     pub(super) fn phases(kernel: [usize; 3], stride: [usize; 3], dilation: [usize; 3]) -> Option<Self> {
         let ksize = kernel[0] * kernel[1] * kernel[2];
-        if ksize == 0 || ksize > MAX_TAPS || stride.contains(&0) {
+        // Divisors as non-zero types: the divisions have no panic path.
+        let nz = NonZeroUsize::new;
+        let (Some(sz), Some(sy), Some(sx)) = (nz(stride[0]), nz(stride[1]), nz(stride[2])) else { return None };
+        let (Some(kh), Some(kw), Some(plane)) = (nz(kernel[1]), nz(kernel[2]), nz(kernel[1] * kernel[2])) else {
+            return None;
+        };
+        if ksize == 0 || ksize > MAX_TAPS {
             return None;
         }
         // Each position's class, numbered by its residues (dimension by
         // dimension, each below its stride).
         let mut class = [0usize; MAX_TAPS];
         for (tap, c) in class.iter_mut().enumerate().take(ksize) {
-            let (kz, ky, kx) = (tap / (kernel[1] * kernel[2]), tap / kernel[2] % kernel[1], tap % kernel[2]);
-            let r = |k: usize, i: usize| (k * dilation[i]) % stride[i];
-            *c = (r(kz, 0) * stride[1] + r(ky, 1)) * stride[2] + r(kx, 2);
+            let (kz, ky, kx) = (tap / plane, tap / kw % kh, tap % kw);
+            let (rz, ry, rx) = ((kz * dilation[0]) % sz, (ky * dilation[1]) % sy, (kx * dilation[2]) % sx);
+            *c = (rz * sy.get() + ry) * sx.get() + rx;
         }
         let class = class.get(..ksize).unwrap_or_default();
         let mut order = TapOrder { at: [[0; 3]; MAX_TAPS] };
