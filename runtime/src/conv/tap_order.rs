@@ -7,8 +7,8 @@
 //! (input channel by input channel, and within one the kernel positions in
 //! order) are then every `s`-th kernel position, whose weights in the
 //! `(ci, tap)` order lie apart: a flush copied them into a list one tap at
-//! a time (about a sixth of the time of the network's transposed layers on
-//! AVX-512). Cached class by class, `[class][ci][tap of the class]`, the
+//! a time (`perf`, AVX-512: about a sixth of the samples outside the
+//! register kernel of the network's transposed layers, 10 % of all). Cached class by class, `[class][ci][tap of the class]`, the
 //! taps of a row away from the image's edges are one contiguous stretch of
 //! the cache, which a flush reads in place.
 
@@ -28,8 +28,8 @@ pub(super) struct TapOrder {
 
 impl TapOrder {
     /// The phase order of a transposed convolution's `kernel`, `stride`
-    /// and `dilation`; `None` for a kernel of more than [`MAX_TAPS`]
-    /// positions or a zero stride.
+    /// and `dilation`; `None` for an empty kernel, one of more than
+    /// [`MAX_TAPS`] positions or a zero stride.
     pub(super) fn phases(kernel: [usize; 3], stride: [usize; 3], dilation: [usize; 3]) -> Option<Self> {
         let ksize = kernel[0] * kernel[1] * kernel[2];
         // Divisors as non-zero types: the divisions have no panic path.
