@@ -14,9 +14,17 @@
 //! buffer (`V = B^T d B`, only additions), multiplies them with the
 //! transformed kernels on the same register kernels as the direct convolution
 //! (one product per transformed position, the input channels of the depth
-//! taps inside the input as its taps), and adds each product into the 2x2
-//! outputs it reaches (`A^T M A`: additions). Bias and activation follow, then
-//! the one rounding to the output type.
+//! taps inside the input as its taps), keeps the 16 products of a block of
+//! output channels, and sums them into the 2x2 outputs (`A^T M A`: additions).
+//! Bias and activation follow, then the one rounding to the output type.
+//!
+//! The transforms work on a row's even and odd columns apart, so that a
+//! tile's columns `2t..2t + 4` are elements `t` and `t + 1` of two arrays and
+//! every loop runs over whole vectors of tiles: the input transform, the
+//! output transform and the interleave of a tile's two output columns. At
+//! 256x512 on one AVX-512 core (stop 35) that took the network's Winograd
+//! convolutions from 99.5 to 77.1 ms (sums of per-step minima, 8 alternating
+//! rounds); before, a third of their samples went to scalar code there.
 //!
 //! The additions are plain f32 operations in a fixed order and the products
 //! fused multiply-adds in tap order on every path, so every SIMD path gives
@@ -53,10 +61,8 @@ pub const POSITIONS: usize = 16;
 pub const MIN_CHANNELS: usize = 32;
 /// Input columns the tiles read.
 const COLS: usize = 2 * TILES + 2;
-/// `A^T` by column: the weight of transformed row (or column) `i` in output
-/// row (or column) 0 and 1.
-const A: [[f32; 2]; 4] = [[1.0, 0.0], [1.0, 1.0], [1.0, -1.0], [0.0, -1.0]];
-
+/// Even (or odd) columns among them.
+const HALF: usize = TILES + 1;
 /// A convolution [`Winograd::applies`] to, and the bands of output rows that
 /// may be computed at once (each with its own work memory).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -278,7 +284,8 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
     for (k, o) in offsets.iter_mut().enumerate() {
         *o = k * TILES;
     }
-    let mut acc = [[0f32; TILE]; OC_BLOCK];
+    // The products of one channel block, by transformed position.
+    let mut products = [[[0f32; TILE]; OC_BLOCK]; POSITIONS];
     let slices = rows.start / oh.max(1)..rows.end.div_ceil(oh.max(1)).min(od);
     for oz in slices {
         // This slice's rows inside `rows`, and the depth taps inside the input.
@@ -298,9 +305,7 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
                 }
                 for ob in (0..p.c_out).step_by(OC_BLOCK) {
                     let nb = OC_BLOCK.min(p.c_out - ob);
-                    // Output `[channel][2 * r + c][tile]` of the block's tiles.
-                    let mut out = [[[0f32; TILES]; 4]; OC_BLOCK];
-                    for e in 0..POSITIONS {
+                    for (e, acc) in products.iter_mut().enumerate() {
                         for a in acc.iter_mut().take(nb) {
                             a.iter_mut().take(TILES).for_each(|v| *v = 0.0);
                         }
@@ -309,11 +314,10 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
                             let run = Run { first: 0, len, linear: e * taps + t0 };
                             lay.widen_taps::<W, ISA>(w, (0, ob, nb), &[run], &mut ws[..len]);
                             let panel = work.get((e * taps + t0) * TILES..).unwrap_or_default();
-                            apply_taps::<f32, W, ISA>(&mut acc, &Reads::new(panel, &offsets[..len]), &ws[..len], nb, n);
+                            apply_taps::<f32, W, ISA>(acc, &Reads::new(panel, &offsets[..len]), &ws[..len], nb, n);
                         }
-                        gather_outputs(&acc, &mut out, e, nb, n);
                     }
-                    store_tiles::<O, R, ISA>(p, &out, b, y, (ob, nb), (oz, ty, tx0, n), &rows)?;
+                    store_tiles::<O, R, ISA>(p, &products, b, y, (ob, nb), (oz, ty, tx0, n), &rows)?;
                 }
             }
         }
@@ -357,7 +361,9 @@ fn transform_input<I: Element, const ISA: u8>(
     let hi = ((c0 + cols as isize).max(0) as usize).min(iw);
     let at = (lo as isize - c0) as usize;
     let mut d = [[0f32; COLS]; 4];
-    let mut s = [[0f32; COLS]; 4];
+    // The rows of `d`, then of `B^T d`, each split into its even and odd columns.
+    let mut split = [[[0f32; HALF]; 4]; 2];
+    let mut bt = [[[0f32; HALF]; 4]; 2];
     for ci in 0..p.c_in {
         for (k, row) in d.iter_mut().enumerate() {
             row.iter_mut().take(cols).for_each(|v| *v = 0.0);
@@ -369,60 +375,61 @@ fn transform_input<I: Element, const ISA: u8>(
             let src = x.get(start + lo..start + hi).ok_or(bad)?;
             load::<I, ISA>(src, row.get_mut(at..at + (hi - lo)).ok_or(bad)?);
         }
-        // B^T d: rows d0 - d2, d1 + d2, d2 - d1, d1 - d3.
-        let [d0, d1, d2, d3] = &d;
-        let [s0, s1, s2, s3] = &mut s;
-        let rows = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
-        for ((((a, b2), c2), e), (((x0, x1), x2), x3)) in rows.zip(d0.iter().zip(d1).zip(d2).zip(d3)).take(cols) {
-            *a = x0 - x2;
-            *b2 = x1 + x2;
-            *c2 = x2 - x1;
-            *e = x1 - x3;
+        // Every column of the work arrays is computed, also those past the
+        // chunk's (from stale input): the loops then have fixed lengths and
+        // vectorise, and no product of those columns is stored.
+        let [even, odd] = &mut split;
+        for ((row, e), o) in d.iter().zip(even.iter_mut()).zip(odd.iter_mut()) {
+            for ((pair, e), o) in row.as_chunks::<2>().0.iter().zip(e.iter_mut()).zip(o.iter_mut()) {
+                (*e, *o) = (pair[0], pair[1]);
+            }
         }
-        // Then B: of tile t, columns 2t..2t + 4 of each row (column pairs t and t + 1).
-        let m = n.min(TILES);
-        for (i, si) in s.iter().enumerate() {
-            let (pairs, _) = si.as_chunks::<2>();
-            let quads = || pairs.iter().zip(pairs.iter().skip(1)).take(m).map(|(a, b)| (a[0], a[1], b[0], b[1]));
+        for (half, out) in split.iter().zip(bt.iter_mut()) {
+            transform_rows(half, out);
+        }
+        // Then B: tile t reads columns 2t..2t + 4 of each row, that is even
+        // and odd columns t and t + 1.
+        let [even, odd] = &bt;
+        for (i, (e, o)) in even.iter().zip(odd).enumerate() {
+            let (e0, e1, o0, o1) = (&e[..TILES], &e[1..], &o[..TILES], &o[1..]);
             let row = |j: usize| ((4 * i + j) * taps + tap0 + ci) * TILES;
-            let dst = v.get_mut(row(0)..row(0) + m).ok_or(bad)?;
-            dst.iter_mut().zip(quads()).for_each(|(o, (a0, _, a2, _))| *o = a0 - a2);
-            let dst = v.get_mut(row(1)..row(1) + m).ok_or(bad)?;
-            dst.iter_mut().zip(quads()).for_each(|(o, (_, a1, a2, _))| *o = a1 + a2);
-            let dst = v.get_mut(row(2)..row(2) + m).ok_or(bad)?;
-            dst.iter_mut().zip(quads()).for_each(|(o, (_, a1, a2, _))| *o = a2 - a1);
-            let dst = v.get_mut(row(3)..row(3) + m).ok_or(bad)?;
-            dst.iter_mut().zip(quads()).for_each(|(o, (_, a1, _, a3))| *o = a1 - a3);
+            let dst = v.get_mut(row(0)..row(0) + TILES).ok_or(bad)?;
+            dst.iter_mut().zip(e0.iter().zip(e1)).for_each(|(v, (a0, a2))| *v = a0 - a2);
+            let dst = v.get_mut(row(1)..row(1) + TILES).ok_or(bad)?;
+            dst.iter_mut().zip(o0.iter().zip(e1)).for_each(|(v, (a1, a2))| *v = a1 + a2);
+            let dst = v.get_mut(row(2)..row(2) + TILES).ok_or(bad)?;
+            dst.iter_mut().zip(o0.iter().zip(e1)).for_each(|(v, (a1, a2))| *v = a2 - a1);
+            let dst = v.get_mut(row(3)..row(3) + TILES).ok_or(bad)?;
+            dst.iter_mut().zip(o0.iter().zip(o1)).for_each(|(v, (a1, a3))| *v = a1 - a3);
         }
     }
     Ok(())
 }
 
-/// Add the product `m` of transformed position `e = 4 * i + j` into the
-/// outputs it reaches: output `(r, c)` gets `A^T[r][i] * A^T[c][j] * m`
-/// (each 1, -1 or 0), in position order.
+/// `B^T d` of four rows `d`: rows d0 - d2, d1 + d2, d2 - d1, d1 - d3.
 #[inline(always)]
-fn gather_outputs(m: &[[f32; TILE]; OC_BLOCK], out: &mut [[[f32; TILES]; 4]; OC_BLOCK], e: usize, nb: usize, n: usize) {
-    let (ai, aj) = (A[(e / 4) % 4], A[e % 4]);
-    for (mo, oo) in m.iter().zip(out.iter_mut()).take(nb) {
-        for (rc, o) in oo.iter_mut().enumerate() {
-            let k = ai[rc / 2] * aj[rc % 2];
-            if k > 0.0 {
-                o.iter_mut().zip(mo).take(n).for_each(|(o, v)| *o += v);
-            } else if k < 0.0 {
-                o.iter_mut().zip(mo).take(n).for_each(|(o, v)| *o -= v);
-            }
-        }
+fn transform_rows(d: &[[f32; HALF]; 4], s: &mut [[f32; HALF]; 4]) {
+    let [d0, d1, d2, d3] = d;
+    let [s0, s1, s2, s3] = s;
+    let outs = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
+    for ((((a, b), c), e), (((x0, x1), x2), x3)) in outs.zip(d0.iter().zip(d1).zip(d2).zip(d3)) {
+        *a = x0 - x2;
+        *b = x1 + x2;
+        *c = x2 - x1;
+        *e = x1 - x3;
     }
 }
 
-/// Bias, activation and store of one channel block's tiles: rows `2 * ty +
-/// r` of output slice `oz` inside the slice and `rows` (`oz * oh + oy`),
-/// columns from `2 * tx0`.
+/// `A^T M A` of one channel block's products `m` (by transformed position),
+/// then bias, activation and store: rows `2 * ty + r` of output slice `oz`
+/// inside the slice and `rows` (`oz * oh + oy`), columns from `2 * tx0`.
+/// The sums go in a fixed order, over the rows `i` of each column `j`
+/// first, `A^T M`, then along the row.
 #[inline(always)]
+#[allow(clippy::needless_range_loop)] // `o` indexes the second dimension of `m`
 fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
     p: &Conv,
-    out: &[[[f32; TILES]; 4]; OC_BLOCK],
+    m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS],
     b: Option<&[f32]>,
     y: &mut R,
     (ob, nb): (usize, usize),
@@ -433,21 +440,31 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
     let oh = p.output[1];
     let x0 = 2 * tx0;
     let cols = (2 * n).min(p.output[2].saturating_sub(x0));
-    let mut line = [0f32; TILE];
+    // Output rows 2 * ty and 2 * ty + 1, before the activation.
+    let mut lines = [[0f32; TILE]; 2];
     let mut acted = [0f32; TILE];
-    for (o, oo) in out.iter().enumerate().take(nb) {
+    for o in 0..nb.min(OC_BLOCK) {
         let bias = b.and_then(|b| b.get(ob + o)).copied().unwrap_or(0.0);
-        for r in 0..2 {
+        // Every tile of the chunk's arrays is computed (a loop of fixed
+        // length that vectorises); only the chunk's `cols` are stored.
+        let [l0, l1] = &mut lines;
+        let pairs = l0.as_chunks_mut::<2>().0.iter_mut().zip(l1.as_chunks_mut::<2>().0.iter_mut());
+        for (t, (q0, q1)) in pairs.enumerate().take(TILES) {
+            let v = |e: usize| m[e][o][t];
+            // `A^T M`: rows 0 and 1 of transformed column `j`.
+            let r0 = |j: usize| v(j) + v(4 + j) + v(8 + j);
+            let r1 = |j: usize| v(4 + j) - v(8 + j) - v(12 + j);
+            let (a, b) = ([r0(0), r0(1), r0(2), r0(3)], [r1(0), r1(1), r1(2), r1(3)]);
+            // Then `A`: columns 2t and 2t + 1 of tile t, side by side.
+            *q0 = [a[0] + a[1] + a[2] + bias, a[1] - a[2] - a[3] + bias];
+            *q1 = [b[0] + b[1] + b[2] + bias, b[1] - b[2] - b[3] + bias];
+        }
+        for (r, line) in lines.iter().enumerate() {
             let oy = 2 * ty + r;
             if oy >= oh || !rows.contains(&(oz * oh + oy)) {
                 continue;
             }
-            for (c, part) in [&oo[2 * r], &oo[2 * r + 1]].into_iter().enumerate() {
-                for (dst, v) in line.iter_mut().skip(c).step_by(2).zip(part).take(n) {
-                    *dst = v + bias;
-                }
-            }
-            p.act.apply_all(&line, &mut acted, cols);
+            p.act.apply_all(line, &mut acted, cols);
             let dst = y.row_mut(ob + o, oz * oh + oy).ok_or(bad)?.get_mut(x0..x0 + cols).ok_or(bad)?;
             store::<O, ISA>(acted.get(..cols).ok_or(bad)?, dst);
         }
