@@ -66,7 +66,7 @@ pub struct Options {
     /// threads. Any thread count gives the same output.
     pub threads: usize,
     /// Compute 3x3 (2D) and `kd`x3x3 (3D) convolutions of stride 1 with at
-    /// least 16 output channels by Winograd's F(2x2, 3x3)
+    /// least 32 output channels by Winograd's F(2x2, 3x3)
     /// ([`cgi_stereo_runtime::conv::winograd`]): 4/9 of the multiply-adds,
     /// their weights 16/9 the size, an f32 work buffer per band; a pair of
     /// convolutions one of which is so computed is not streamed. Default off:

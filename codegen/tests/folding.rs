@@ -149,7 +149,7 @@ fn a_3x3_convolution_of_stride_1_gets_the_winograd_kernel_and_transformed_weight
             assert!((w.values[at] - u).abs() < 1e-9, "({oc}, {ci}, {e}): {} vs {u}", w.values[at]);
         }
     }
-    // With fewer than 16 output channels (two blocks) the convolution stays direct.
+    // With fewer than four channel blocks the convolution stays direct.
     let c = compile_with(&ten_channel_model().bytes(), &on).expect("compiles");
     let kinds: Vec<&str> = c.program.steps.iter().map(|s| s.kernel.name()).collect();
     assert_eq!(kinds, ["input", "input", "conv", "conv"], "10 channels: direct");

@@ -1,11 +1,9 @@
 //! Generates the kernel (the trained model at 64x128 unless `FIRMWARE_MODEL`
 //! names another ONNX file relative to the workspace root) and the embedded
 //! inputs and expected output (see `firmware_support::build::prepare`). The
-//! 3x3 and 3x3x3 convolutions of 16 or more output channels (32 or more
-//! until stop 35) run by Winograd's F(2x2, 3x3): on the Cortex-A76 the first
-//! of those took 629.2 M -> 598.7 M instructions per inference (the counts
-//! since are in the firmware README); the image has RAM to spare for the
-//! larger weights and arena.
+//! 3x3 and 3x3x3 convolutions of 32 or more output channels run by Winograd's
+//! F(2x2, 3x3): on the Cortex-A76 that is 629.2 M -> 598.7 M instructions per
+//! inference; the image has RAM to spare for the larger weights and arena.
 
 use std::path::PathBuf;
 

@@ -57,8 +57,8 @@ pub const TILES: usize = 32;
 const _: () = assert!(2 * TILES <= TILE);
 /// Positions of the transformed 4x4 tile.
 pub const POSITIONS: usize = 16;
-/// Output channels (two blocks) from which [`Winograd::pays_off`].
-pub const MIN_CHANNELS: usize = 16;
+/// Output channels (four blocks) from which [`Winograd::pays_off`].
+pub const MIN_CHANNELS: usize = 32;
 /// Input columns the tiles read.
 const COLS: usize = 2 * TILES + 2;
 /// Even (or odd) columns among them.
@@ -105,10 +105,7 @@ impl Winograd {
     /// row. On the AVX2 EPYC at 256x512 the hourglass's 3x3x3 convolutions
     /// 16 -> 16 at 24x32x64 took 25.1 ms direct and 28.5 ms so; those 32 -> 32
     /// at 12x16x32, 13.7 and 10.1 ms. On one AVX-512 core with [`TILES`] at
-    /// 32, the 16 -> 16 ones took 4.0-4.2 ms direct and 4.5-4.8 ms so, until
-    /// the transforms ran on whole vectors (stop 35): then the three of them
-    /// took 43.5 ms direct and 30.7 ms so (sums of per-step minima of 8
-    /// alternating rounds, one thread, on a loaded machine), hence two blocks.
+    /// 32, the 16 -> 16 ones took 4.0-4.2 ms direct and 4.5-4.8 ms so.
     pub const fn pays_off(c: &Conv) -> bool {
         c.c_out >= MIN_CHANNELS
     }
