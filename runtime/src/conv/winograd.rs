@@ -24,7 +24,8 @@
 //! output transform and the interleave of a tile's two output columns. At
 //! 256x512 on one AVX-512 core (stop 35) that took the network's Winograd
 //! convolutions from 99.5 to 77.1 ms (sums of per-step minima, 8 alternating
-//! rounds); before, a third of their samples went to scalar code there.
+//! rounds); before, about 40 % of their samples outside the register kernel
+//! went to scalar loops there.
 //!
 //! The additions are plain f32 operations in a fixed order and the products
 //! fused multiply-adds in tap order on every path, so every SIMD path gives
@@ -63,6 +64,7 @@ pub const MIN_CHANNELS: usize = 32;
 const COLS: usize = 2 * TILES + 2;
 /// Even (or odd) columns among them.
 const HALF: usize = TILES + 1;
+
 /// A convolution [`Winograd::applies`] to, and the bands of output rows that
 /// may be computed at once (each with its own work memory).
 #[derive(Debug, Clone, Copy, PartialEq)]
