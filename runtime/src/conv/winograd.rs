@@ -6,7 +6,10 @@
 //! over its `kd` depth taps of such 2D ones: each output slice's products take
 //! the transformed patches of the `kd` input slices it reads as further taps
 //! (input channel `kz * c_in + ci`), so its multiply-adds are 4/9 of the
-//! direct form's too.
+//! direct form's too. A chunk of tiles goes through the output slices in
+//! order and the work keeps the `kd` input slices last transformed, each in a
+//! fixed slot (`iz % kd`): the next output slice transforms only the one
+//! input slice it adds, a third of the input transforms of a 3x3x3 layer.
 //!
 //! The generator transforms the kernels (`U = G g G^T`, 16 values per output
 //! channel, input channel and depth tap) at build time; the kernel transforms
@@ -258,9 +261,10 @@ fn band_avx2<I: Element, W: Element, O: Element, R: Rows<O>>(
 }
 
 /// The tile rows that cover output rows `rows` (`oz * oh + oy`), in chunks of
-/// up to [`TILES`] tiles: transform the input of the depth taps inside the
-/// input, then per block of output channels multiply, gather the outputs and
-/// store the rows inside `rows`.
+/// up to [`TILES`] tiles, each chunk through the output slices in order:
+/// transform the input slices the slice's depth taps read that the previous
+/// slice did not, then per block of output channels multiply, gather the
+/// outputs and store the rows inside `rows`.
 #[inline(always)]
 pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     p: &Conv,
@@ -275,47 +279,64 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
     let [id, _, _] = p.input;
     let [od, oh, ow] = p.output;
     let kd = p.kernel[0];
+    // A divisor without a panic path (the no_std images link no panic).
+    let depth = NonZeroUsize::new(kd).ok_or(bad)?;
     let taps = kd * p.c_in;
     let tiles_x = ow.div_ceil(2);
     let chunk = chunk_tiles(tiles_x);
     let lay =
         Layout { layout: WeightLayout::Blocked, transposed: false, cin_g: taps, cout_g: p.c_out, ksize: POSITIONS };
     let mut ws = [[0f32; OC_BLOCK]; PANEL_TAPS];
-    // Tap `t0 + k` of a position's product is row `k` from the panel's first.
+    // Where each tap of a panel reads its transformed input, from the first
+    // row of its position.
     let mut offsets = [0usize; PANEL_TAPS];
-    for (k, o) in offsets.iter_mut().enumerate() {
-        *o = k * TILES;
-    }
     // The products of one channel block, by transformed position.
     let mut products = [[[0f32; TILE]; OC_BLOCK]; POSITIONS];
     let slices = rows.start / oh.max(1)..rows.end.div_ceil(oh.max(1)).min(od);
-    for oz in slices {
-        // This slice's rows inside `rows`, and the depth taps inside the input.
+    // The tile rows of slice `oz` that hold output rows inside `rows`.
+    let tile_rows = |oz: usize| {
         let first = oz * oh;
-        let local = rows.start.max(first) - first..rows.end.min(first + oh) - first;
-        // The depth taps that read an input slice (none: the bias alone).
-        let inside = |k: &usize| (oz + k).checked_sub(p.pad[0]).is_some_and(|iz| iz < id);
-        let k0 = (0..kd).find(inside).unwrap_or(kd);
-        let k1 = (0..kd).rfind(inside).map_or(k0, |k| k + 1);
-        let used = k0 * p.c_in..k1 * p.c_in;
-        for ty in local.start / 2..local.end.div_ceil(2) {
-            for tx0 in (0..tiles_x).step_by(chunk.get()) {
-                let n = chunk.get().min(tiles_x - tx0);
-                for k in k0..k1 {
-                    let iz = (oz + k).checked_sub(p.pad[0]).ok_or(bad)?;
-                    transform_input::<I, ISA>(p, x, (iz, k * p.c_in), (ty, tx0, n), work)?;
+        (rows.start.max(first) - first) / 2..(rows.end.min(first + oh) - first).div_ceil(2)
+    };
+    for ty in 0..oh.div_ceil(2) {
+        for tx0 in (0..tiles_x).step_by(chunk.get()) {
+            let n = chunk.get().min(tiles_x - tx0);
+            // The input slices whose transform the work holds: slice `iz`
+            // at taps `(iz % kd) * c_in..`, so that consecutive output
+            // slices transform only the one input slice they add.
+            let mut held = 0..0;
+            for oz in slices.clone().filter(|&oz| tile_rows(oz).contains(&ty)) {
+                // The depth taps that read an input slice (none: the bias alone).
+                let inside = |k: &usize| (oz + k).checked_sub(p.pad[0]).is_some_and(|iz| iz < id);
+                let k0 = (0..kd).find(inside).unwrap_or(kd);
+                let k1 = (0..kd).rfind(inside).map_or(k0, |k| k + 1);
+                let needed = (oz + k0).saturating_sub(p.pad[0])..(oz + k1).saturating_sub(p.pad[0]);
+                for iz in needed.clone().filter(|iz| !held.contains(iz)) {
+                    transform_input::<I, ISA>(p, x, (iz, iz % depth * p.c_in), (ty, tx0, n), work)?;
                 }
+                held = needed;
+                // Depth tap k reads slot (base + k) mod kd: the taps before
+                // `wrap` sit `base` slots on, the others `kd - base` back.
+                let base = (oz + kd - p.pad[0] % depth) % depth;
+                let (shift, wrap) = (base * p.c_in, (kd - base) * p.c_in);
+                let used = k0 * p.c_in..k1 * p.c_in;
                 for ob in (0..p.c_out).step_by(OC_BLOCK) {
                     let nb = OC_BLOCK.min(p.c_out - ob);
-                    for (e, acc) in products.iter_mut().enumerate() {
+                    for acc in products.iter_mut() {
                         for a in acc.iter_mut().take(nb) {
                             a.iter_mut().take(TILES).for_each(|v| *v = 0.0);
                         }
-                        for t0 in used.clone().step_by(PANEL_TAPS) {
-                            let len = PANEL_TAPS.min(used.end - t0);
+                    }
+                    // Each panel's offsets serve all 16 positions.
+                    for t0 in used.clone().step_by(PANEL_TAPS) {
+                        let len = PANEL_TAPS.min(used.end - t0);
+                        for (t, o) in (t0..).zip(offsets.iter_mut().take(len)) {
+                            *o = if t < wrap { (t + shift) * TILES } else { (t - wrap) * TILES };
+                        }
+                        for (e, acc) in products.iter_mut().enumerate() {
                             let run = Run { first: 0, len, linear: e * taps + t0 };
                             lay.widen_taps::<W, ISA>(w, (0, ob, nb), &[run], &mut ws[..len]);
-                            let panel = work.get((e * taps + t0) * TILES..).unwrap_or_default();
+                            let panel = work.get(e * taps * TILES..).unwrap_or_default();
                             apply_taps::<f32, W, ISA>(acc, &Reads::new(panel, &offsets[..len]), &ws[..len], nb, n);
                         }
                     }
