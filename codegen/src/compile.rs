@@ -66,12 +66,13 @@ pub struct Options {
     /// threads. Any thread count gives the same output.
     pub threads: usize,
     /// Compute 3x3 (2D) and `kd`x3x3 (3D) convolutions of stride 1 with at
-    /// least 32 output channels by Winograd's F(2x2, 3x3)
+    /// least 32 (2D) or 16 (3D) output channels by Winograd's F(2x2, 3x3)
     /// ([`cgi_stereo_runtime::conv::winograd`]): 4/9 of the multiply-adds,
     /// their weights 16/9 the size, an f32 work buffer per band; a pair of
     /// convolutions one of which is so computed is not streamed. Default off:
-    /// at 256x512 the weights grow from 5,844,864 to 6,977,344 bytes and the
-    /// arena (4 threads) from 7,199,744 to 8,799,232, over 12 MiB together.
+    /// at 256x512 the weights grow from 5,849,728 to 7,014,464 bytes and the
+    /// arena (4 threads) from 7,199,744 to 8,930,304, over 15 MiB together
+    /// (stop 36).
     pub winograd: bool,
 }
 

@@ -149,19 +149,18 @@ fn a_3x3_convolution_of_stride_1_gets_the_winograd_kernel_and_transformed_weight
             assert!((w.values[at] - u).abs() < 1e-9, "({oc}, {ci}, {e}): {} vs {u}", w.values[at]);
         }
     }
-    // With fewer than four channel blocks the convolution stays direct.
-    let c = compile_with(&ten_channel_model().bytes(), &on).expect("compiles");
-    let kinds: Vec<&str> = c.program.steps.iter().map(|s| s.kernel.name()).collect();
-    assert_eq!(kinds, ["input", "input", "conv", "conv"], "10 channels: direct");
+    // With fewer than four channel blocks a 2D convolution stays direct.
+    assert_eq!(kinds_with_winograd(&ten_channel_model()), ["input", "input", "conv", "conv"], "10 channels: direct");
+    assert_eq!(kinds_with_winograd(&channels_model(16)), ["input", "input", "conv", "conv"], "16 channels: direct");
 }
 
-#[test]
-fn a_3x3x3_convolution_of_stride_1_gets_the_winograd_kernel_with_its_depth_taps() {
-    // Three slices (left, right, left) through a 3x3x3 convolution 3 -> 34.
+/// Three slices (left, right, left) through a 3x3x3 convolution 3 -> `c_out`
+/// and a 1x1x1 head to one channel, averaged over the slices.
+fn depth_model(c_out: i64) -> Model {
     let mut m = Model::new();
     images(&mut m)
-        .init_f32("w", &[34, 3, 3, 3, 3], (0..2754).map(|i| i as f32).collect())
-        .init_f32("wd", &[1, 34, 1, 1, 1], (0..34).map(|i| i as f32).collect())
+        .init_f32("w", &[c_out, 3, 3, 3, 3], (0..c_out * 81).map(|i| i as f32).collect())
+        .init_f32("wd", &[1, c_out, 1, 1, 1], (0..c_out).map(|i| i as f32).collect())
         .init_i64("at2", &[1], vec![2])
         .init_i64("at1", &[1], vec![1])
         .node("ul", "Unsqueeze", &["left", "at2"], &["l5"], vec![])
@@ -172,8 +171,28 @@ fn a_3x3x3_convolution_of_stride_1_gets_the_winograd_kernel_with_its_depth_taps(
         .node("mean", "ReduceMean", &["d", "at2"], &["e"], vec![("keepdims", A::Int(0))])
         .node("sq", "Squeeze", &["e", "at1"], &["disparity"], vec![])
         .output("disparity");
+    m
+}
+
+/// Kernel names of `m`'s steps at 64x128 with Winograd on.
+fn kinds_with_winograd(m: &Model) -> Vec<&'static str> {
     let on = cgi_stereo_codegen::Options { winograd: true, ..cgi_stereo_codegen::Options::new(64, 128) };
     let c = compile_with(&m.bytes(), &on).expect("compiles");
+    c.program.steps.iter().map(|s| s.kernel.name()).collect()
+}
+
+#[test]
+fn a_3x3x3_convolution_pays_off_by_winograd_from_two_channel_blocks() {
+    let by_winograd = |c_out| kinds_with_winograd(&depth_model(c_out)).contains(&"winograd");
+    assert!(by_winograd(16), "16 output channels (the hourglass's 16 -> 16 layers)");
+    assert!(!by_winograd(15), "15: one full block and a partial one, direct");
+    assert!(!by_winograd(8), "8 (the corr stem's 1 -> 8): direct");
+}
+
+#[test]
+fn a_3x3x3_convolution_of_stride_1_gets_the_winograd_kernel_with_its_depth_taps() {
+    let on = cgi_stereo_codegen::Options { winograd: true, ..cgi_stereo_codegen::Options::new(64, 128) };
+    let c = compile_with(&depth_model(34).bytes(), &on).expect("compiles");
     let wino: Vec<_> = c
         .program
         .steps

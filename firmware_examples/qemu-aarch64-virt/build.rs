@@ -1,9 +1,10 @@
 //! Generates the kernel (the trained model at 64x128 unless `FIRMWARE_MODEL`
 //! names another ONNX file relative to the workspace root) and the embedded
 //! inputs and expected output (see `firmware_support::build::prepare`). The
-//! 3x3 and 3x3x3 convolutions of 32 or more output channels run by Winograd's
-//! F(2x2, 3x3): on the Cortex-A76 that is 629.2 M -> 598.7 M instructions per
-//! inference; the image has RAM to spare for the larger weights and arena.
+//! 3x3 convolutions of 32 or more output channels and 3x3x3 ones of 16 or more
+//! run by Winograd's F(2x2, 3x3) (when it came in, for 32 or more of either:
+//! 629.2 M -> 598.7 M instructions per inference on the Cortex-A76); the image
+//! has RAM to spare for the larger weights and arena.
 
 use std::path::PathBuf;
 

@@ -61,8 +61,11 @@ pub const TILES: usize = 32;
 const _: () = assert!(2 * TILES <= TILE);
 /// Positions of the transformed 4x4 tile.
 pub const POSITIONS: usize = 16;
-/// Output channels (four blocks) from which [`Winograd::pays_off`].
+/// Output channels (four blocks) from which [`Winograd::pays_off`] for a 2D
+/// convolution.
 pub const MIN_CHANNELS: usize = 32;
+/// Output channels (two blocks) from which it pays off for a 3D one.
+pub const MIN_CHANNELS_3D: usize = 16;
 /// Input columns the tiles read.
 const COLS: usize = 2 * TILES + 2;
 /// Even (or odd) columns among them.
@@ -103,16 +106,21 @@ impl Winograd {
     }
 
     /// Whether F(2x2, 3x3) is worth it for `c` (which it must
-    /// [`apply`](Self::applies) to): at least [`MIN_CHANNELS`] output
-    /// channels. Each tile's input transform serves every output channel
-    /// block, so with few blocks it costs about what the saved multiply-adds
-    /// do, and the direct form then computes several rows per converted input
-    /// row. On the AVX2 EPYC at 256x512 the hourglass's 3x3x3 convolutions
-    /// 16 -> 16 at 24x32x64 took 25.1 ms direct and 28.5 ms so; those 32 -> 32
-    /// at 12x16x32, 13.7 and 10.1 ms. On one AVX-512 core with [`TILES`] at
-    /// 32, the 16 -> 16 ones took 4.0-4.2 ms direct and 4.5-4.8 ms so.
+    /// [`apply`](Self::applies) to): at least [`MIN_CHANNELS_3D`] output
+    /// channels for a 3D convolution (`kd > 1`), [`MIN_CHANNELS`] for a 2D
+    /// one. Each tile's input transform serves every output channel block, so
+    /// with few blocks it costs about what the saved multiply-adds do, and the
+    /// direct form then computes several rows per converted input row. Before
+    /// stop 35's vector transforms, the hourglass's 3x3x3 convolutions
+    /// 16 -> 16 at 24x32x64 took 4.0-4.2 ms direct and 4.5-4.8 ms so (one
+    /// AVX-512 core, 256x512); with them, 10.9 and 8.8 ms each (scratch, a
+    /// core shared with CI), the three in the network 43.5 against 30.7 ms. 2D
+    /// ones keep the threshold of 32: CGI-Stereo has no 2D 3x3 convolution of
+    /// stride 1 to fewer channels, so that case was not measured, and a pair
+    /// of them left direct streams (`conv_pair`), the tensor between the two
+    /// kept out of the arena.
     pub const fn pays_off(c: &Conv) -> bool {
-        c.c_out >= MIN_CHANNELS
+        c.c_out >= if c.kernel[0] > 1 { MIN_CHANNELS_3D } else { MIN_CHANNELS }
     }
 
     /// Taps of one transformed position's product: the input channels of
