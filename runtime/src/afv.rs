@@ -11,7 +11,9 @@
 //! `kd` correlation planes the stem needs in a sliding window, runs the stem
 //! on that window (one output plane per channel), applies the attention, runs
 //! the aggregation on the `cs x H x W` result and copies each output channel's
-//! plane into the volume. The normalisation is computed once per pixel (its
+//! plane into the volume. The correlation levels are computed [`GROUP`] at a
+//! time, each row of the features read once for all of them, into a buffer
+//! ahead of the window. The normalisation is computed once per pixel (its
 //! reciprocal, in f32), not once per level. Work memory is
 //! [`Afv::norms_len`] f32 and [`Afv::work_len`] elements, a few planes.
 
@@ -90,15 +92,15 @@ impl Afv {
             None => self.agg.c_out * self.levels * self.plane(),
         }
     }
-    /// f32 work elements: two reciprocal-norm planes and one accumulator plane.
+    /// f32 work elements: the two reciprocal-norm planes.
     pub const fn norms_len(&self) -> usize {
-        3 * self.plane()
+        2 * self.plane()
     }
     /// Work elements in the activation type: the correlation window, the
-    /// attended stem output, the aggregated level and, with a consumer, its
-    /// window and one output level.
+    /// [`GROUP`] levels computed ahead of it, the attended stem output, the
+    /// aggregated level and, with a consumer, its window and one output level.
     pub const fn work_len(&self) -> usize {
-        let own = (self.stem.kernel[0] + self.stem.c_out + self.agg.c_out) * self.plane();
+        let own = (self.stem.kernel[0] + GROUP + self.stem.c_out + self.agg.c_out) * self.plane();
         match &self.next {
             Some(n) => own + self.agg.c_out * n.conv.kernel[0] * self.plane() + n.conv.c_out * n.plane(),
             None => own,
@@ -194,49 +196,79 @@ fn inverse_norms<E: Element>(x: &[E], hw: NonZeroUsize, eps: f32, inv: &mut [f32
     }
 }
 
-/// Plane of level `level` of the normalised correlation into `slot`; zero
-/// outside `0..levels` and where `x < level`. `acc` is an f32 plane. The rows
-/// are split into bands over `par`'s tasks.
-#[allow(clippy::too_many_arguments)]
-fn correlation<Q: Parallel + ?Sized, E: Element>(
-    par: &Q,
-    p: &Afv,
-    left: &[E],
-    right: &[E],
-    inv: (&[f32], &[f32]),
-    acc: &mut [f32],
-    level: isize,
-    slot: &mut [E],
-) {
-    let d = match usize::try_from(level) {
-        Ok(d) if d < p.levels && d < p.width => d,
-        _ => {
-            slot.fill(E::default());
-            return;
-        }
-    };
-    let tasks = par.tasks().clamp(1, MAX_TASKS).min(p.height).max(1);
-    let band_rows = p.height.div_ceil(tasks);
-    let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
-    let (mut slot, mut acc) = (slot, acc);
-    for t in 0..tasks {
-        let len = (band_rows * p.width).min(slot.len());
-        let (Some((s, s_rest)), Some((a, a_rest))) = (slot.split_at_mut_checked(len), acc.split_at_mut_checked(len))
-        else {
-            return;
-        };
-        (slot, acc) = (s_rest, a_rest);
-        let band = Band { p, left, right, inv, d, first: t * band_rows };
-        let job = move || correlation_rows(band, a, s);
-        if jobs.push(job).is_err() {
-            return;
-        }
-    }
-    run_each(par, &mut jobs);
+/// Correlation levels computed in one pass over the matching features: each
+/// row of both maps is read and widened once for this many levels, not once
+/// per level (the features are far larger than the caches nearest the core).
+pub const GROUP: usize = 8;
+
+/// The correlation levels, computed [`GROUP`] at a time into a buffer ahead
+/// of the window that consumes them one by one.
+struct Correlation<'a, E> {
+    p: &'a Afv,
+    left: &'a [E],
+    right: &'a [E],
+    /// Inverse norms of the left and right features.
+    inv: (&'a [f32], &'a [f32]),
+    /// Levels `held .. held + GROUP`, row-interleaved: row `y` of level
+    /// `held + g` at `(y * GROUP + g) * W`, so that a band of rows of all
+    /// of them is one contiguous stretch.
+    ahead: &'a mut [E],
+    held: Option<usize>,
 }
 
-/// The inputs of one band of a correlation level: level `d`'s rows from
-/// `first` on.
+impl<E: Element> Correlation<'_, E> {
+    /// Plane of level `level` of the normalised correlation into `slot`;
+    /// zero outside `0..levels` and where `x < level`. A level past the held
+    /// group computes the group that starts with it, its rows split into
+    /// bands over `par`'s tasks.
+    fn level<Q: Parallel + ?Sized>(&mut self, par: &Q, level: isize, slot: &mut [E]) {
+        let p = self.p;
+        let d = match usize::try_from(level) {
+            Ok(d) if d < p.levels && d < p.width => d,
+            _ => {
+                slot.fill(E::default());
+                return;
+            }
+        };
+        let first = match self.held {
+            Some(h) if (h..h + GROUP).contains(&d) => h,
+            _ => {
+                self.compute(par, d);
+                self.held = Some(d);
+                d
+            }
+        };
+        let w = p.width;
+        let g = d - first;
+        for (y, row) in slot.chunks_mut(w).take(p.height).enumerate() {
+            copy(row, self.ahead.get((y * GROUP + g) * w..).unwrap_or_default());
+        }
+    }
+
+    /// Levels `first .. first + GROUP` into `ahead`.
+    fn compute<Q: Parallel + ?Sized>(&mut self, par: &Q, first: usize) {
+        let p = self.p;
+        let tasks = par.tasks().clamp(1, MAX_TASKS).min(p.height).max(1);
+        let band_rows = p.height.div_ceil(tasks);
+        let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
+        let mut rest = &mut self.ahead[..];
+        for t in 0..tasks {
+            let len = (band_rows * GROUP * p.width).min(rest.len());
+            let Some((part, tail)) = rest.split_at_mut_checked(len) else { return };
+            rest = tail;
+            let band =
+                Band { p, left: self.left, right: self.right, inv: self.inv, level: first, first: t * band_rows };
+            let job = move || correlation_rows(band, part);
+            if jobs.push(job).is_err() {
+                return;
+            }
+        }
+        run_each(par, &mut jobs);
+    }
+}
+
+/// The inputs of one band of a group of correlation levels: levels
+/// `level .. level + GROUP`, rows from `first` on.
 #[derive(Clone, Copy)]
 struct Band<'a, E> {
     p: &'a Afv,
@@ -244,88 +276,112 @@ struct Band<'a, E> {
     right: &'a [E],
     /// Inverse norms of the left and right features.
     inv: (&'a [f32], &'a [f32]),
-    d: usize,
+    level: usize,
     first: usize,
 }
 
-/// The band's rows of the correlation plane into `slot` (as many rows as it
-/// holds), `acc` the same rows in f32: on AVX-512 or AVX2 where the CPU has
-/// it (std builds on x86_64; the same operations, so the same bits), else as
-/// compiled.
+/// The band's rows of a group of correlation levels into `out` (as many rows
+/// as it holds, row-interleaved as in [`Correlation::ahead`]): on AVX-512 or
+/// AVX2 where the CPU has it (std builds on x86_64; the same operations, so
+/// the same bits), else as compiled.
 #[allow(unsafe_code)]
-fn correlation_rows<E: Element>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
+fn correlation_rows<E: Element>(band: Band<E>, out: &mut [E]) {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     if std::is_x86_feature_detected!("f16c") {
         if std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU reports the features the function enables.
-            return unsafe { correlation_rows_avx512(band, acc, slot) };
+            return unsafe { correlation_rows_avx512(band, out) };
         }
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU reports the features the function enables.
-            return unsafe { correlation_rows_avx2(band, acc, slot) };
+            return unsafe { correlation_rows_avx2(band, out) };
         }
     }
-    correlation_rows_body::<E, { conv::BASE_ISA }>(band, acc, slot)
+    correlation_rows_body::<E, { conv::BASE_ISA }>(band, out)
 }
 
 /// [`correlation_rows_body`] compiled for AVX-512F and F16C.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[target_feature(enable = "avx512f,f16c")]
-fn correlation_rows_avx512<E: Element>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
-    correlation_rows_body::<E, { conv::AVX512 }>(band, acc, slot)
+fn correlation_rows_avx512<E: Element>(band: Band<E>, out: &mut [E]) {
+    correlation_rows_body::<E, { conv::AVX512 }>(band, out)
 }
 
 /// [`correlation_rows_body`] compiled for AVX2 and F16C.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[target_feature(enable = "avx2,f16c")]
-fn correlation_rows_avx2<E: Element>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
-    correlation_rows_body::<E, { conv::AVX2 }>(band, acc, slot)
+fn correlation_rows_avx2<E: Element>(band: Band<E>, out: &mut [E]) {
+    correlation_rows_body::<E, { conv::AVX2 }>(band, out)
 }
 
-/// The loops of [`correlation_rows`]: per channel and row the product of
-/// the left row and the right row shifted by `d`, summed over channels
-/// (multiply, then add: no fused step, so every build gives the same bits),
+/// The loops of [`correlation_rows`]: per row and stretch of `COLS`
+/// columns, each channel's left stretch and the right stretch that all the
+/// group's shifts read are widened once (by `ISA`'s conversions, inlined),
+/// and each level's products summed over channels in channel order
+/// (multiply, then add: no fused step, so every build gives the same bits);
 /// then scaled by both inverse norms and `1 / C` and narrowed.
-/// Rows are widened by `ISA`'s conversions, inlined rather than called per
-/// 64 values.
 #[inline(always)]
-fn correlation_rows_body<E: Element, const ISA: u8>(band: Band<E>, acc: &mut [f32], slot: &mut [E]) {
-    let Band { p, left, right, inv: (inv_l, inv_r), d, first } = band;
+fn correlation_rows_body<E: Element, const ISA: u8>(band: Band<E>, out: &mut [E]) {
+    /// Columns of a stretch.
+    const COLS: usize = 64;
+    let Band { p, left, right, inv: (inv_l, inv_r), level, first } = band;
     // Rows by index and `get`, dividing only by non-zero sizes: nothing here
     // can panic.
-    let (Some(hw), Some(wn)) = (NonZeroUsize::new(p.plane()), NonZeroUsize::new(p.width)) else { return };
-    let w = wn.get();
-    let rows = acc.len().min(slot.len()) / wn;
-    // Rows are widened COLS columns at a time, so that the products vectorise.
-    const COLS: usize = 64;
-    let (mut lf, mut rf) = ([0f32; COLS], [0f32; COLS]);
+    let (Some(hw), Some(row_len)) = (NonZeroUsize::new(p.plane()), NonZeroUsize::new(GROUP * p.width)) else {
+        return;
+    };
+    let w = p.width;
+    let (mut lf, mut rf) = ([0f32; COLS], [0f32; COLS + GROUP - 1]);
+    let mut acc = [[0f32; COLS]; GROUP];
+    let mut o32 = [0f32; COLS];
     let scale = 1.0 / p.channels as f32;
-    let mut out = [0f32; COLS];
-    // Row by row, all channels of a row before the next, so the row's sums
-    // stay in the first-level cache.
-    for j in 0..rows {
+    for (j, rows) in out.chunks_exact_mut(row_len.get()).enumerate() {
         let at = (first + j) * w;
-        let a = acc.get_mut(j * w + d..(j + 1) * w).unwrap_or_default();
-        a.fill(0.0);
-        for (lc, rc) in left.chunks_exact(hw.get()).zip(right.chunks_exact(hw.get())) {
-            let (l, r) = (lc.get(at + d..at + w).unwrap_or_default(), rc.get(at..at + w).unwrap_or_default());
-            for ((a, l), r) in a.chunks_mut(COLS).zip(l.chunks(COLS)).zip(r.chunks(COLS)) {
-                conv::load::<E, ISA>(l, &mut lf);
-                conv::load::<E, ISA>(r, &mut rf);
-                for ((a, l), r) in a.iter_mut().zip(&lf).zip(&rf) {
-                    *a += l * r;
+        for x0 in (0..w).step_by(COLS) {
+            let n = COLS.min(w - x0);
+            // Right columns `x - d` for the stretch's `x` and the group's `d`
+            // run from `x0 - lag`; those left of the image read zero (only
+            // the products where `x < d` use them).
+            let lag = level + GROUP - 1;
+            let skip = lag.saturating_sub(x0).min(n + GROUP - 1);
+            let (r_at, r_len) = (at + (x0 + skip).saturating_sub(lag), n + GROUP - 1 - skip);
+            rf.get_mut(..skip).unwrap_or_default().fill(0.0);
+            for a in acc.iter_mut() {
+                a.fill(0.0);
+            }
+            for (lc, rc) in left.chunks_exact(hw.get()).zip(right.chunks_exact(hw.get())) {
+                conv::load::<E, ISA>(
+                    lc.get(at + x0..at + x0 + n).unwrap_or_default(),
+                    lf.get_mut(..n).unwrap_or_default(),
+                );
+                let r = rc.get(r_at..r_at + r_len).unwrap_or_default();
+                conv::load::<E, ISA>(r, rf.get_mut(skip..skip + r_len).unwrap_or_default());
+                for (g, a) in acc.iter_mut().enumerate() {
+                    // Level `level + g` reads right column `x - level - g`.
+                    let r = rf.get(GROUP - 1 - g..GROUP - 1 - g + COLS).unwrap_or_default();
+                    for ((a, l), r) in a.iter_mut().zip(&lf).zip(r) {
+                        *a += l * r;
+                    }
                 }
             }
-        }
-        let (il, ir) = (inv_l.get(at + d..at + w).unwrap_or_default(), inv_r.get(at..at + w).unwrap_or_default());
-        let s = slot.get_mut(j * w..(j + 1) * w).unwrap_or_default();
-        let Some((head, tail)) = s.split_at_mut_checked(d) else { continue };
-        head.fill(E::default());
-        for (((s, a), il), ir) in tail.chunks_mut(COLS).zip(a.chunks(COLS)).zip(il.chunks(COLS)).zip(ir.chunks(COLS)) {
-            for (((o, a), il), ir) in out.iter_mut().zip(a.iter()).zip(il).zip(ir) {
-                *o = *a * il * ir * scale;
+            for (g, a) in acc.iter().enumerate() {
+                let d = level + g;
+                let dst = rows.get_mut(g * w + x0..g * w + x0 + n).unwrap_or_default();
+                // Columns `x < d` are zero, and all of a level past the last.
+                if d >= p.levels || d >= x0 + n {
+                    dst.fill(E::default());
+                    continue;
+                }
+                let lo = d.max(x0);
+                let Some((head, tail)) = dst.split_at_mut_checked(lo - x0) else { continue };
+                head.fill(E::default());
+                let (il, ir) = (inv_l.get(at + lo..).unwrap_or_default(), inv_r.get(at + lo - d..).unwrap_or_default());
+                let a = a.get(lo - x0..n).unwrap_or_default();
+                for (((o, a), il), ir) in o32.iter_mut().zip(a).zip(il).zip(ir) {
+                    *o = *a * il * ir * scale;
+                }
+                narrow_slice(o32.get(..tail.len()).unwrap_or_default(), tail);
             }
-            narrow_slice(out.get(..s.len()).unwrap_or_default(), s);
         }
     }
 }
@@ -344,14 +400,10 @@ const ATT_CHUNK: usize = 64;
 struct Levels<'a, Q: ?Sized, E, W> {
     par: &'a Q,
     p: &'a Afv,
-    left: &'a [E],
-    right: &'a [E],
+    corr: Correlation<'a, E>,
     attention: &'a [E],
     stem: (&'a [W], &'a [f32]),
     agg: (&'a [W], &'a [f32]),
-    inv_l: &'a [f32],
-    inv_r: &'a [f32],
-    acc: &'a mut [f32],
     /// Correlation planes of levels `centre - kd/2 ..= centre + kd/2`.
     window: &'a mut [E],
     centre: isize,
@@ -376,16 +428,7 @@ impl<Q: Parallel + ?Sized, E: Element, W: Element> Levels<'_, Q, E, W> {
             }
             self.centre += 1;
             let last = self.window.get_mut((kd - 1) * hw..).unwrap_or_default();
-            correlation(
-                self.par,
-                p,
-                self.left,
-                self.right,
-                (self.inv_l, self.inv_r),
-                self.acc,
-                self.centre + half,
-                last,
-            );
+            self.corr.level(self.par, self.centre + half, last);
         }
         conv_par(self.par, &p.stem, self.window, self.stem.0, Some(self.stem.1), self.stem_out)?;
         // The attention, ATT_CHUNK values at a time through f32 with the
@@ -453,18 +496,18 @@ pub fn afv_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     let hw = hw_nz.get();
     let kd = p.stem.kernel[0];
     let half = (kd / 2) as isize;
-    let (inv_l, rest) = norms.split_at_mut_checked(hw).ok_or(bad)?;
-    let (inv_r, acc) = rest.split_at_mut_checked(hw).ok_or(bad)?;
+    let (inv_l, inv_r) = norms.split_at_mut_checked(hw).ok_or(bad)?;
     inverse_norms(left, hw_nz, p.eps, inv_l);
     inverse_norms(right, hw_nz, p.eps, inv_r);
     let (window, rest) = work.split_at_mut_checked(kd * hw).ok_or(bad)?;
+    let (ahead, rest) = rest.split_at_mut_checked(GROUP * hw).ok_or(bad)?;
     let (stem_out, rest) = rest.split_at_mut_checked(p.stem.c_out * hw).ok_or(bad)?;
     let (agg_out, rest) = rest.split_at_mut_checked(p.agg.c_out * hw).ok_or(bad)?;
+    let mut corr = Correlation { p, left, right, inv: (inv_l, inv_r), ahead, held: None };
     for (k, slot) in window.chunks_exact_mut(hw_nz.get()).enumerate() {
-        correlation(par, p, left, right, (inv_l, inv_r), acc, k as isize - half, slot);
+        corr.level(par, k as isize - half, slot);
     }
-    let mut levels =
-        Levels { par, p, left, right, attention, stem, agg, inv_l, inv_r, acc, window, centre: 0, stem_out, agg_out };
+    let mut levels = Levels { par, p, corr, attention, stem, agg, window, centre: 0, stem_out, agg_out };
     let (Some(n), Some((next_w, next_b))) = (&p.next, next) else {
         for d in 0..p.levels {
             levels.aggregate(d)?;
@@ -750,8 +793,12 @@ mod tests {
 
     #[test]
     fn fused_volume_matches_the_unfused_definition() {
-        // Levels at, below and above the width; a channel count off the SIMD blocks.
-        for (c, levels, h, w, cs, co) in [(5, 6, 4, 9, 8, 8), (3, 4, 3, 3, 3, 2), (7, 1, 2, 5, 8, 16)] {
+        // Levels at, below and above the width; a channel count off the SIMD
+        // blocks; more levels than a group (the last one partial) on rows of
+        // two stretches (the second partial), and groups that pass the width.
+        for (c, levels, h, w, cs, co) in
+            [(5, 6, 4, 9, 8, 8), (3, 4, 3, 3, 3, 2), (7, 1, 2, 5, 8, 16), (3, 19, 2, 70, 8, 8), (2, 12, 3, 10, 8, 8)]
+        {
             let p = case(c, levels, h, w, cs, co);
             let (out, want) = fused_and_reference(&p, &data(&p), None);
             assert_close(&out, &want, &format!("case {c}x{levels}x{h}x{w}"));
