@@ -22,6 +22,9 @@ use crate::{Element, Error};
 /// Cortex-A53 +0.02 % or -0.14 % depending on the rest of the build).
 const WIDE_TAPS: usize = if cfg!(all(feature = "std", target_arch = "x86_64")) { 32 } else { 0 };
 
+/// Widened input rows kept for the next output row: a 3-tall kernel's rows.
+const RING: usize = 3;
+
 /// Whether [`run`] computes `p`: a (non-transposed) convolution with one
 /// input and one output channel per group.
 pub(super) const fn applies(p: &Conv, transposed: bool) -> bool {
@@ -52,7 +55,9 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     let phases = !reuse && sx.get() == 2 && kw > 0 && (kw - 1) * dx <= HALO;
     let mut span = Span::new();
     let mut buf = [0f32; ROW];
-    let (mut wide, mut even, mut odd) = ([0f32; 2 * ROW], [0f32; ROW], [0f32; ROW]);
+    let mut wide = [0f32; 2 * ROW];
+    // Widened rows (stride 2: even columns, then odd ones from `ROW`).
+    let mut ring = [[0f32; 2 * ROW]; RING];
     let (mut acc, mut out) = ([0f32; TILE], [0f32; TILE]);
     for c in part.channels.clone() {
         let bias = b.and_then(|b| b.get(c)).copied().unwrap_or(0.0);
@@ -71,10 +76,16 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                 taps.get(tap).map_or(0.0, |v| v.to_f32())
             }
         };
-        for zy in part.rows.clone() {
-            let (oz, oy) = (zy / oh_nz, zy % oh_nz);
-            for t0 in (0..ow).step_by(TILE) {
-                let n = TILE.min(ow - t0);
+        // Tiles outside rows: the rows a tile's taps read were widened for
+        // the row before (kept in `ring`, keyed by their offset in the
+        // input), so each input row is widened once per tile, not once per
+        // vertical tap, and a tap reads values stored long before.
+        for t0 in (0..ow).step_by(TILE) {
+            let n = TILE.min(ow - t0);
+            let mut tags = [usize::MAX; RING];
+            let mut oldest = 0;
+            for zy in part.rows.clone() {
+                let (oz, oy) = (zy / oh_nz, zy % oh_nz);
                 acc.fill(bias);
                 for kz in 0..kd {
                     let Some(iz) = in_coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else { continue };
@@ -83,37 +94,44 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                         let start = c * in_plane + (iz * ih + iy) * iw;
                         let row = x.get(start..start + iw).ok_or(bad)?;
                         let tap0 = (kz * kh + ky) * kw;
-                        if reuse {
-                            // One converted row serves every horizontal tap.
-                            let from = t0 as isize - p.pad[2] as isize;
-                            gather::<I, ISA>(row, start, &mut buf, from, 1, n + (kw - 1) * dx, &mut span);
-                            for kx in 0..kw {
-                                let v = buf.get(kx * dx..kx * dx + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
-                                fma_row::<I, W>(&mut acc, v.ok_or(bad)?, weight(tap0 + kx), n);
-                            }
-                        } else if phases {
-                            // Stride 2: one converted stretch, split into its even and
-                            // odd columns; tap `kx` reads one of them from column
-                            // `kx * dx / 2`.
-                            let from = (t0 * 2) as isize - p.pad[2] as isize;
-                            gather::<I, ISA>(
-                                row,
-                                start,
-                                &mut wide,
-                                from,
-                                1,
-                                2 * (n - 1) + (kw - 1) * dx + 1,
-                                &mut span,
-                            );
-                            for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(wide.chunks_exact(2)) {
-                                if let [a, b] = *pair {
-                                    (*e, *o) = (a, b);
+                        if reuse || phases {
+                            let slot = match tags.iter().position(|t| *t == start) {
+                                Some(s) => s,
+                                None => {
+                                    let s = oldest;
+                                    oldest = (oldest + 1) % RING;
+                                    let (Some(tag), Some(line)) = (tags.get_mut(s), ring.get_mut(s)) else {
+                                        return Err(bad);
+                                    };
+                                    *tag = start;
+                                    let (first, second) = line.split_at_mut(ROW);
+                                    if reuse {
+                                        // One converted row serves every horizontal tap.
+                                        let from = t0 as isize - p.pad[2] as isize;
+                                        gather::<I, ISA>(row, start, first, from, 1, n + (kw - 1) * dx, &mut span);
+                                    } else {
+                                        // Stride 2: one converted stretch, split into its
+                                        // even and odd columns.
+                                        let from = (t0 * 2) as isize - p.pad[2] as isize;
+                                        let len = 2 * (n - 1) + (kw - 1) * dx + 1;
+                                        gather::<I, ISA>(row, start, &mut wide, from, 1, len, &mut span);
+                                        for ((e, o), pair) in
+                                            first.iter_mut().zip(second.iter_mut()).zip(wide.chunks_exact(2))
+                                        {
+                                            if let [a, b] = *pair {
+                                                (*e, *o) = (a, b);
+                                            }
+                                        }
+                                    }
+                                    s
                                 }
-                            }
+                            };
+                            let line = ring.get(slot).ok_or(bad)?;
                             for kx in 0..kw {
-                                let (half, parity) = (kx * dx / 2, kx * dx % 2);
-                                let split = if parity == 0 { &even } else { &odd };
-                                let v = split.get(half..half + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
+                                // Tap `kx` reads from column `kx * dx` of the row, or, at
+                                // stride 2, of its even or odd columns from `kx * dx / 2`.
+                                let at = if reuse { kx * dx } else { kx * dx / 2 + ROW * (kx * dx % 2) };
+                                let v = line.get(at..at + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
                                 fma_row::<I, W>(&mut acc, v.ok_or(bad)?, weight(tap0 + kx), n);
                             }
                         } else {
