@@ -246,16 +246,17 @@ fn dispatch(
                     }
                 };
             }
+            // The combinations lowering produces: fp16 weights with either
+            // storage on each side (mixed precision), and f32 weights only in
+            // the all-f32 reference build. Each arm is a full copy of the
+            // convolution kernels, so the three that never occur are left out.
             match (x.ok_or(bad)?, ins.get(1).copied().ok_or(bad)?, y) {
                 (View::F16(x), View::F16(w), ViewMut::F16(y)) => go!(x, w, y),
                 (View::F16(x), View::F16(w), ViewMut::F32(y)) => go!(x, w, y),
                 (View::F32(x), View::F16(w), ViewMut::F16(y)) => go!(x, w, y),
                 (View::F32(x), View::F16(w), ViewMut::F32(y)) => go!(x, w, y),
-                (View::F16(x), View::F32(w), ViewMut::F16(y)) => go!(x, w, y),
-                (View::F16(x), View::F32(w), ViewMut::F32(y)) => go!(x, w, y),
-                (View::F32(x), View::F32(w), ViewMut::F16(y)) => go!(x, w, y),
                 (View::F32(x), View::F32(w), ViewMut::F32(y)) => go!(x, w, y),
-                _ => Err(bad),
+                _ => Err(rt::Error::Shape { kernel: "executor: f32 weights outside the all-f32 build" }),
             }
         }
         Kernel::Binary(p) => {

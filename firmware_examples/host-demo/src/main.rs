@@ -15,8 +15,11 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
+#[cfg(feature = "tract")]
 use cgi_stereo_runtime as rt;
-use stereo_demo::{colormap, fit, image, metrics, pfm, reference::Reference};
+#[cfg(feature = "tract")]
+use stereo_demo::reference::Reference;
+use stereo_demo::{colormap, fit, image, metrics, pfm};
 
 mod bench;
 
@@ -97,11 +100,13 @@ fn parse_args() -> Result<Opts> {
 }
 
 /// Collects one named tensor from a probed inference.
+#[cfg(feature = "tract")]
 struct Capture {
     name: &'static str,
     data: Vec<f32>,
 }
 
+#[cfg(feature = "tract")]
 impl rt::Probe for Capture {
     fn tensor(&mut self, name: &str, _shape: &[usize], data: rt::TensorData<'_>) {
         if name == self.name {
@@ -201,6 +206,7 @@ fn run() -> Result<()> {
 }
 
 /// Compare with tract on the same ONNX file and input; prints the `verify:` line.
+#[cfg(feature = "tract")]
 fn verify(
     arena: &mut model::Arena,
     fitted: &fit::Fitted,
@@ -232,4 +238,16 @@ fn verify(
         metrics::rel_l2(&cap.data, ref_cost)
     );
     Ok(())
+}
+
+/// Without the `tract` feature there is no reference to compare with.
+#[cfg(not(feature = "tract"))]
+fn verify(
+    _: &mut model::Arena,
+    _: &fit::Fitted,
+    _: &[u8; model::INPUT_LEN],
+    _: &[u8; model::INPUT_LEN],
+    _: &[f32],
+) -> Result<()> {
+    bail!("--verify needs tract, and this build has the `tract` feature off (build with default features)")
 }
