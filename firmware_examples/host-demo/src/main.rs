@@ -29,6 +29,7 @@ include!(concat!(env!("OUT_DIR"), "/model.rs"));
 static ARENA: Mutex<model::Arena> = Mutex::new(model::Arena::new());
 
 const MODEL_PATH: &str = env!("STEREO_DEMO_MODEL_PATH");
+#[cfg(feature = "tract")]
 const COST_TENSOR: &str = env!("STEREO_DEMO_COST_TENSOR");
 const SAMPLES: &str = env!("STEREO_DEMO_SAMPLES");
 
