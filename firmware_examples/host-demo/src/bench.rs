@@ -13,7 +13,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Result};
 use cgi_stereo_runtime as rt;
-use stereo_demo::fit;
+use stereo_demo::{fit, reference::Reference};
 
 use crate::model;
 
@@ -77,7 +77,13 @@ pub fn run(arena: &mut model::Arena, fitted: &fit::Fitted, model_path: &std::pat
         model::infer_parallel(arena, rt::image::Images::Rgb8 { left: l, right: r }, out, &par)
             .map_err(|e| anyhow::anyhow!("inference: {e}"))
     })?;
-    let tract = if o.vs_tract { Some(tract_ms(model_path, fitted, o.iters)?) } else { None };
+    let tract = if o.vs_tract {
+        let reference = Reference::new(model_path, h, w, &[])?;
+        let (lf, rf) = (fit::normalised_planar(&fitted.left, h, w), fit::normalised_planar(&fitted.right, h, w));
+        Some(time_ms(o.iters, || reference.run(&lf, &rf).map(drop))?)
+    } else {
+        None
+    };
     if o.stages > 0 {
         let mut timer = StageTimer { last: Instant::now(), stages: Vec::new() };
         model::infer_probed_parallel(arena, rt::image::Images::Rgb8 { left: l, right: r }, out, &mut timer, &par)
@@ -101,21 +107,6 @@ pub fn run(arena: &mut model::Arena, fitted: &fit::Fitted, model_path: &std::pat
         100.0 * gmacs / (peak * o.threads as f64)
     );
     Ok(())
-}
-
-/// Median milliseconds of tract on the same ONNX file and input.
-#[cfg(feature = "tract")]
-fn tract_ms(model_path: &std::path::Path, fitted: &fit::Fitted, iters: usize) -> Result<f64> {
-    let (h, w) = (model::HEIGHT, model::WIDTH);
-    let reference = stereo_demo::reference::Reference::new(model_path, h, w, &[])?;
-    let (lf, rf) = (fit::normalised_planar(&fitted.left, h, w), fit::normalised_planar(&fitted.right, h, w));
-    time_ms(iters, || reference.run(&lf, &rf).map(drop))
-}
-
-/// Without the `tract` feature there is no tract to time.
-#[cfg(not(feature = "tract"))]
-fn tract_ms(_: &std::path::Path, _: &fit::Fitted, _: usize) -> Result<f64> {
-    bail!("--vs-tract needs tract, and this build has the `tract` feature off (build with default features)")
 }
 
 /// Fused multiply-adds per second of one core, in GMAC/s: 12 independent

@@ -1,7 +1,6 @@
 //! The demo's library: tract as the fp32 reference (used by `--verify` and by
 //! the verification suite); the tract-free helpers live in `stereo-io`.
 
-#[cfg(feature = "tract")]
 pub mod reference;
 
 pub use stereo_io::{colormap, fit, image, metrics, pfm};

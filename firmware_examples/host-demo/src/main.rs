@@ -15,11 +15,8 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-#[cfg(feature = "tract")]
 use cgi_stereo_runtime as rt;
-#[cfg(feature = "tract")]
-use stereo_demo::reference::Reference;
-use stereo_demo::{colormap, fit, image, metrics, pfm};
+use stereo_demo::{colormap, fit, image, metrics, pfm, reference::Reference};
 
 mod bench;
 
@@ -29,7 +26,6 @@ include!(concat!(env!("OUT_DIR"), "/model.rs"));
 static ARENA: Mutex<model::Arena> = Mutex::new(model::Arena::new());
 
 const MODEL_PATH: &str = env!("STEREO_DEMO_MODEL_PATH");
-#[cfg(feature = "tract")]
 const COST_TENSOR: &str = env!("STEREO_DEMO_COST_TENSOR");
 const SAMPLES: &str = env!("STEREO_DEMO_SAMPLES");
 
@@ -101,13 +97,11 @@ fn parse_args() -> Result<Opts> {
 }
 
 /// Collects one named tensor from a probed inference.
-#[cfg(feature = "tract")]
 struct Capture {
     name: &'static str,
     data: Vec<f32>,
 }
 
-#[cfg(feature = "tract")]
 impl rt::Probe for Capture {
     fn tensor(&mut self, name: &str, _shape: &[usize], data: rt::TensorData<'_>) {
         if name == self.name {
@@ -207,7 +201,6 @@ fn run() -> Result<()> {
 }
 
 /// Compare with tract on the same ONNX file and input; prints the `verify:` line.
-#[cfg(feature = "tract")]
 fn verify(
     arena: &mut model::Arena,
     fitted: &fit::Fitted,
@@ -219,13 +212,14 @@ fn verify(
     if COST_TENSOR.is_empty() {
         bail!("the model has no TopK node: no cost volume to compare");
     }
+    // First, so a build without tract says so before it runs anything.
+    let reference =
+        Reference::new(std::path::Path::new(MODEL_PATH), h, w, &["disparity".to_string(), COST_TENSOR.to_string()])?;
     let mut cap = Capture { name: COST_TENSOR, data: Vec::new() };
     let mut scratch: Box<[f32; model::OUTPUT_LEN]> =
         vec![0f32; model::OUTPUT_LEN].into_boxed_slice().try_into().map_err(|_| anyhow::anyhow!("buffer"))?;
     model::infer_probed(arena, rt::image::Images::Rgb8 { left: l, right: r }, &mut scratch, &mut cap)
         .map_err(|e| anyhow::anyhow!("inference: {e}"))?;
-    let reference =
-        Reference::new(std::path::Path::new(MODEL_PATH), h, w, &["disparity".to_string(), COST_TENSOR.to_string()])?;
     let outs =
         reference.run(&fit::normalised_planar(&fitted.left, h, w), &fit::normalised_planar(&fitted.right, h, w))?;
     let (ref_disp, ref_cost) = (&outs[0], &outs[1]);
@@ -239,16 +233,4 @@ fn verify(
         metrics::rel_l2(&cap.data, ref_cost)
     );
     Ok(())
-}
-
-/// Without the `tract` feature there is no reference to compare with.
-#[cfg(not(feature = "tract"))]
-fn verify(
-    _: &mut model::Arena,
-    _: &fit::Fitted,
-    _: &[u8; model::INPUT_LEN],
-    _: &[u8; model::INPUT_LEN],
-    _: &[f32],
-) -> Result<()> {
-    bail!("--verify needs tract, and this build has the `tract` feature off (build with default features)")
 }

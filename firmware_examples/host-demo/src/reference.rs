@@ -1,17 +1,23 @@
 //! tract running the same ONNX file in fp32: the reference every generated
-//! kernel is compared with.
+//! kernel is compared with. Without the `tract` feature (the device build)
+//! there is no reference, and [`Reference::new`] says so.
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+#[cfg(feature = "tract")]
+use anyhow::Context;
+use anyhow::Result;
+#[cfg(feature = "tract")]
 use tract_onnx::prelude::*;
 
 /// A tract plan for one resolution with chosen outputs.
+#[cfg(feature = "tract")]
 pub struct Reference {
     plan: std::sync::Arc<TypedRunnableModel>,
     shape: [usize; 4],
 }
 
+#[cfg(feature = "tract")]
 impl Reference {
     /// Load `model` for `h x w` inputs; `outputs` are ONNX tensor names (empty = the model's outputs).
     pub fn new(model: &Path, h: usize, w: usize, outputs: &[String]) -> Result<Self> {
@@ -35,5 +41,22 @@ impl Reference {
         let r = Tensor::from_shape(&self.shape, right)?;
         let outs = self.plan.run(tvec!(l.into(), r.into()))?;
         outs.iter().map(|t| Ok(t.to_plain_array_view::<f32>()?.iter().copied().collect())).collect()
+    }
+}
+
+/// Without the `tract` feature: a type with no values, as no reference exists.
+#[cfg(not(feature = "tract"))]
+pub enum Reference {}
+
+#[cfg(not(feature = "tract"))]
+impl Reference {
+    /// Always an error: this build has no tract.
+    pub fn new(_model: &Path, _h: usize, _w: usize, _outputs: &[String]) -> Result<Self> {
+        anyhow::bail!("this needs tract, and this build has the `tract` feature off (build with default features)")
+    }
+
+    /// Never called: no `Reference` exists without the feature.
+    pub fn run(&self, _left: &[f32], _right: &[f32]) -> Result<Vec<Vec<f32>>> {
+        match *self {}
     }
 }
