@@ -150,8 +150,9 @@ pub fn strided_par<Q: Parallel + ?Sized, I: Element, O: Element>(
 
 /// The copy of [`strided`], each element converted by `f`. The last two
 /// axes are the inner loops (a short last axis, such as the two phases an
-/// interleave alternates, then does not start each row over); the blocks
-/// they form are split over `par`'s tasks.
+/// interleave alternates, then does not start each row over; where those two
+/// phases are contiguous rows of the source, a block zips the two rows); the
+/// blocks they form are split over `par`'s tasks.
 fn walk<Q: Parallel + ?Sized, S: Copy + Sync, D: Send>(
     par: &Q,
     p: &Strided,
@@ -170,8 +171,21 @@ fn walk<Q: Parallel + ?Sized, S: Copy + Sync, D: Send>(
         // The multi-index of block `first` (its row `first * rows`, whose
         // index on the next-to-last axis is 0).
         let mut idx = shape::row_index(first * rows, &p.out);
+        // `rows` consecutive source elements from `at`.
+        let source = |at: isize| usize::try_from(at).ok().and_then(|a| x.get(a..a + rows)).ok_or(bad);
         for out in part.chunks_exact_mut(block.get()) {
             let base = p.start + shape::offset(&idx, &p.strides);
+            if row_step == 1 && inner.get() == 2 {
+                // Two phases interleaved: each a contiguous source row.
+                let (even, odd) = (source(base)?, source(base + step)?);
+                for ((d, a), b) in out.chunks_exact_mut(2).zip(even).zip(odd) {
+                    if let [d0, d1] = d {
+                        (*d0, *d1) = (f(*a), f(*b));
+                    }
+                }
+                shape::next_leading(&mut idx, &p.out, MAX_RANK - 2);
+                continue;
+            }
             for (r, row) in out.chunks_exact_mut(inner.get()).enumerate() {
                 let at = base + r as isize * row_step;
                 if step == 1 {
