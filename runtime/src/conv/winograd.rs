@@ -13,7 +13,8 @@
 //!
 //! The generator transforms the kernels (`U = G g G^T`, 16 values per output
 //! channel, input channel and depth tap) at build time; the kernel transforms
-//! the input patches of up to [`TILES`] tiles of one tile row into a work
+//! the input patches of up to [`TILES`] tiles of one tile row (of several
+//! whole tile rows where a row has at most half as many) into a work
 //! buffer (`V = B^T d B`, only additions), multiplies them with the
 //! transformed kernels on the same register kernels as the direct convolution
 //! (one product per transformed position, the input channels of the depth
@@ -50,7 +51,7 @@ use super::{AVX2, AVX512};
 use crate::parallel::{bands, run_each, Parallel, Planes, Rows, MAX_TASKS};
 use crate::{Element, Error};
 
-/// Tiles of one tile row transformed and multiplied together: the lanes of
+/// Tiles transformed and multiplied together: the lanes of
 /// the products, two AVX-512 vectors (the register kernel's widest chunk),
 /// four AVX2 ones, eight NEON ones. With 24 (three AVX2 vectors) AVX-512
 /// computed 32 lanes for 24 and widened each panel's weights for fewer
@@ -269,7 +270,9 @@ fn band_avx2<I: Element, W: Element, O: Element, R: Rows<O>>(
 }
 
 /// The tile rows that cover output rows `rows` (`oz * oh + oy`), in chunks of
-/// up to [`TILES`] tiles, each chunk through the output slices in order:
+/// up to [`TILES`] tiles (part of a tile row, or whole tile rows where they
+/// are narrow, see [`rows_per_chunk`]), each chunk through the output slices
+/// that hold any of its rows, in order:
 /// transform the input slices the slice's depth taps read that the previous
 /// slice did not, then per block of output channels multiply, gather the
 /// outputs and store the rows inside `rows`.
@@ -291,7 +294,11 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
     let depth = NonZeroUsize::new(kd).ok_or(bad)?;
     let taps = kd * p.c_in;
     let tiles_x = ow.div_ceil(2);
-    let chunk = chunk_tiles(tiles_x);
+    // Narrow rows: a chunk holds whole tile rows, as many as fit, so that
+    // each weight widened serves up to TILES tiles (and the register kernels
+    // keep their widest chunk of lanes).
+    let per_chunk = rows_per_chunk(tiles_x);
+    let chunk = if per_chunk.get() > 1 { NonZeroUsize::new(tiles_x).ok_or(bad)? } else { chunk_tiles(tiles_x) };
     let lay =
         Layout { layout: WeightLayout::Blocked, transposed: false, cin_g: taps, cout_g: p.c_out, ksize: POSITIONS };
     let mut ws = [[0f32; OC_BLOCK]; PANEL_TAPS];
@@ -306,21 +313,34 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
         let first = oz * oh;
         (rows.start.max(first) - first) / 2..(rows.end.min(first + oh) - first).div_ceil(2)
     };
-    for ty in 0..oh.div_ceil(2) {
+    let all_rows = oh.div_ceil(2);
+    for ty0 in (0..all_rows).step_by(per_chunk.get()) {
+        // Tile rows ty0..ty0 + k, each in lanes `j * n..` of the chunk.
+        let k = per_chunk.get().min(all_rows - ty0);
         for tx0 in (0..tiles_x).step_by(chunk.get()) {
             let n = chunk.get().min(tiles_x - tx0);
+            // Lanes each tile row's transform writes: a whole chunk where it
+            // is one tile row (loops of fixed length), else its own tiles.
+            let count = if k > 1 { n } else { TILES };
             // The input slices whose transform the work holds: slice `iz`
             // at taps `(iz % kd) * c_in..`, so that consecutive output
             // slices transform only the one input slice they add.
             let mut held = 0..0;
-            for oz in slices.clone().filter(|&oz| tile_rows(oz).contains(&ty)) {
+            let overlaps = |oz: &usize| {
+                let t = tile_rows(*oz);
+                t.start < ty0 + k && ty0 < t.end
+            };
+            for oz in slices.clone().filter(overlaps) {
                 // The depth taps that read an input slice (none: the bias alone).
                 let inside = |k: &usize| (oz + k).checked_sub(p.pad[0]).is_some_and(|iz| iz < id);
                 let k0 = (0..kd).find(inside).unwrap_or(kd);
                 let k1 = (0..kd).rfind(inside).map_or(k0, |k| k + 1);
                 let needed = (oz + k0).saturating_sub(p.pad[0])..(oz + k1).saturating_sub(p.pad[0]);
                 for iz in needed.clone().filter(|iz| !held.contains(iz)) {
-                    transform_input::<I, ISA>(p, x, (iz, iz % depth * p.c_in), (ty, tx0, n), work)?;
+                    for j in 0..k {
+                        let tiles = (ty0 + j, tx0, n, j * n, count);
+                        transform_input::<I, ISA>(p, x, (iz, iz % depth * p.c_in), tiles, work)?;
+                    }
                 }
                 held = needed;
                 // Depth tap k reads slot (base + k) mod kd: the taps before
@@ -345,15 +365,25 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
                             let run = Run { first: 0, len, linear: e * taps + t0 };
                             lay.widen_taps::<W, ISA>(w, (0, ob, nb), &[run], &mut ws[..len]);
                             let panel = work.get(e * taps * TILES..).unwrap_or_default();
-                            apply_taps::<f32, W, ISA>(acc, &Reads::new(panel, &offsets[..len]), &ws[..len], nb, n);
+                            apply_taps::<f32, W, ISA>(acc, &Reads::new(panel, &offsets[..len]), &ws[..len], nb, k * n);
                         }
                     }
-                    store_tiles::<O, R, ISA>(p, &products, b, y, (ob, nb), (oz, ty, tx0, n), &rows)?;
+                    store_tiles::<O, R, ISA>(p, &products, b, y, (ob, nb), (oz, ty0, k, tx0, n), &rows)?;
                 }
             }
         }
     }
     Ok(())
+}
+
+/// Whole tile rows of `tiles_x` tiles per chunk: as many as [`TILES`] holds
+/// where that is two or more, else 1 (the row is cut by [`chunk_tiles`]).
+const fn rows_per_chunk(tiles_x: usize) -> NonZeroUsize {
+    let rows = if tiles_x > 0 && 2 * tiles_x <= TILES { TILES / tiles_x } else { 1 };
+    match NonZeroUsize::new(rows) {
+        Some(n) => n,
+        None => NonZeroUsize::MIN,
+    }
 }
 
 /// Tiles per chunk of a tile row of `tiles_x`: as many chunks as [`TILES`]
@@ -372,14 +402,16 @@ const fn chunk_tiles(tiles_x: usize) -> NonZeroUsize {
 }
 
 /// `V = B^T d B` of every input channel of input slice `iz` for tiles
-/// `tx0..tx0 + n` of tile row `ty`, into `v[(e * taps + tap0 + ci) * TILES + t]`
-/// (`taps` the kernel's taps per position); input outside the image is 0.
+/// `tx0..tx0 + n` of tile row `ty`, into lanes `lane0..lane0 + count` of
+/// `v[(e * taps + tap0 + ci) * TILES..]` (`taps` the kernel's taps per
+/// position), tile `tx0 + t` in lane `lane0 + t`; input outside the image is
+/// 0. Lanes past the `n` tiles (`count > n`) get values of stale input.
 #[inline(always)]
 fn transform_input<I: Element, const ISA: u8>(
     p: &Conv,
     x: &[I],
     (iz, tap0): (usize, usize),
-    (ty, tx0, n): (usize, usize, usize),
+    (ty, tx0, n, lane0, count): (usize, usize, usize, usize, usize),
     v: &mut [f32],
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "winograd" };
@@ -421,16 +453,17 @@ fn transform_input<I: Element, const ISA: u8>(
         // Then B: tile t reads columns 2t..2t + 4 of each row, that is even
         // and odd columns t and t + 1.
         let [even, odd] = &bt;
+        let count = count.min(TILES);
         for (i, (e, o)) in even.iter().zip(odd).enumerate() {
-            let (e0, e1, o0, o1) = (&e[..TILES], &e[1..], &o[..TILES], &o[1..]);
-            let row = |j: usize| ((4 * i + j) * taps + tap0 + ci) * TILES;
-            let dst = v.get_mut(row(0)..row(0) + TILES).ok_or(bad)?;
+            let (e0, e1, o0, o1) = (&e[..count], &e[1..], &o[..count], &o[1..]);
+            let row = |j: usize| ((4 * i + j) * taps + tap0 + ci) * TILES + lane0;
+            let dst = v.get_mut(row(0)..row(0) + count).ok_or(bad)?;
             dst.iter_mut().zip(e0.iter().zip(e1)).for_each(|(v, (a0, a2))| *v = a0 - a2);
-            let dst = v.get_mut(row(1)..row(1) + TILES).ok_or(bad)?;
+            let dst = v.get_mut(row(1)..row(1) + count).ok_or(bad)?;
             dst.iter_mut().zip(o0.iter().zip(e1)).for_each(|(v, (a1, a2))| *v = a1 + a2);
-            let dst = v.get_mut(row(2)..row(2) + TILES).ok_or(bad)?;
+            let dst = v.get_mut(row(2)..row(2) + count).ok_or(bad)?;
             dst.iter_mut().zip(o0.iter().zip(e1)).for_each(|(v, (a1, a2))| *v = a2 - a1);
-            let dst = v.get_mut(row(3)..row(3) + TILES).ok_or(bad)?;
+            let dst = v.get_mut(row(3)..row(3) + count).ok_or(bad)?;
             dst.iter_mut().zip(o0.iter().zip(o1)).for_each(|(v, (a1, a3))| *v = a1 - a3);
         }
     }
@@ -452,8 +485,10 @@ fn transform_rows(d: &[[f32; HALF]; 4], s: &mut [[f32; HALF]; 4]) {
 }
 
 /// `A^T M A` of one channel block's products `m` (by transformed position),
-/// then bias, activation and store: rows `2 * ty + r` of output slice `oz`
-/// inside the slice and `rows` (`oz * oh + oy`), columns from `2 * tx0`.
+/// then bias, activation and store: for tile rows `ty = ty0 + j`, `j < k`,
+/// whose tiles are lanes `j * n..j * n + n`, rows `2 * ty + r` of output
+/// slice `oz` inside the slice and `rows` (`oz * oh + oy`), columns from
+/// `2 * tx0`.
 /// The sums go in a fixed order, over the rows `i` of each column `j`
 /// first, `A^T M`, then along the row.
 #[inline(always)]
@@ -464,7 +499,7 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
     b: Option<&[f32]>,
     y: &mut R,
     (ob, nb): (usize, usize),
-    (oz, ty, tx0, n): (usize, usize, usize, usize),
+    (oz, ty0, k, tx0, n): (usize, usize, usize, usize, usize),
     rows: &Range<usize>,
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "winograd" };
@@ -491,13 +526,16 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
             *q1 = [b[0] + b[1] + b[2] + bias, b[1] - b[2] - b[3] + bias];
         }
         for (r, line) in lines.iter().enumerate() {
-            let oy = 2 * ty + r;
-            if oy >= oh || !rows.contains(&(oz * oh + oy)) {
-                continue;
+            // Tile row j's columns start at 2 * j * n.
+            p.act.apply_all(line, &mut acted, (2 * (k - 1) * n + cols).min(TILE));
+            for j in 0..k {
+                let oy = 2 * (ty0 + j) + r;
+                if oy >= oh || !rows.contains(&(oz * oh + oy)) {
+                    continue;
+                }
+                let dst = y.row_mut(ob + o, oz * oh + oy).ok_or(bad)?.get_mut(x0..x0 + cols).ok_or(bad)?;
+                store::<O, ISA>(acted.get(2 * j * n..2 * j * n + cols).ok_or(bad)?, dst);
             }
-            p.act.apply_all(line, &mut acted, cols);
-            let dst = y.row_mut(ob + o, oz * oh + oy).ok_or(bad)?.get_mut(x0..x0 + cols).ok_or(bad)?;
-            store::<O, ISA>(acted.get(..cols).ok_or(bad)?, dst);
         }
     }
     Ok(())
