@@ -255,7 +255,10 @@ fn threads_give_the_same_bits() {
 /// its bits, full channel blocks and partial ones, one vector or several.
 #[test]
 fn f32_values_give_the_portable_bits_on_every_path() {
-    for (seed, c_out, width) in [(21, 16, 150), (22, 11, 37), (23, 8, 9), (24, 9, 150), (25, 1, 70)] {
+    // Widths 29 and 117 end in tiles of 32 and 56 lanes (AVX2: pairs of
+    // vectors after or instead of triples).
+    let shapes = [(21, 16, 150), (22, 11, 37), (23, 8, 9), (24, 9, 150), (25, 1, 70), (26, 8, 29), (27, 16, 117)];
+    for (seed, c_out, width) in shapes {
         let p = Conv {
             batch: 1,
             c_in: 5,
