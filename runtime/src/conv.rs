@@ -1401,10 +1401,18 @@ struct Run {
 
 /// Columns of a panel row: a tile plus the halo of a stride-1 kernel.
 const ROW: usize = TILE + HALO;
-/// Rows a panel holds (7.5 KiB of f32).
-const PANEL_ROWS: usize = 24;
-/// Taps a panel's list holds.
-const PANEL_TAPS: usize = 64;
+/// Rows a panel holds: 48 on the x86_64 hosts (15 KiB of f32), 24 on the
+/// firmware targets (7.5 KiB of stack). A fuller panel is flushed less
+/// often, each flush loading and storing the accumulators once: at 256x512
+/// on one AVX-512 core (Ice Lake Xeon) the per-step minima of alternating
+/// probed runs summed to 264.6 -> 259.0, 270.6 -> 263.8 and 277.8 -> 272.4
+/// ms in three sittings with 48 rows and 128 taps against 24 and 64; 72
+/// and 256 gave no more (272.1). Every accumulator still gets its taps in
+/// the same order, so the bits do not change.
+const PANEL_ROWS: usize = if cfg!(all(feature = "std", target_arch = "x86_64")) { 48 } else { 24 };
+/// Taps a panel's list holds (and a Winograd panel's input channels): 128
+/// on the x86_64 hosts, 64 on the firmware targets (see [`PANEL_ROWS`]).
+const PANEL_TAPS: usize = if cfg!(all(feature = "std", target_arch = "x86_64")) { 128 } else { 64 };
 
 impl Taps {
     fn new(ksize: usize) -> Self {

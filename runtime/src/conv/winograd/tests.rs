@@ -204,8 +204,9 @@ fn odd_sizes_and_every_padding() {
 
 #[test]
 fn wide_rows_span_tile_chunks_and_many_input_channels_span_panels() {
-    // 150 columns: 75 tiles, three chunks of up to 32; 70 input channels: two panels.
-    case(7, params(70, 12, [4, 150], [1, 1], [1, 1], Activation::None), true);
+    // 150 columns: 75 tiles, three chunks of up to 32; 140 input channels:
+    // two panels on the x86_64 hosts (128 taps), three elsewhere (64).
+    case(7, params(140, 12, [4, 150], [1, 1], [1, 1], Activation::None), true);
     case(8, params(6, 8, [6, 98], [1, 1], [1, 1], Activation::Relu), true);
 }
 
@@ -215,8 +216,8 @@ fn three_dimensional_kernels_sum_their_depth_taps() {
     // slices read two input slices, the others three.
     case(9, params3d(16, 16, [4, 6, 10], 3, [1, 1]), true);
     // Odd rows per slice (tile rows end inside a slice), a partial block,
-    // more taps (3 * 30) than one panel holds.
-    case(10, params3d(30, 9, [3, 5, 7], 3, [1, 1]), false);
+    // more taps (3 * 45) than one panel holds.
+    case(10, params3d(45, 9, [3, 5, 7], 3, [1, 1]), false);
     // No depth padding (every slice reads all three), and an end slice
     // beyond the input (padding 2 after a kernel of 2: bias alone).
     case(11, params3d(3, 8, [4, 4, 6], 3, [0, 0]), true);
