@@ -350,12 +350,13 @@ fn correlation_rows_body<E: Element, const ISA: u8>(band: Band<E>, out: &mut [E]
                 a.fill(0.0);
             }
             for (lc, rc) in left.chunks_exact(hw.get()).zip(right.chunks_exact(hw.get())) {
-                // The same stretch of the band's next row, asked for now: 96
-                // channel planes read a few lines each outrun the hardware
+                // The same stretches of the band's next row, asked for now:
+                // 96 channel planes read a few lines each outrun the hardware
                 // prefetchers, and the loads below waited on memory.
-                for k in (0..COLS + GROUP).step_by(LINE) {
-                    prefetch(lc, at + w + x0 + k);
-                    prefetch(rc, r_at + w + k);
+                #[cfg(all(feature = "std", target_arch = "x86_64"))]
+                {
+                    prefetch(lc, at + w + x0, n);
+                    prefetch(rc, r_at + w, r_len);
                 }
                 conv::load::<E, ISA>(
                     lc.get(at + x0..at + x0 + n).unwrap_or_default(),
@@ -393,22 +394,23 @@ fn correlation_rows_body<E: Element, const ISA: u8>(band: Band<E>, out: &mut [E]
     }
 }
 
-/// Values of two bytes in a cache line of 64 bytes.
-const LINE: usize = 32;
-
-/// Ask the cache for the line holding `s[at]`, if there is one: on the
-/// x86_64 hosts a prefetch, which changes no value; elsewhere nothing.
+/// Ask the cache for the lines holding `s[from..from + len]` (those inside
+/// `s`): a prefetch, which changes no value. Only on the x86_64 hosts.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[inline(always)]
 #[allow(unsafe_code)]
-fn prefetch<E>(s: &[E], at: usize) {
-    #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    if let Some(v) = s.get(at) {
-        // SAFETY: `v` points into `s`; a prefetch reads nothing into the
-        // program's state and cannot fault.
-        unsafe { core::arch::x86_64::_mm_prefetch::<{ core::arch::x86_64::_MM_HINT_T0 }>((v as *const E).cast()) }
+fn prefetch<E>(s: &[E], from: usize, len: usize) {
+    /// Bytes in a cache line.
+    const LINE_BYTES: usize = 64;
+    let per_line = (LINE_BYTES / core::mem::size_of::<E>().max(1)).max(1);
+    let last = from + len.saturating_sub(1);
+    for at in (from..last).step_by(per_line).chain(core::iter::once(last)) {
+        if let Some(v) = s.get(at) {
+            // SAFETY: `v` points into `s`; a prefetch reads nothing into
+            // the program's state and cannot fault.
+            unsafe { core::arch::x86_64::_mm_prefetch::<{ core::arch::x86_64::_MM_HINT_T0 }>((v as *const E).cast()) }
+        }
     }
-    #[cfg(not(all(feature = "std", target_arch = "x86_64")))]
-    let _ = (s, at);
 }
 
 /// Copy `src` into `dst` (up to the shorter; never panics).
