@@ -1112,13 +1112,17 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
 /// Channel blocks computed together over one converted panel.
 const SUPER: usize = 8;
 
+/// A std build for x86_64: a host with stack and caches to spare, where the
+/// weight cache, the wider panels and the depthwise tap cache are used.
+const X86_HOST: bool = cfg!(all(feature = "std", target_arch = "x86_64"));
+
 /// Taps (of [`OC_BLOCK`] channels each) of the weights of a group of
 /// channel blocks widened once for all the tiles that use them, 128 KiB of
 /// stack where a call uses it. Only on the x86_64 hosts (256x512, one
 /// AVX-512 core: 229 -> 212 ms, medians of six alternating runs); the
 /// firmware targets keep widening each panel's weights per tile (no cache, no
 /// stack).
-const WEIGHT_CACHE: usize = if cfg!(all(feature = "std", target_arch = "x86_64")) { 4096 } else { 0 };
+const WEIGHT_CACHE: usize = if X86_HOST { 4096 } else { 0 };
 
 /// The most sets of accumulators in one tile: phases of a transposed
 /// convolution (its stride) or output rows (see [`run_general`]).
@@ -1409,10 +1413,10 @@ const ROW: usize = TILE + HALO;
 /// ms in three sittings with 48 rows and 128 taps against 24 and 64; 72
 /// and 256 gave no more (272.1). Every accumulator still gets its taps in
 /// the same order, so the bits do not change.
-const PANEL_ROWS: usize = if cfg!(all(feature = "std", target_arch = "x86_64")) { 48 } else { 24 };
+const PANEL_ROWS: usize = if X86_HOST { 48 } else { 24 };
 /// Taps a panel's list holds (and a Winograd panel's input channels): 128
 /// on the x86_64 hosts, 64 on the firmware targets (see [`PANEL_ROWS`]).
-const PANEL_TAPS: usize = if cfg!(all(feature = "std", target_arch = "x86_64")) { 128 } else { 64 };
+const PANEL_TAPS: usize = if X86_HOST { 128 } else { 64 };
 
 impl Taps {
     fn new(ksize: usize) -> Self {

@@ -20,7 +20,7 @@ use crate::{Element, Error};
 /// per output row, it did not pay (at 64x128: +0.07 % on the Cortex-M7, +1 %
 /// on the Cortex-A76, whose `fcvt` widens a weight in one instruction; on the
 /// Cortex-A53 +0.02 % or -0.14 % depending on the rest of the build).
-const WIDE_TAPS: usize = if cfg!(all(feature = "std", target_arch = "x86_64")) { 32 } else { 0 };
+const WIDE_TAPS: usize = if super::X86_HOST { 32 } else { 0 };
 
 /// Widened input rows kept for the next output row: a 3-tall kernel's rows.
 const RING: usize = 3;
