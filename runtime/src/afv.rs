@@ -395,15 +395,17 @@ fn correlation_rows_body<E: Element, const ISA: u8>(band: Band<E>, out: &mut [E]
 }
 
 /// Ask the cache for the lines holding `s[from..from + len]` (those inside
-/// `s`): a prefetch, which changes no value. Only on the x86_64 hosts.
+/// `s`; none for an empty stretch, such as a right stretch wholly left of
+/// the image): a prefetch, which changes no value. Only on the x86_64 hosts.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[inline(always)]
 #[allow(unsafe_code)]
 fn prefetch<E>(s: &[E], from: usize, len: usize) {
     /// Bytes in a cache line.
     const LINE_BYTES: usize = 64;
+    let Some(tail) = len.checked_sub(1) else { return };
     let per_line = (LINE_BYTES / core::mem::size_of::<E>().max(1)).max(1);
-    let last = from + len.saturating_sub(1);
+    let last = from + tail;
     for at in (from..last).step_by(per_line).chain(core::iter::once(last)) {
         if let Some(v) = s.get(at) {
             // SAFETY: `v` points into `s`; a prefetch reads nothing into
