@@ -23,6 +23,8 @@ use crate::conv::{self, conv_par, Conv};
 use crate::element::{narrow_slice, widen_slice};
 use crate::error::ensure;
 use crate::parallel::{run_each, split_units, Parallel, MAX_TASKS};
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+use crate::prefetch;
 use crate::{Element, Error};
 
 /// A 3D convolution that consumes the aggregated volume, streamed with it:
@@ -355,8 +357,8 @@ fn correlation_rows_body<E: Element, const ISA: u8>(band: Band<E>, out: &mut [E]
                 // prefetchers, and the loads below waited on memory.
                 #[cfg(all(feature = "std", target_arch = "x86_64"))]
                 {
-                    prefetch(lc, at + w + x0, n);
-                    prefetch(rc, r_at + w, r_len);
+                    prefetch::lines(lc, at + w + x0, n);
+                    prefetch::lines(rc, r_at + w, r_len);
                 }
                 conv::load::<E, ISA>(
                     lc.get(at + x0..at + x0 + n).unwrap_or_default(),
@@ -390,27 +392,6 @@ fn correlation_rows_body<E: Element, const ISA: u8>(band: Band<E>, out: &mut [E]
                 }
                 narrow_slice(o32.get(..tail.len()).unwrap_or_default(), tail);
             }
-        }
-    }
-}
-
-/// Ask the cache for the lines holding `s[from..from + len]` (those inside
-/// `s`; none for an empty stretch, such as a right stretch wholly left of
-/// the image): a prefetch, which changes no value. Only on the x86_64 hosts.
-#[cfg(all(feature = "std", target_arch = "x86_64"))]
-#[inline(always)]
-#[allow(unsafe_code)]
-fn prefetch<E>(s: &[E], from: usize, len: usize) {
-    /// Bytes in a cache line.
-    const LINE_BYTES: usize = 64;
-    let Some(tail) = len.checked_sub(1) else { return };
-    let per_line = (LINE_BYTES / core::mem::size_of::<E>().max(1)).max(1);
-    let last = from + tail;
-    for at in (from..last).step_by(per_line).chain(core::iter::once(last)) {
-        if let Some(v) = s.get(at) {
-            // SAFETY: `v` points into `s`; a prefetch reads nothing into
-            // the program's state and cannot fault.
-            unsafe { core::arch::x86_64::_mm_prefetch::<{ core::arch::x86_64::_MM_HINT_T0 }>((v as *const E).cast()) }
         }
     }
 }

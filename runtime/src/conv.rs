@@ -16,6 +16,8 @@ use core::ops::Range;
 use crate::error::ensure;
 use crate::fma::mul_add;
 use crate::parallel::{bands, run_each, Parallel, Planes, Rows, Sequential, MAX_TASKS};
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+use crate::prefetch;
 use crate::{Element, Error};
 use phases::RowPhases;
 use tap_order::TapOrder;
@@ -979,6 +981,15 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                             let slot = panel.row()?;
                                             let len = n + (hi - lo) as usize;
                                             gather::<I, ISA>(row, start, slot, lo, 1, len, &mut span);
+                                            // The stretch the next tile reads from this row,
+                                            // asked for now: a tile reads a few lines of each
+                                            // of many channel planes (the superpixel head: 64
+                                            // planes of 64 KiB), which outruns the hardware
+                                            // prefetchers (see [`prefetch::lines`]).
+                                            #[cfg(all(feature = "std", target_arch = "x86_64"))]
+                                            if let Ok(next) = usize::try_from(lo + TILE as isize) {
+                                                prefetch::lines(row, next, len);
+                                            }
                                             for &(q, off, kx) in shared {
                                                 panel.tap(q, off, linear(ci, tap0 + kx));
                                             }

@@ -49,6 +49,8 @@ pub mod image;
 pub mod layout;
 pub mod pair;
 pub mod parallel;
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+mod prefetch;
 pub mod probe;
 pub mod reduce;
 pub mod resize;
