@@ -207,19 +207,21 @@ impl Weights {
     }
 
     /// The entry for the 3x3 weights `t` (`[c_out, c_in, 3, 3]`, or `[c_out,
-    /// c_in, kd, 3, 3]` in 3D) of a convolution computed by F(2x2, 3x3),
-    /// added on first use: each 3x3 kernel `g` transformed to `G g G^T` (in
-    /// f64, rounded once to `format`), laid out as
-    /// [`cgi_stereo_runtime::conv::winograd`] reads it: the blocked layout
-    /// with the 16 transformed positions as kernel positions, position major
-    /// (`[16][kd][c_in][nb]` per block of `nb` output channels).
+    /// c_in, kd, 3, 3]` in 3D) of a convolution computed by F(2x2, 3x3), or
+    /// the 5x5 ones (`[c_out, c_in, 5, 5]` or `[c_out, c_in, 1, 5, 5]`) of one
+    /// computed by F(2x2, 5x5), added on first use: each `r x r` kernel `g`
+    /// transformed to `G g G^T` (in f64, rounded once to `format`), laid out
+    /// as [`cgi_stereo_runtime::conv::winograd`] reads it: the blocked layout
+    /// with the `P` = 16 (36) transformed positions as kernel positions,
+    /// position major (`[P][kd][c_in][nb]` per block of `nb` output
+    /// channels).
     pub fn conv_winograd(&mut self, g: &Graph, t: TensorId, format: Format, k: &rt::conv::winograd::Winograd) -> usize {
         let (c_in, c_out, kd, taps) = (k.conv.c_in, k.conv.c_out, k.conv.kernel[0], k.taps());
         let b = ConvBlocking {
             groups: 1,
             cin_g: taps,
             cout_g: c_out,
-            ksize: 16,
+            ksize: k.positions(),
             transposed: false,
             winograd: true,
             phases: false,
@@ -228,17 +230,28 @@ impl Weights {
             return *i;
         }
         /// `G` of F(2x2, 3x3).
-        const G: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+        const G: [&[f64]; 4] = [&[1.0, 0.0, 0.0], &[0.5, 0.5, 0.5], &[0.5, -0.5, 0.5], &[0.0, 0.0, 1.0]];
+        /// `G` of F(2x2, 5x5): rows `s_p (1, p, p^2, p^3, p^4)` for the
+        /// points 0, 1, -1, 2, -2, then the point at infinity.
+        const G5: [&[f64]; 6] = [
+            &[0.25, 0.0, 0.0, 0.0, 0.0],
+            &[-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+            &[-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+            &[1.0 / 24.0, 2.0 / 24.0, 4.0 / 24.0, 8.0 / 24.0, 16.0 / 24.0],
+            &[1.0 / 24.0, -2.0 / 24.0, 4.0 / 24.0, -8.0 / 24.0, 16.0 / 24.0],
+            &[0.0, 0.0, 0.0, 0.0, 1.0],
+        ];
+        let (gm, r): (&[&[f64]], usize) = if k.conv.kernel[1] == 5 { (&G5, 5) } else { (&G, 3) };
         let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
         let mut values = vec![0.0; k.w_len()];
         for oc in 0..c_out {
-            let (start, nb) = rt::conv::blocked_start(0, oc, taps, c_out, rt::conv::winograd::POSITIONS);
+            let (start, nb) = rt::conv::blocked_start(0, oc, taps, c_out, k.positions());
             for ci in 0..c_in {
                 for kz in 0..kd {
-                    let at = ((oc * c_in + ci) * kd + kz) * 9;
-                    let g3 = onnx.get(at..at + 9).unwrap_or_default();
-                    for (e, (gi, gj)) in G.iter().flat_map(|gi| G.iter().map(move |gj| (gi, gj))).enumerate() {
-                        let u: f64 = g3.iter().enumerate().map(|(kl, v)| gi[kl / 3] * v * gj[kl % 3]).sum();
+                    let at = ((oc * c_in + ci) * kd + kz) * r * r;
+                    let gk = onnx.get(at..at + r * r).unwrap_or_default();
+                    for (e, (gi, gj)) in gm.iter().flat_map(|gi| gm.iter().map(move |gj| (gi, gj))).enumerate() {
+                        let u: f64 = gk.iter().enumerate().map(|(kl, v)| gi[kl / r] * v * gj[kl % r]).sum();
                         let dst = start + (e * taps + kz * c_in + ci) * nb + oc % rt::conv::OC_BLOCK;
                         if let Some(d) = values.get_mut(dst) {
                             *d = u;

@@ -1,7 +1,10 @@
-//! 3x3 convolutions of stride 1 by Winograd's minimal filtering,
-//! F(2x2, 3x3): each 2x2 block of output pixels (a tile) is
-//! `A^T [(G g G^T) . (B^T d B)] A` for its 4x4 input patch `d`, 16
-//! multiply-adds per input channel instead of the direct form's 36.
+//! 3x3 and 5x5 convolutions of stride 1 by Winograd's minimal filtering,
+//! F(2x2, 3x3) and F(2x2, 5x5): each 2x2 block of output pixels (a tile) is
+//! `A^T [(G g G^T) . (B^T d B)] A` for its 4x4 (6x6) input patch `d`, 16
+//! (36) multiply-adds per input channel instead of the direct form's 36
+//! (100). F(2x2, 5x5) evaluates at 0, 1, -1, 2, -2 and infinity (the points
+//! of the better-known F(4x4, 3x3), whose `B^T` it shares); it computes the
+//! CGF blocks' 5x5 convolutions ([`crate::cgf`]) where it pays off.
 //! A 3D convolution of kernel `[kd, 3, 3]` (the hourglass's 3x3x3) is the sum
 //! over its `kd` depth taps of such 2D ones: each output slice's products take
 //! the transformed patches of the `kd` input slices it reads as further taps
@@ -38,9 +41,9 @@
 //! start at even rows and columns of each output slice. The results differ
 //! from the direct form's in rounding only.
 //!
-//! Weights: the blocked layout ([`super::blocked_start`]) with 16 kernel
-//! positions, the transformed position `e = 4 * i + j` major: a block of `nb`
-//! output channels holds `[16][kd][c_in][nb]`.
+//! Weights: the blocked layout ([`super::blocked_start`]) with `P` = 16 (36)
+//! kernel positions, the transformed position `e = 4 * i + j` (`6 * i + j`)
+//! major: a block of `nb` output channels holds `[P][kd][c_in][nb]`.
 
 use core::num::NonZeroUsize;
 use core::ops::Range;
@@ -60,17 +63,21 @@ use crate::{Element, Error};
 /// The output rows of a chunk (`2 * TILES` columns) fill one [`TILE`] line.
 pub const TILES: usize = 32;
 const _: () = assert!(2 * TILES <= TILE);
-/// Positions of the transformed 4x4 tile.
+/// Positions of the transformed 4x4 tile of F(2x2, 3x3).
 pub const POSITIONS: usize = 16;
+/// Positions of the transformed 6x6 tile of F(2x2, 5x5).
+pub const POSITIONS_5X5: usize = 36;
 /// Output channels (four blocks) from which [`Winograd::pays_off`] for a 2D
 /// convolution.
 pub const MIN_CHANNELS: usize = 32;
 /// Output channels (two blocks) from which it pays off for a 3D one.
 pub const MIN_CHANNELS_3D: usize = 16;
-/// Input columns the tiles read.
-const COLS: usize = 2 * TILES + 2;
+/// Output pixels of a slice (16 tiles) from which F(2x2, 5x5) pays off.
+pub const MIN_PIXELS_5X5: usize = 64;
+/// Input columns the tiles read (at most: a 6x6 tile reads 4 past its 2).
+const COLS: usize = 2 * TILES + 4;
 /// Even (or odd) columns among them.
-const HALF: usize = TILES + 1;
+const HALF: usize = TILES + 2;
 
 /// A convolution [`Winograd::applies`] to, and the bands of output rows that
 /// may be computed at once (each with its own work memory).
@@ -84,13 +91,15 @@ pub struct Winograd {
 }
 
 impl Winograd {
-    /// Whether the kernel computes `c`: 2D 3x3 or 3D `[kd, 3, 3]`, stride
-    /// and dilation 1, one group, padding at most 2 on each side of a row or
-    /// column and less than `kd` before the first slice, blocked weights.
+    /// Whether the kernel computes `c`: 2D 3x3 or 5x5, or 3D `[kd, 3, 3]` or
+    /// `[1, 5, 5]`, stride and dilation 1, one group, padding less than the
+    /// kernel on each side of a row or column and less than `kd` before the
+    /// first slice, blocked weights.
     pub const fn applies(c: &Conv) -> bool {
+        let k = c.kernel[1];
         c.kernel[0] >= 1
-            && c.kernel[1] == 3
-            && c.kernel[2] == 3
+            && (k == 3 || (k == 5 && c.kernel[0] == 1))
+            && c.kernel[2] == k
             && c.stride[0] == 1
             && c.stride[1] == 1
             && c.stride[2] == 1
@@ -99,8 +108,8 @@ impl Winograd {
             && c.dilation[2] == 1
             && c.groups == 1
             && c.pad[0] < c.kernel[0]
-            && c.pad[1] <= 2
-            && c.pad[2] <= 2
+            && c.pad[1] < k
+            && c.pad[2] < k
             && c.c_in > 0
             && c.c_out > 0
             && matches!(c.layout, WeightLayout::Blocked)
@@ -120,7 +129,19 @@ impl Winograd {
     /// stride 1 to fewer channels, so that case was not measured, and a pair
     /// of them left direct streams (`conv_pair`), the tensor between the two
     /// kept out of the arena.
+    ///
+    /// F(2x2, 5x5) (36 products for 100) pays off from [`MIN_CHANNELS`]
+    /// output channels and [`MIN_PIXELS_5X5`] output pixels. Stop 43 timed
+    /// the CGF's and AFV's 5x5 convolutions on one AVX2 core (Zen 3, minima
+    /// of 15 runs of every level, direct against F(2x2, 5x5)): 8 -> 8 at
+    /// 64x128 0.67x; 16 -> 16 at 32x64 0.96x and at 48x156 0.87x; 32 -> 32
+    /// at 16x32 1.35x and at 24x78 1.21x; 48 -> 48 at 8x16 1.63x and at
+    /// 12x39 1.45x; but 32 -> 32 at 4x8 1.01x and 48 -> 48 at 2x4 0.47x,
+    /// where most of each 6x6 tile lies in the padding.
     pub const fn pays_off(c: &Conv) -> bool {
+        if c.kernel[1] == 5 {
+            return c.c_out >= MIN_CHANNELS && c.output[1] * c.output[2] >= MIN_PIXELS_5X5;
+        }
         c.c_out >= if c.kernel[0] > 1 { MIN_CHANNELS_3D } else { MIN_CHANNELS }
     }
 
@@ -130,16 +151,26 @@ impl Winograd {
         self.conv.kernel[0] * self.conv.c_in
     }
 
-    /// Weight elements: 16 per output channel and tap.
+    /// Transformed positions: [`POSITIONS`] for a 3x3 kernel,
+    /// [`POSITIONS_5X5`] for a 5x5 one.
+    pub const fn positions(&self) -> usize {
+        if self.conv.kernel[1] == 5 {
+            POSITIONS_5X5
+        } else {
+            POSITIONS
+        }
+    }
+
+    /// Weight elements: [`Self::positions`] per output channel and tap.
     pub const fn w_len(&self) -> usize {
-        POSITIONS * self.taps() * self.conv.c_out
+        self.positions() * self.taps() * self.conv.c_out
     }
 
     /// f32 work elements of one band: the transformed input of [`TILES`]
     /// tiles of every tap, plus the tail the register kernels may read past
     /// the last row.
     pub const fn band_work_len(&self) -> usize {
-        POSITIONS * self.taps() * TILES + TILE
+        self.positions() * self.taps() * TILES + TILE
     }
 
     /// f32 work elements for [`Self::bands`] bands.
@@ -286,6 +317,25 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
     rows: Range<usize>,
     work: &mut [f32],
 ) -> Result<(), Error> {
+    if p.kernel[1] == 5 {
+        tiles::<I, W, O, R, ISA, 6, POSITIONS_5X5>(p, x, w, b, y, rows, work)
+    } else {
+        tiles::<I, W, O, R, ISA, 4, POSITIONS>(p, x, w, b, y, rows, work)
+    }
+}
+
+/// [`band_body`] for tiles of `A x A` input pixels (`A` 4 for a 3x3 kernel,
+/// 6 for a 5x5 one), `P = A * A` transformed positions.
+#[inline(always)]
+fn tiles<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8, const A: usize, const P: usize>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut R,
+    rows: Range<usize>,
+    work: &mut [f32],
+) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "winograd" };
     let [id, _, _] = p.input;
     let [od, oh, ow] = p.output;
@@ -299,14 +349,13 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
     // keep their widest chunk of lanes).
     let per_chunk = rows_per_chunk(tiles_x);
     let chunk = if per_chunk.get() > 1 { NonZeroUsize::new(tiles_x).ok_or(bad)? } else { chunk_tiles(tiles_x) };
-    let lay =
-        Layout { layout: WeightLayout::Blocked, transposed: false, cin_g: taps, cout_g: p.c_out, ksize: POSITIONS };
+    let lay = Layout { layout: WeightLayout::Blocked, transposed: false, cin_g: taps, cout_g: p.c_out, ksize: P };
     let mut ws = [[0f32; OC_BLOCK]; PANEL_TAPS];
     // Where each tap of a panel reads its transformed input, from the first
     // row of its position.
     let mut offsets = [0usize; PANEL_TAPS];
     // The products of one channel block, by transformed position.
-    let mut products = [[[0f32; TILE]; OC_BLOCK]; POSITIONS];
+    let mut products = [[[0f32; TILE]; OC_BLOCK]; P];
     let slices = rows.start / oh.max(1)..rows.end.div_ceil(oh.max(1)).min(od);
     // The tile rows of slice `oz` that hold output rows inside `rows`.
     let tile_rows = |oz: usize| {
@@ -339,7 +388,7 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
                 for iz in needed.clone().filter(|iz| !held.contains(iz)) {
                     for j in 0..k {
                         let tiles = (ty0 + j, tx0, n, j * n, count);
-                        transform_input::<I, ISA>(p, x, (iz, iz % depth * p.c_in), tiles, work)?;
+                        transform_input::<I, ISA, A>(p, x, (iz, iz % depth * p.c_in), tiles, work)?;
                     }
                 }
                 held = needed;
@@ -355,7 +404,7 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
                             a.iter_mut().take(TILES).for_each(|v| *v = 0.0);
                         }
                     }
-                    // Each panel's offsets serve all 16 positions.
+                    // Each panel's offsets serve all P positions.
                     for t0 in used.clone().step_by(PANEL_TAPS) {
                         let len = PANEL_TAPS.min(used.end - t0);
                         for (t, o) in (t0..).zip(offsets.iter_mut().take(len)) {
@@ -368,7 +417,7 @@ pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const IS
                             apply_taps::<f32, W, ISA>(acc, &Reads::new(panel, &offsets[..len]), &ws[..len], nb, k * n);
                         }
                     }
-                    store_tiles::<O, R, ISA>(p, &products, b, y, (ob, nb), (oz, ty0, k, tx0, n), &rows)?;
+                    store_tiles::<O, R, ISA>(p, &products[..], b, y, (ob, nb), (oz, ty0, k, tx0, n), &rows)?;
                 }
             }
         }
@@ -404,10 +453,11 @@ const fn chunk_tiles(tiles_x: usize) -> NonZeroUsize {
 /// `V = B^T d B` of every input channel of input slice `iz` for tiles
 /// `tx0..tx0 + n` of tile row `ty`, into lanes `lane0..lane0 + count` of
 /// `v[(e * taps + tap0 + ci) * TILES..]` (`taps` the kernel's taps per
-/// position), tile `tx0 + t` in lane `lane0 + t`; input outside the image is
-/// 0. Lanes past the `n` tiles (`count > n`) get values of stale input.
+/// position, `e = A * i + j` the transformed position of an `A x A` tile),
+/// tile `tx0 + t` in lane `lane0 + t`; input outside the image is 0. Lanes
+/// past the `n` tiles (`count > n`) get values of stale input.
 #[inline(always)]
-fn transform_input<I: Element, const ISA: u8>(
+fn transform_input<I: Element, const ISA: u8, const A: usize>(
     p: &Conv,
     x: &[I],
     (iz, tap0): (usize, usize),
@@ -417,16 +467,16 @@ fn transform_input<I: Element, const ISA: u8>(
     let bad = Error::Shape { kernel: "winograd" };
     let [id, ih, iw] = p.input;
     let taps = p.kernel[0] * p.c_in;
-    let cols = 2 * n + 2;
+    let cols = 2 * n + A - 2;
     let c0 = (2 * tx0) as isize - p.pad[2] as isize;
     // The input columns inside the image, and where they go in a row of `d`.
     let lo = c0.max(0) as usize;
     let hi = ((c0 + cols as isize).max(0) as usize).min(iw);
     let at = (lo as isize - c0) as usize;
-    let mut d = [[0f32; COLS]; 4];
+    let mut d = [[0f32; COLS]; A];
     // The rows of `d`, then of `B^T d`, each split into its even and odd columns.
-    let mut split = [[[0f32; HALF]; 4]; 2];
-    let mut bt = [[[0f32; HALF]; 4]; 2];
+    let mut split = [[[0f32; HALF]; A]; 2];
+    let mut bt = [[[0f32; HALF]; A]; 2];
     for ci in 0..p.c_in {
         for (k, row) in d.iter_mut().enumerate() {
             row.iter_mut().take(cols).for_each(|v| *v = 0.0);
@@ -450,52 +500,100 @@ fn transform_input<I: Element, const ISA: u8>(
         for (half, out) in split.iter().zip(bt.iter_mut()) {
             transform_rows(half, out);
         }
-        // Then B: tile t reads columns 2t..2t + 4 of each row, that is even
-        // and odd columns t and t + 1.
+        // Then B: tile t reads columns 2t..2t + A of each row, that is even
+        // and odd columns t..t + A / 2.
         let [even, odd] = &bt;
         let count = count.min(TILES);
         for (i, (e, o)) in even.iter().zip(odd).enumerate() {
+            let row = |j: usize| ((A * i + j) * taps + tap0 + ci) * TILES + lane0;
+            let span = |j: usize| row(j)..row(j) + count;
             let (e0, e1, o0, o1) = (&e[..count], &e[1..], &o[..count], &o[1..]);
-            let row = |j: usize| ((4 * i + j) * taps + tap0 + ci) * TILES + lane0;
-            let dst = v.get_mut(row(0)..row(0) + count).ok_or(bad)?;
-            dst.iter_mut().zip(e0.iter().zip(e1)).for_each(|(v, (a0, a2))| *v = a0 - a2);
-            let dst = v.get_mut(row(1)..row(1) + count).ok_or(bad)?;
-            dst.iter_mut().zip(o0.iter().zip(e1)).for_each(|(v, (a1, a2))| *v = a1 + a2);
-            let dst = v.get_mut(row(2)..row(2) + count).ok_or(bad)?;
-            dst.iter_mut().zip(o0.iter().zip(e1)).for_each(|(v, (a1, a2))| *v = a2 - a1);
-            let dst = v.get_mut(row(3)..row(3) + count).ok_or(bad)?;
-            dst.iter_mut().zip(o0.iter().zip(o1)).for_each(|(v, (a1, a3))| *v = a1 - a3);
+            if A == 4 {
+                v.get_mut(span(0)).ok_or(bad)?.iter_mut().zip(e0.iter().zip(e1)).for_each(|(v, (a0, a2))| *v = a0 - a2);
+                v.get_mut(span(1)).ok_or(bad)?.iter_mut().zip(o0.iter().zip(e1)).for_each(|(v, (a1, a2))| *v = a1 + a2);
+                v.get_mut(span(2)).ok_or(bad)?.iter_mut().zip(o0.iter().zip(e1)).for_each(|(v, (a1, a2))| *v = a2 - a1);
+                v.get_mut(span(3)).ok_or(bad)?.iter_mut().zip(o0.iter().zip(o1)).for_each(|(v, (a1, a3))| *v = a1 - a3);
+                continue;
+            }
+            // Columns 2t..2t + 6: a0 = e0, a1 = o0, a2 = e1, a3 = o1, a4 = e2, a5 = o2.
+            let (e2, o2) = (&e[2..], &o[2..]);
+            let (inner, ends) = (o0.iter().zip(e1).zip(o1.iter().zip(e2)), (e0.iter().zip(e1).zip(e2)));
+            for (v, ((a0, a2), a4)) in v.get_mut(span(0)).ok_or(bad)?.iter_mut().zip(ends) {
+                *v = bt6_first(*a0, *a2, *a4);
+            }
+            for j in 1..5 {
+                for (v, ((a1, a2), (a3, a4))) in v.get_mut(span(j)).ok_or(bad)?.iter_mut().zip(inner.clone()) {
+                    *v = bt6_inner(j, [*a1, *a2, *a3, *a4]);
+                }
+            }
+            for (v, ((a1, a3), a5)) in v.get_mut(span(5)).ok_or(bad)?.iter_mut().zip(o0.iter().zip(o1).zip(o2)) {
+                *v = bt6_first(*a1, *a3, *a5);
+            }
         }
     }
     Ok(())
 }
 
-/// `B^T d` of four rows `d`: rows d0 - d2, d1 + d2, d2 - d1, d1 - d3.
+/// Row 0 of `B^T` for a 6x6 tile, `4 a0 - 5 a2 + a4` (row 5 is the same of
+/// `a1, a3, a5`).
 #[inline(always)]
-fn transform_rows(d: &[[f32; HALF]; 4], s: &mut [[f32; HALF]; 4]) {
-    let [d0, d1, d2, d3] = d;
-    let [s0, s1, s2, s3] = s;
-    let outs = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
-    for ((((a, b), c), e), (((x0, x1), x2), x3)) in outs.zip(d0.iter().zip(d1).zip(d2).zip(d3)) {
-        *a = x0 - x2;
-        *b = x1 + x2;
-        *c = x2 - x1;
-        *e = x1 - x3;
+fn bt6_first(a0: f32, a2: f32, a4: f32) -> f32 {
+    4.0 * a0 - 5.0 * a2 + a4
+}
+
+/// Rows 1 to 4 (`j`) of `B^T` for a 6x6 tile, of `a1..=a4`:
+/// `(a4 - 4 a2) ± (a3 - 4 a1)` and `(a4 - a2) ± 2 (a3 - a1)`.
+#[inline(always)]
+fn bt6_inner(j: usize, [a1, a2, a3, a4]: [f32; 4]) -> f32 {
+    match j {
+        1 => (a4 - 4.0 * a2) + (a3 - 4.0 * a1),
+        2 => (a4 - 4.0 * a2) - (a3 - 4.0 * a1),
+        3 => (a4 - a2) + 2.0 * (a3 - a1),
+        _ => (a4 - a2) - 2.0 * (a3 - a1),
     }
 }
 
-/// `A^T M A` of one channel block's products `m` (by transformed position),
-/// then bias, activation and store: for tile rows `ty = ty0 + j`, `j < k`,
-/// whose tiles are lanes `j * n..j * n + n`, rows `2 * ty + r` of output
-/// slice `oz` inside the slice and `rows` (`oz * oh + oy`), columns from
-/// `2 * tx0`.
+/// `B^T d` of the `A` rows `d`, column by column. For a 4x4 tile: rows
+/// d0 - d2, d1 + d2, d2 - d1, d1 - d3; for a 6x6 one, [`bt6_first`] and
+/// [`bt6_inner`].
+#[inline(always)]
+fn transform_rows<const A: usize>(d: &[[f32; HALF]; A], s: &mut [[f32; HALF]; A]) {
+    match (d.as_slice(), s.as_mut_slice()) {
+        ([d0, d1, d2, d3], [s0, s1, s2, s3]) => {
+            let outs = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
+            for ((((a, b), c), e), (((x0, x1), x2), x3)) in outs.zip(d0.iter().zip(d1).zip(d2).zip(d3)) {
+                *a = x0 - x2;
+                *b = x1 + x2;
+                *c = x2 - x1;
+                *e = x1 - x3;
+            }
+        }
+        ([d0, d1, d2, d3, d4, d5], [s0, s1, s2, s3, s4, s5]) => {
+            for t in 0..HALF {
+                let inner = [d1[t], d2[t], d3[t], d4[t]];
+                s0[t] = bt6_first(d0[t], d2[t], d4[t]);
+                s1[t] = bt6_inner(1, inner);
+                s2[t] = bt6_inner(2, inner);
+                s3[t] = bt6_inner(3, inner);
+                s4[t] = bt6_inner(4, inner);
+                s5[t] = bt6_first(d1[t], d3[t], d5[t]);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// `A^T M A` of one channel block's products `m` (by transformed position,
+/// 16 or 36 of them), then bias, activation and store: for tile rows
+/// `ty = ty0 + j`, `j < k`, whose tiles are lanes `j * n..j * n + n`, rows
+/// `2 * ty + r` of output slice `oz` inside the slice and `rows`
+/// (`oz * oh + oy`), columns from `2 * tx0`.
 /// The sums go in a fixed order, over the rows `i` of each column `j`
 /// first, `A^T M`, then along the row.
 #[inline(always)]
-#[allow(clippy::needless_range_loop)] // `o` indexes the second dimension of `m`
 fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
     p: &Conv,
-    m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS],
+    m: &[[[f32; TILE]; OC_BLOCK]],
     b: Option<&[f32]>,
     y: &mut R,
     (ob, nb): (usize, usize),
@@ -511,19 +609,12 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
     let mut acted = [0f32; TILE];
     for o in 0..nb.min(OC_BLOCK) {
         let bias = b.and_then(|b| b.get(ob + o)).copied().unwrap_or(0.0);
-        // Every tile of the chunk's arrays is computed (a loop of fixed
-        // length that vectorises); only the chunk's `cols` are stored.
-        let [l0, l1] = &mut lines;
-        let pairs = l0.as_chunks_mut::<2>().0.iter_mut().zip(l1.as_chunks_mut::<2>().0.iter_mut());
-        for (t, (q0, q1)) in pairs.enumerate().take(TILES) {
-            let v = |e: usize| m[e][o][t];
-            // `A^T M`: rows 0 and 1 of transformed column `j`.
-            let r0 = |j: usize| v(j) + v(4 + j) + v(8 + j);
-            let r1 = |j: usize| v(4 + j) - v(8 + j) - v(12 + j);
-            let (a, b) = ([r0(0), r0(1), r0(2), r0(3)], [r1(0), r1(1), r1(2), r1(3)]);
-            // Then `A`: columns 2t and 2t + 1 of tile t, side by side.
-            *q0 = [a[0] + a[1] + a[2] + bias, a[1] - a[2] - a[3] + bias];
-            *q1 = [b[0] + b[1] + b[2] + bias, b[1] - b[2] - b[3] + bias];
+        if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS]>::try_from(m) {
+            output_4x4(m, o, bias, &mut lines);
+        } else if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5]>::try_from(m) {
+            output_6x6(m, o, bias, &mut lines);
+        } else {
+            return Err(bad);
         }
         for (r, line) in lines.iter().enumerate() {
             // Tile row j's columns start at 2 * j * n.
@@ -539,6 +630,50 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
         }
     }
     Ok(())
+}
+
+/// The two output rows of output channel `o` of a block (plus `bias`) from
+/// the 16 products of F(2x2, 3x3), every tile of the chunk's arrays (a loop
+/// of fixed length that vectorises; only the chunk's columns are stored).
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // `o` indexes the second dimension of `m`
+fn output_4x4(m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS], o: usize, bias: f32, lines: &mut [[f32; TILE]; 2]) {
+    let o = o.min(OC_BLOCK - 1);
+    let [l0, l1] = lines;
+    let pairs = l0.as_chunks_mut::<2>().0.iter_mut().zip(l1.as_chunks_mut::<2>().0.iter_mut());
+    for (t, (q0, q1)) in pairs.enumerate().take(TILES) {
+        let v = |e: usize| m[e][o][t];
+        // `A^T M`: rows 0 and 1 of transformed column `j`.
+        let r0 = |j: usize| v(j) + v(4 + j) + v(8 + j);
+        let r1 = |j: usize| v(4 + j) - v(8 + j) - v(12 + j);
+        let (a, b) = ([r0(0), r0(1), r0(2), r0(3)], [r1(0), r1(1), r1(2), r1(3)]);
+        // Then `A`: columns 2t and 2t + 1 of tile t, side by side.
+        *q0 = [a[0] + a[1] + a[2] + bias, a[1] - a[2] - a[3] + bias];
+        *q1 = [b[0] + b[1] + b[2] + bias, b[1] - b[2] - b[3] + bias];
+    }
+}
+
+/// [`output_4x4`] for the 36 products of F(2x2, 5x5): `A^T` has rows
+/// `1 1 1 1 1 0` and `0 1 -1 2 -2 1`.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // `o` indexes the second dimension of `m`
+fn output_6x6(m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5], o: usize, bias: f32, lines: &mut [[f32; TILE]; 2]) {
+    let o = o.min(OC_BLOCK - 1);
+    let at0 = |v: [f32; 6]| v[0] + v[1] + v[2] + v[3] + v[4];
+    let at1 = |v: [f32; 6]| (v[1] - v[2]) + 2.0 * (v[3] - v[4]) + v[5];
+    let [l0, l1] = lines;
+    let pairs = l0.as_chunks_mut::<2>().0.iter_mut().zip(l1.as_chunks_mut::<2>().0.iter_mut());
+    for (t, (q0, q1)) in pairs.enumerate().take(TILES) {
+        let v = |e: usize| m[e][o][t];
+        // `A^T M`: rows 0 and 1 of transformed column `j`.
+        let col = |j: usize| [v(j), v(6 + j), v(12 + j), v(18 + j), v(24 + j), v(30 + j)];
+        let cols = [col(0), col(1), col(2), col(3), col(4), col(5)];
+        let a = cols.map(at0);
+        let b = cols.map(at1);
+        // Then `A`: columns 2t and 2t + 1 of tile t, side by side.
+        *q0 = [at0(a) + bias, at1(a) + bias];
+        *q1 = [at0(b) + bias, at1(b) + bias];
+    }
 }
 
 #[cfg(test)]

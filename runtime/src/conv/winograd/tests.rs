@@ -11,15 +11,52 @@ use half::f16;
 const G: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
 /// `B^T` of F(2x2, 3x3).
 const BT: [[f64; 4]; 4] = [[1.0, 0.0, -1.0, 0.0], [0.0, 1.0, 1.0, 0.0], [0.0, -1.0, 1.0, 0.0], [0.0, 1.0, 0.0, -1.0]];
+/// `A` of F(2x2, 3x3).
+const A: [[f64; 2]; 4] = [[1.0, 0.0], [1.0, 1.0], [1.0, -1.0], [0.0, -1.0]];
+/// `G` of F(2x2, 5x5) (points 0, 1, -1, 2, -2 and infinity).
+const G5: [[f64; 5]; 6] = [
+    [0.25, 0.0, 0.0, 0.0, 0.0],
+    [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+    [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+    [1.0 / 24.0, 2.0 / 24.0, 4.0 / 24.0, 8.0 / 24.0, 16.0 / 24.0],
+    [1.0 / 24.0, -2.0 / 24.0, 4.0 / 24.0, -8.0 / 24.0, 16.0 / 24.0],
+    [0.0, 0.0, 0.0, 0.0, 1.0],
+];
+/// `B^T` of F(2x2, 5x5).
+const BT5: [[f64; 6]; 6] = [
+    [4.0, 0.0, -5.0, 0.0, 1.0, 0.0],
+    [0.0, -4.0, -4.0, 1.0, 1.0, 0.0],
+    [0.0, 4.0, -4.0, -1.0, 1.0, 0.0],
+    [0.0, -2.0, -1.0, 2.0, 1.0, 0.0],
+    [0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
+    [0.0, 4.0, 0.0, -5.0, 0.0, 1.0],
+];
+/// `A` of F(2x2, 5x5).
+const A5: [[f64; 2]; 6] = [[1.0, 0.0], [1.0, 1.0], [1.0, -1.0], [1.0, 2.0], [1.0, -2.0], [0.0, 1.0]];
 
-/// `G g G^T` of one 3x3 kernel, position `4 * i + j`.
-fn transform_kernel(g: &[f64]) -> [f64; 16] {
-    let mut u = [0.0; 16];
-    for i in 0..4 {
-        for j in 0..4 {
-            for k in 0..3 {
-                for l in 0..3 {
-                    u[4 * i + j] += G[i][k] * g[3 * k + l] * G[j][l];
+/// A matrix as its rows.
+type Matrix = Vec<Vec<f64>>;
+
+/// The matrices of the transform for kernel size `r` (3 or 5): `G`, `B^T`
+/// and `A`.
+fn matrices(r: usize) -> (Matrix, Matrix, Vec<[f64; 2]>) {
+    if r == 5 {
+        (G5.iter().map(|g| g.to_vec()).collect(), BT5.iter().map(|b| b.to_vec()).collect(), A5.to_vec())
+    } else {
+        (G.iter().map(|g| g.to_vec()).collect(), BT.iter().map(|b| b.to_vec()).collect(), A.to_vec())
+    }
+}
+
+/// `G g G^T` of one `r x r` kernel, position `a * i + j` (`a = r + 1`).
+fn transform_kernel(g: &[f64], r: usize) -> Vec<f64> {
+    let (gm, _, _) = matrices(r);
+    let a = r + 1;
+    let mut u = vec![0.0; a * a];
+    for i in 0..a {
+        for j in 0..a {
+            for k in 0..r {
+                for l in 0..r {
+                    u[a * i + j] += gm[i][k] * g[r * k + l] * gm[j][l];
                 }
             }
         }
@@ -27,21 +64,21 @@ fn transform_kernel(g: &[f64]) -> [f64; 16] {
     u
 }
 
-/// ONNX-order weights `[c_out, c_in, kd, 3, 3]` transformed and laid out as
+/// ONNX-order weights `[c_out, c_in, kd, r, r]` transformed and laid out as
 /// the kernel reads them (this test's own copy of the layout: blocks of up to
-/// 8 output channels, each `[16][kd][c_in][nb]`), and the unrounded
-/// transforms, `[c_out][c_in][kd]`.
-fn to_winograd(w: &[f64], c_in: usize, c_out: usize, kd: usize) -> (Vec<f16>, Vec<[f64; 16]>) {
-    let taps = kd * c_in;
-    let mut out = vec![f16::ZERO; 16 * taps * c_out];
+/// 8 output channels, each `[P][kd][c_in][nb]` for `P` positions), and the
+/// unrounded transforms, `[c_out][c_in][kd]`.
+fn to_winograd(w: &[f64], c_in: usize, c_out: usize, kd: usize, r: usize) -> (Vec<f16>, Vec<Vec<f64>>) {
+    let (taps, positions) = (kd * c_in, (r + 1) * (r + 1));
+    let mut out = vec![f16::ZERO; positions * taps * c_out];
     let mut exact = Vec::new();
     for oc in 0..c_out {
         for ci in 0..c_in {
             for kz in 0..kd {
-                let u = transform_kernel(&w[((oc * c_in + ci) * kd + kz) * 9..][..9]);
+                let u = transform_kernel(&w[((oc * c_in + ci) * kd + kz) * r * r..][..r * r], r);
                 let (ob, nb) = (oc / 8 * 8, 8.min(c_out - oc / 8 * 8));
                 for (e, v) in u.iter().enumerate() {
-                    out[ob * 16 * taps + (e * taps + kz * c_in + ci) * nb + oc % 8] = f16::from_f64(*v);
+                    out[ob * positions * taps + (e * taps + kz * c_in + ci) * nb + oc % 8] = f16::from_f64(*v);
                 }
                 exact.push(u);
             }
@@ -51,15 +88,17 @@ fn to_winograd(w: &[f64], c_in: usize, c_out: usize, kd: usize) -> (Vec<f16>, Ve
 }
 
 /// For each output: the direct f64 result (bias included), the f64 result of
-/// F(2x2, 3x3) with the fp16 transformed weights the kernel reads, and the
+/// F(2x2, r x r) with the fp16 transformed weights the kernel reads, and the
 /// bound of the kernel's error from the latter: its f32 transforms and sums
 /// (a few 2^-24 of the sum of `|A^T U A|.|V|` terms per step) and the
 /// rounding of the output to fp16 (2^-11 of the result). The last element is
 /// that sum of terms, which also bounds the difference between the two
 /// results (each transformed weight is within 2^-11 of its exact value).
 #[allow(clippy::needless_range_loop)] // indices as in the formulas
-fn reference(p: &Conv, x: &[f64], w: &[f64], exact_u: &[[f64; 16]], b: Option<&[f64]>) -> Vec<[f64; 4]> {
-    let ([id, ih, iw], [od, oh, ow], kd) = (p.input, p.output, p.kernel[0]);
+fn reference(p: &Conv, x: &[f64], w: &[f64], exact_u: &[Vec<f64>], b: Option<&[f64]>) -> Vec<[f64; 4]> {
+    let ([id, ih, iw], [od, oh, ow], kd, r) = (p.input, p.output, p.kernel[0], p.kernel[1]);
+    let (_, bt, a) = matrices(r);
+    let n = r + 1;
     let (pz, py, px) = (p.pad[0] as isize, p.pad[1] as isize, p.pad[2] as isize);
     let at = |ci: usize, z: isize, y: isize, xx: isize| {
         if z < 0 || y < 0 || xx < 0 || z >= id as isize || y >= ih as isize || xx >= iw as isize {
@@ -68,7 +107,6 @@ fn reference(p: &Conv, x: &[f64], w: &[f64], exact_u: &[[f64; 16]], b: Option<&[
             x[((ci * id + z as usize) * ih + y as usize) * iw + xx as usize]
         }
     };
-    let a = [[1.0, 0.0], [1.0, 1.0], [1.0, -1.0], [0.0, -1.0]];
     let mut out = vec![[0.0; 4]; p.y_len()];
     for oc in 0..p.c_out {
         for oz in 0..od {
@@ -76,39 +114,39 @@ fn reference(p: &Conv, x: &[f64], w: &[f64], exact_u: &[[f64; 16]], b: Option<&[
                 for ox in 0..ow {
                     let bias = b.map_or(0.0, |b| b[oc]);
                     let (mut direct, mut wino, mut terms) = (bias, bias, 0.0);
-                    let (ty, tx, r, c) = (oy / 2, ox / 2, oy % 2, ox % 2);
+                    let (ty, tx, rr, c) = (oy / 2, ox / 2, oy % 2, ox % 2);
                     for ci in 0..p.c_in {
                         for kz in 0..kd {
                             let iz = (oz + kz) as isize - pz;
-                            for ky in 0..3 {
-                                for kx in 0..3 {
+                            for ky in 0..r {
+                                for kx in 0..r {
                                     let iy = oy as isize + ky as isize - py;
                                     let ix = ox as isize + kx as isize - px;
-                                    let k = (((oc * p.c_in + ci) * kd + kz) * 3 + ky) * 3 + kx;
+                                    let k = (((oc * p.c_in + ci) * kd + kz) * r + ky) * r + kx;
                                     direct += w[k] * at(ci, iz, iy, ix);
                                 }
                             }
                             let u = &exact_u[(oc * p.c_in + ci) * kd + kz];
-                            for i in 0..4 {
-                                for j in 0..4 {
+                            for i in 0..n {
+                                for j in 0..n {
                                     let (mut v, mut vabs) = (0.0, 0.0);
-                                    for k in 0..4 {
-                                        for l in 0..4 {
+                                    for k in 0..n {
+                                        for l in 0..n {
                                             let (y, xx) = ((2 * ty + k) as isize - py, (2 * tx + l) as isize - px);
                                             let d = at(ci, iz, y, xx);
-                                            v += BT[i][k] * d * BT[j][l];
-                                            vabs += (BT[i][k] * d * BT[j][l]).abs();
+                                            v += bt[i][k] * d * bt[j][l];
+                                            vabs += (bt[i][k] * d * bt[j][l]).abs();
                                         }
                                     }
-                                    let coef = a[i][r] * a[j][c];
-                                    let rounded = f16::from_f64(u[4 * i + j]).to_f64();
+                                    let coef = a[i][rr] * a[j][c];
+                                    let rounded = f16::from_f64(u[n * i + j]).to_f64();
                                     wino += coef * rounded * v;
-                                    terms += (coef * u[4 * i + j]).abs() * vabs;
+                                    terms += (coef * u[n * i + j]).abs() * vabs;
                                 }
                             }
                         }
                     }
-                    let steps = (kd * p.c_in + 16) as f64 * 2f64.powi(-24);
+                    let steps = (kd * p.c_in + n * n) as f64 * 2f64.powi(-24);
                     let tol = wino.abs() * 2f64.powi(-11) + terms * steps + 2f64.powi(-24);
                     out[((oc * od + oz) * oh + oy) * ow + ox] = [direct, wino, tol, terms];
                 }
@@ -147,6 +185,16 @@ fn params3d(c_in: usize, c_out: usize, [d, h, w]: [usize; 3], kd: usize, pad_d: 
     }
 }
 
+/// A 5x5 convolution (kernel `[1, 5, 5]`, as the CGF and AFV blocks have)
+/// padded `pad_b` before and `pad_e` after each row and column.
+fn params5(c_in: usize, c_out: usize, hw: [usize; 2], pad_b: [usize; 2], pad_e: [usize; 2], act: Activation) -> Conv {
+    Conv {
+        output: [1, hw[0] + pad_b[0] + pad_e[0] - 4, hw[1] + pad_b[1] + pad_e[1] - 4],
+        kernel: [1, 5, 5],
+        ..params(c_in, c_out, hw, pad_b, pad_e, act)
+    }
+}
+
 fn bits(v: &[f16]) -> Vec<u16> {
     v.iter().map(|h| h.to_bits()).collect()
 }
@@ -157,9 +205,10 @@ fn case(seed: u64, p: Conv, bias: bool) {
     let k = Winograd { conv: p, bands: 3 };
     let x = to_f16(&values(seed, p.x_len()));
     let kd = p.kernel[0];
-    let w = to_f16(&values(seed + 1, 9 * kd * p.c_in * p.c_out));
+    let r = p.kernel[1];
+    let w = to_f16(&values(seed + 1, r * r * kd * p.c_in * p.c_out));
     let (xf, wf) = (f16_to_f64(&x), f16_to_f64(&w));
-    let (wt, exact_u) = to_winograd(&wf, p.c_in, p.c_out, kd);
+    let (wt, exact_u) = to_winograd(&wf, p.c_in, p.c_out, kd, r);
     let b: Vec<f32> = values(seed + 2, p.c_out);
     let bias_ref: Vec<f64> = b.iter().map(|v| *v as f64).collect();
     let bb = bias.then_some(&b[..]);
@@ -225,6 +274,18 @@ fn three_dimensional_kernels_sum_their_depth_taps() {
 }
 
 #[test]
+fn five_by_five_kernels_by_six_by_six_tiles() {
+    // The CGF and AFV shape: same padding 2, whole and partial blocks.
+    case(14, params5(16, 16, [8, 12], [2, 2], [2, 2], Activation::Relu), true);
+    case(15, params5(5, 11, [7, 9], [2, 2], [2, 2], Activation::None), true);
+    // Odd sizes, every padding from 0 to 4, several tile rows per chunk.
+    case(16, params5(3, 8, [9, 13], [0, 4], [4, 1], Activation::None), false);
+    case(17, params5(4, 9, [5, 6], [3, 0], [1, 3], Activation::Relu), true);
+    // Wide rows (three chunks), more input channels than a panel holds.
+    case(18, params5(140, 8, [3, 150], [2, 2], [2, 2], Activation::None), true);
+}
+
+#[test]
 fn tile_rows_are_cut_into_even_chunks() {
     assert_eq!(chunk_tiles(40).get(), 24);
     assert_eq!(chunk_tiles(32).get(), 32);
@@ -244,7 +305,13 @@ fn only_what_it_computes_is_accepted() {
     assert!(!Winograd::applies(&Conv { stride: [1, 2, 2], ..p }));
     assert!(!Winograd::applies(&Conv { dilation: [1, 2, 2], ..p }));
     assert!(!Winograd::applies(&Conv { groups: 2, ..p }));
-    assert!(!Winograd::applies(&Conv { kernel: [1, 5, 5], ..p }));
+    assert!(!Winograd::applies(&Conv { kernel: [1, 5, 3], ..p }));
+    assert!(!Winograd::applies(&Conv { kernel: [1, 7, 7], ..p }));
+    let p5 = params5(4, 4, [6, 6], [2, 2], [2, 2], Activation::None);
+    assert!(Winograd::applies(&p5));
+    assert!(!Winograd::applies(&Conv { kernel: [3, 5, 5], ..p5 }));
+    assert!(!Winograd::applies(&Conv { pad: [0, 5, 2], ..p5 }));
+    assert_eq!(Winograd { conv: p5, bands: 1 }.w_len(), 36 * 4 * 4);
     assert!(!Winograd::applies(&Conv { layout: WeightLayout::Onnx, ..p }));
     let q = params3d(4, 4, [3, 6, 6], 3, [1, 1]);
     assert!(Winograd::applies(&q));
