@@ -365,7 +365,11 @@ fn dispatch(
         }
         Kernel::Cgf(p) => {
             let [x, c, wa, View::F32(ba), wg, View::F32(bg), wy, View::F32(by)] = ins[..] else { return Err(bad) };
-            let [work] = rest else { return Err(bad) };
+            let (work, wwork) = match rest {
+                [work] => (work, &mut [][..]),
+                [work, ViewMut::F32(wwork)] => (work, &mut wwork[..]),
+                _ => return Err(bad),
+            };
             let seq = &rt::Sequential;
             match (x, c, wa, wg, wy, y, work) {
                 (
@@ -376,7 +380,7 @@ fn dispatch(
                     View::F16(wy),
                     ViewMut::F16(y),
                     ViewMut::F16(work),
-                ) => rt::cgf::cgf_par(seq, p, x, c, (wa, ba), (wg, bg), (wy, by), y, work),
+                ) => rt::cgf::cgf_par(seq, p, x, c, (wa, ba), (wg, bg), (wy, by), y, work, wwork),
                 (
                     View::F32(x),
                     View::F32(c),
@@ -385,7 +389,7 @@ fn dispatch(
                     View::F32(wy),
                     ViewMut::F32(y),
                     ViewMut::F32(work),
-                ) => rt::cgf::cgf_par(seq, p, x, c, (wa, ba), (wg, bg), (wy, by), y, work),
+                ) => rt::cgf::cgf_par(seq, p, x, c, (wa, ba), (wg, bg), (wy, by), y, work, wwork),
                 _ => Err(bad),
             }
         }

@@ -730,22 +730,35 @@ impl Ctx<'_> {
                     Ok(rt::conv::Conv { input: [1, height, width], output: [1, height, width], ..k })
                 };
                 let (att, gate, agg) = (level(&c.att, 2)?, level(&c.gate, 4)?, level(&c.agg, 6)?);
-                let p = rt::cgf::Cgf { channels, levels, height, width, att, gate, agg, bands: self.bands };
+                // The 5x5 convolutions by F(2x2, 5x5) where it pays off (both or neither).
+                let winograd = self.winograd && by_winograd(&att) && by_winograd(&agg);
+                let p = rt::cgf::Cgf { channels, levels, height, width, att, gate, agg, bands: self.bands, winograd };
+                let five = |this: &mut Self, i: usize, k: &rt::conv::Conv| {
+                    if winograd {
+                        this.winograd_weight(node, i, &rt::cgf::Cgf::by_winograd(*k, 1))
+                    } else {
+                        this.conv_weight(node, i, k, false)
+                    }
+                };
                 let out = node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
                 let act_storage = self.fused_storage(node, &[0, 1])?;
                 let inputs = vec![
                     self.runtime(node, 0)?,
                     self.runtime(node, 1)?,
-                    self.conv_weight(node, 2, &att, false)?,
+                    five(self, 2, &att)?,
                     self.weight(node, 3, Format::F32)?,
                     self.conv_weight(node, 4, &gate, false)?,
                     self.weight(node, 5, Format::F32)?,
-                    self.conv_weight(node, 6, &agg, false)?,
+                    five(self, 6, &agg)?,
                     self.weight(node, 7, Format::F32)?,
                 ];
                 let work = self.scratch(node, "cgf_work", p.work_len(), act_storage);
+                let mut outputs = vec![out, work];
+                if winograd {
+                    outputs.push(self.scratch(node, "cgf_winograd_work", p.winograd_work_len(), Storage::F32));
+                }
                 let mut s = self.step(node, Kernel::Cgf(Box::new(p)), inputs);
-                s.outputs = vec![out, work];
+                s.outputs = outputs;
                 vec![s]
             }
             Op::ContextUpsample(c) => {

@@ -14,9 +14,15 @@
 //! element is computed as by the unfused steps, roundings included (each
 //! sum and product is stored in the activation type before the next step
 //! reads it), so the result is bit-identical.
+//!
+//! With [`Cgf::winograd`] the two 5x5 convolutions run by F(2x2, 5x5)
+//! ([`crate::conv::winograd`]) on transformed weights, with f32 work memory
+//! of their own; the result is then bit-identical to the unfused steps
+//! computed that way.
 
 use core::num::NonZeroUsize;
 
+use crate::conv::winograd::{winograd_par, Winograd};
 use crate::conv::{conv_par, Conv};
 use crate::element::{narrow_slice, widen_slice};
 use crate::error::ensure;
@@ -45,6 +51,10 @@ pub struct Cgf {
     /// its own two planes of work memory: the levels are independent, so
     /// with more than one task each task takes whole levels.
     pub bands: usize,
+    /// Compute `att` and `agg` by F(2x2, 5x5): their weights are then in
+    /// the transformed layout ([`Winograd::w_len`] elements), and
+    /// [`Self::winograd_work_len`] f32 elements of work go with them.
+    pub winograd: bool,
 }
 
 impl Cgf {
@@ -63,9 +73,25 @@ impl Cgf {
         2 * self.plane() * if self.bands > 1 { self.bands } else { 1 }
     }
 
+    /// The attention or aggregation convolution `conv` as the kernel
+    /// computing it by F(2x2, 5x5), with work for `bands` bands of rows.
+    pub const fn by_winograd(conv: Conv, bands: usize) -> Winograd {
+        Winograd { conv, bands }
+    }
+
+    /// f32 work elements for the F(2x2, 5x5) convolutions: one band of rows
+    /// per band of levels (0 without [`Self::winograd`]).
+    pub const fn winograd_work_len(&self) -> usize {
+        if !self.winograd {
+            return 0;
+        }
+        let (a, g) = (Self::by_winograd(self.att, 1).band_work_len(), Self::by_winograd(self.agg, 1).band_work_len());
+        (if a > g { a } else { g }) * if self.bands > 1 { self.bands } else { 1 }
+    }
+
     /// True when the convolutions map one level of `channels` channels onto
     /// itself and the slice lengths match (`x` and `y` volumes, `c` one level).
-    pub const fn check(&self, x: usize, c: usize, w: [usize; 3], y: usize, work: usize) -> bool {
+    pub const fn check(&self, x: usize, c: usize, w: [usize; 3], y: usize, work: [usize; 2]) -> bool {
         let level = [1, self.height, self.width];
         let mut ok = true;
         let convs = [self.att, self.gate, self.agg];
@@ -82,17 +108,31 @@ impl Cgf {
                 && k.output[0] == level[0]
                 && k.output[1] == level[1]
                 && k.output[2] == level[2]
-                && k.check(self.plane(), w[i], self.channels, self.plane());
+                && k.check(self.plane(), k.w_len(), self.channels, self.plane());
+            // The gate (i == 1) is never transformed.
+            ok = ok
+                && if self.winograd && i != 1 {
+                    let wk = Self::by_winograd(*k, 1);
+                    Winograd::applies(k) && w[i] == wk.w_len()
+                } else {
+                    w[i] == k.w_len()
+                };
             i += 1;
         }
-        ok && x == self.plane() * self.levels && y == x && c == self.plane() && work == self.work_len()
+        ok && x == self.plane() * self.levels
+            && y == x
+            && c == self.plane()
+            && work[0] == self.work_len()
+            && work[1] == self.winograd_work_len()
     }
 }
 
 /// `y = agg(gate(att(x + c)) * c + x)`, level by level; see the module.
 /// With one task or one band the convolutions split their work over `par`'s
 /// tasks; otherwise the levels are cut into up to [`Cgf::bands`] bands, each
-/// a task. `att`, `gate`, `agg` are each a weight and a bias.
+/// a task. `att`, `gate`, `agg` are each a weight and a bias; `wwork` is
+/// the f32 work of the F(2x2, 5x5) convolutions (empty without
+/// [`Cgf::winograd`]).
 #[allow(clippy::too_many_arguments)]
 pub fn cgf_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     par: &Q,
@@ -104,8 +144,10 @@ pub fn cgf_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     agg: (&[W], &[f32]),
     y: &mut [E],
     work: &mut [E],
+    wwork: &mut [f32],
 ) -> Result<(), Error> {
-    let ok = p.check(x.len(), c.len(), [att.0.len(), gate.0.len(), agg.0.len()], y.len(), work.len())
+    let lens = [att.0.len(), gate.0.len(), agg.0.len()];
+    let ok = p.check(x.len(), c.len(), lens, y.len(), [work.len(), wwork.len()])
         && att.1.len() == p.channels
         && gate.1.len() == p.channels
         && agg.1.len() == p.channels;
@@ -116,18 +158,21 @@ pub fn cgf_par<Q: Parallel + ?Sized, E: Element, W: Element>(
     let tasks = par.tasks().clamp(1, MAX_TASKS).min(p.bands.max(1)).min(p.levels);
     if tasks <= 1 {
         let mut out = Planes::new(y, 0, p.levels, hw);
-        return levels(par, p, (x, c), ws, &mut out, 0..p.levels, work);
+        return levels(par, p, (x, c), ws, &mut out, 0..p.levels, (work, wwork, p.bands));
     }
     let mut results = [Ok(()); MAX_TASKS];
     {
         let mut parts = bands(y, p.channels, p.levels, hw, tasks).ok_or(bad)?;
         let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
-        let mut rest = work;
+        let (mut rest, mut wrest) = (work, wwork);
+        let wband = p.winograd_work_len() / p.bands.max(1);
         for (part, result) in parts.iter_mut().zip(results.iter_mut()) {
             let (mine, tail) = rest.split_at_mut_checked(2 * p.plane()).ok_or(bad)?;
             rest = tail;
+            let (wmine, wtail) = wrest.split_at_mut_checked(wband).ok_or(bad)?;
+            wrest = wtail;
             let range = part.range();
-            let job = move || *result = levels(&Sequential, p, (x, c), ws, part, range.clone(), mine);
+            let job = move || *result = levels(&Sequential, p, (x, c), ws, part, range.clone(), (mine, wmine, 1));
             if jobs.push(job).is_err() {
                 return Err(bad);
             }
@@ -138,7 +183,8 @@ pub fn cgf_par<Q: Parallel + ?Sized, E: Element, W: Element>(
 }
 
 /// Levels `range` into `y` (`[channel][level]` rows of `height * width`),
-/// with two planes of `work`.
+/// with two planes of `work`, and `wwork` for `wbands` bands of rows of the
+/// F(2x2, 5x5) convolutions.
 fn levels<Q: Parallel + ?Sized, E: Element, W: Element, R: Rows<E>>(
     par: &Q,
     p: &Cgf,
@@ -146,7 +192,7 @@ fn levels<Q: Parallel + ?Sized, E: Element, W: Element, R: Rows<E>>(
     [att, gate, agg]: [(&[W], &[f32]); 3],
     y: &mut R,
     range: core::ops::Range<usize>,
-    work: &mut [E],
+    (work, wwork, wbands): (&mut [E], &mut [f32], usize),
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "cgf" };
     let hw = NonZeroUsize::new(p.height * p.width).ok_or(bad)?;
@@ -154,11 +200,11 @@ fn levels<Q: Parallel + ?Sized, E: Element, W: Element, R: Rows<E>>(
     let b = rest.get_mut(..p.plane()).ok_or(bad)?;
     for d in range {
         combine(par, (hw, p.levels, d), a, c, x, |_, cv, xv| cv + xv)?;
-        conv_par(par, &p.att, a, att.0, Some(att.1), b)?;
+        five_by_five(par, p, (&p.att, wbands), att, a, b, wwork)?;
         conv_par(par, &p.gate, b, gate.0, Some(gate.1), a)?;
         // The product is stored (rounded) before the sum reads it, as unfused.
         combine(par, (hw, p.levels, d), a, c, x, |s, cv, xv| E::from_f32(s * cv).to_f32() + xv)?;
-        conv_par(par, &p.agg, a, agg.0, Some(agg.1), b)?;
+        five_by_five(par, p, (&p.agg, wbands), agg, a, b, wwork)?;
         for (ch, bc) in b.chunks_exact(hw.get()).enumerate() {
             for (o, v) in y.row_mut(ch, d).ok_or(bad)?.iter_mut().zip(bc) {
                 *o = *v;
@@ -166,6 +212,26 @@ fn levels<Q: Parallel + ?Sized, E: Element, W: Element, R: Rows<E>>(
         }
     }
     Ok(())
+}
+
+/// `y = k(x)` for the attention or aggregation convolution `k`: by F(2x2,
+/// 5x5) in `wbands` bands of rows with [`Cgf::winograd`], else directly.
+fn five_by_five<Q: Parallel + ?Sized, E: Element, W: Element>(
+    par: &Q,
+    p: &Cgf,
+    (k, wbands): (&Conv, usize),
+    (w, b): (&[W], &[f32]),
+    x: &[E],
+    y: &mut [E],
+    wwork: &mut [f32],
+) -> Result<(), Error> {
+    if p.winograd {
+        let wk = Cgf::by_winograd(*k, wbands);
+        let work = wwork.get_mut(..wk.work_len()).ok_or(Error::Shape { kernel: "cgf" })?;
+        winograd_par(par, &wk, x, w, Some(b), y, work)
+    } else {
+        conv_par(par, k, x, w, Some(b), y)
+    }
 }
 
 /// `a = f(a, c, x)` for each channel plane of `a` (`c` the same planes, `x`
@@ -243,24 +309,70 @@ mod tests {
 
     #[test]
     fn the_fused_block_is_bit_identical_to_its_steps() {
-        let (ch, d, h, w) = (8, 5, 6, 11);
+        fused_matches_steps(8, false);
+    }
+
+    #[test]
+    fn with_winograd_the_fused_block_is_bit_identical_to_its_steps_by_winograd() {
+        // 9 channels: a whole and a partial block of output channels.
+        fused_matches_steps(9, true);
+    }
+
+    /// The block against its unfused steps, the 5x5 convolutions direct or
+    /// by F(2x2, 5x5) (`winograd`, weights of the transformed length), for
+    /// any split into tasks and bands.
+    fn fused_matches_steps(ch: usize, winograd: bool) {
+        let (d, h, w) = (5, 6, 11);
+        let five = |act| {
+            let k = conv3d(ch, [d, h, w], 5, act);
+            if winograd {
+                Conv { layout: WeightLayout::Blocked, ..k }
+            } else {
+                k
+            }
+        };
         let (att, gate, agg) = (
-            conv3d(ch, [d, h, w], 5, Activation::LeakyRelu(0.01)),
+            five(Activation::LeakyRelu(0.01)),
             conv3d(ch, [d, h, w], 1, Activation::Sigmoid),
-            conv3d(ch, [d, h, w], 5, Activation::LeakyRelu(0.01)),
+            five(Activation::LeakyRelu(0.01)),
         );
+        let one = |k: Conv| Conv { input: [1, h, w], output: [1, h, w], ..k };
+        let w_len = |i: usize, k: &Conv| {
+            if winograd && i != 1 {
+                Cgf::by_winograd(one(*k), 1).w_len()
+            } else {
+                k.w_len()
+            }
+        };
         let x = to_f16(&values(1, ch * d * h * w));
         let c = to_f16(&values(2, ch * h * w));
         let ws: Vec<Vec<f16>> =
-            [&att, &gate, &agg].iter().enumerate().map(|(i, k)| to_f16(&values(3 + i as u64, k.w_len()))).collect();
+            [&att, &gate, &agg].iter().enumerate().map(|(i, k)| to_f16(&values(3 + i as u64, w_len(i, k)))).collect();
         let bs: Vec<Vec<f32>> = (0..3).map(|i| values(7 + i, ch)).collect();
         // The unfused steps: broadcast add, convolution, gate, product, add, convolution.
         let vol = ch * d * h * w;
         let bcast =
             |op| Binary { op, out: [1, 1, 1, ch, d, h * w], a: [1, 1, 1, ch, d, h * w], b: [1, 1, 1, ch, 1, h * w] };
+        // The 5x5 convolutions by F(2x2, 5x5) level by level (as one 3D
+        // convolution of kernel depth 1 they would be the same).
         let run = |k: &Conv, i: usize, src: &[f16]| {
             let mut out = vec![f16::ZERO; vol];
-            conv(k, src, &ws[i], Some(&bs[i]), &mut out).unwrap();
+            if winograd && i != 1 {
+                let wk = Cgf::by_winograd(one(*k), 1);
+                let mut work = vec![0f32; wk.work_len()];
+                let (mut level, mut got) = (vec![f16::ZERO; ch * h * w], vec![f16::ZERO; ch * h * w]);
+                for z in 0..d {
+                    for ci in 0..ch {
+                        level[ci * h * w..][..h * w].copy_from_slice(&src[(ci * d + z) * h * w..][..h * w]);
+                    }
+                    winograd_par(&crate::Sequential, &wk, &level, &ws[i], Some(&bs[i]), &mut got, &mut work).unwrap();
+                    for co in 0..ch {
+                        out[(co * d + z) * h * w..][..h * w].copy_from_slice(&got[co * h * w..][..h * w]);
+                    }
+                }
+            } else {
+                conv(k, src, &ws[i], Some(&bs[i]), &mut out).unwrap();
+            }
             out
         };
         let mut a = vec![f16::ZERO; vol];
@@ -273,7 +385,6 @@ mod tests {
         let mut sum = vec![f16::ZERO; vol];
         binary(&same, &m, &x, &mut sum).unwrap();
         let want = run(&agg, 2, &sum);
-        let one = |k: Conv| Conv { input: [1, h, w], output: [1, h, w], ..k };
         let p = Cgf {
             channels: ch,
             levels: d,
@@ -283,11 +394,13 @@ mod tests {
             gate: one(gate),
             agg: one(agg),
             bands: 3,
+            winograd,
         };
         let mut got = vec![f16::ZERO; vol];
         let mut work = vec![f16::ZERO; p.work_len()];
+        let mut wwork = vec![f32::NAN; p.winograd_work_len()];
         let (wa, wg, wy) = ((&ws[0][..], &bs[0][..]), (&ws[1][..], &bs[1][..]), (&ws[2][..], &bs[2][..]));
-        cgf_par(&crate::Sequential, &p, &x, &c, wa, wg, wy, &mut got, &mut work).unwrap();
+        cgf_par(&crate::Sequential, &p, &x, &c, wa, wg, wy, &mut got, &mut work, &mut wwork).unwrap();
         let bits = |v: &[f16]| v.iter().map(|e| e.to_bits()).collect::<Vec<u16>>();
         assert_eq!(bits(&got), bits(&want));
         // Split over any number of tasks, run in any order: the same bits,
@@ -296,9 +409,19 @@ mod tests {
         for (bands, tasks) in [(3, 2), (3, 3), (3, 7), (1, 2), (1, 3), (1, 7)] {
             let q = Cgf { bands, ..p };
             let (mut split, mut work) = (vec![f16::ZERO; vol], vec![f16::ZERO; q.work_len()]);
+            let mut wwork = vec![f32::NAN; q.winograd_work_len()];
             let par = crate::testutil::Backwards(tasks);
-            cgf_par(&par, &q, &x, &c, wa, wg, wy, &mut split, &mut work).unwrap();
+            cgf_par(&par, &q, &x, &c, wa, wg, wy, &mut split, &mut work, &mut wwork).unwrap();
             assert_eq!(bits(&split), bits(&want), "{bands} bands, {tasks} tasks");
+        }
+        // Work of the wrong length, or (with Winograd) direct-length weights, is refused.
+        let mut wwork = vec![0f32; p.winograd_work_len() + 1];
+        assert!(cgf_par(&crate::Sequential, &p, &x, &c, wa, wg, wy, &mut got, &mut work, &mut wwork).is_err());
+        if winograd {
+            let direct = to_f16(&values(9, att.w_len()));
+            let mut wwork = vec![0f32; p.winograd_work_len()];
+            let wa = (&direct[..], &bs[0][..]);
+            assert!(cgf_par(&crate::Sequential, &p, &x, &c, wa, wg, wy, &mut got, &mut work, &mut wwork).is_err());
         }
     }
 }

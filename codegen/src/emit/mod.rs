@@ -261,16 +261,23 @@ fn step(c: &Compiled, i: usize, s: &Step, views: &std::collections::HashMap<usiz
                         ),
                     )
                 }
-                Kernel::Cgf(_) => (
-                    format!(
-                        "P.check({}, {}, [{}, {}, {}], {}, {}) && {} == P.channels && {} == P.channels && {} == P.channels",
-                        in_lens[0], in_lens[1], in_lens[2], in_lens[4], in_lens[6], out_lens[0], out_lens[1], in_lens[3], in_lens[5], in_lens[7]
-                    ),
-                    format!(
-                        "par, &P, {}, {}, ({}, {}), ({}, {}), ({}, {}), y0, y1",
-                        in_exprs[0], in_exprs[1], in_exprs[2], in_exprs[3], in_exprs[4], in_exprs[5], in_exprs[6], in_exprs[7]
-                    ),
-                ),
+                Kernel::Cgf(_) => {
+                    // The F(2x2, 5x5) work, where the block has it.
+                    let (wlen, wwork) = match out_lens.get(2) {
+                        Some(len) => (len.to_string(), "y2"),
+                        None => ("0".into(), "&mut []"),
+                    };
+                    (
+                        format!(
+                            "P.check({}, {}, [{}, {}, {}], {}, [{}, {wlen}]) && {} == P.channels && {} == P.channels && {} == P.channels",
+                            in_lens[0], in_lens[1], in_lens[2], in_lens[4], in_lens[6], out_lens[0], out_lens[1], in_lens[3], in_lens[5], in_lens[7]
+                        ),
+                        format!(
+                            "par, &P, {}, {}, ({}, {}), ({}, {}), ({}, {}), y0, y1, {wwork}",
+                            in_exprs[0], in_exprs[1], in_exprs[2], in_exprs[3], in_exprs[4], in_exprs[5], in_exprs[6], in_exprs[7]
+                        ),
+                    )
+                }
                 Kernel::Softmax(_) | Kernel::TopKRegression(_) | Kernel::Place(_) | Kernel::Strided(_) => {
                     (format!("P.check({}, {})", in_lens[0], out_lens[0]), format!("par, &P, {}, y0", in_exprs[0]))
                 }

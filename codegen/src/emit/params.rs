@@ -159,7 +159,7 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
         Kernel::Cgf(p) => (
             "rt::cgf::Cgf",
             format!(
-                "rt::cgf::Cgf {{ channels: {}, levels: {}, height: {}, width: {}, att: {}, gate: {}, agg: {}, bands: {} }}",
+                "rt::cgf::Cgf {{ channels: {}, levels: {}, height: {}, width: {}, att: {}, gate: {}, agg: {}, bands: {}, winograd: {} }}",
                 p.channels,
                 p.levels,
                 p.height,
@@ -167,7 +167,8 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
                 conv(&p.att),
                 conv(&p.gate),
                 conv(&p.agg),
-                p.bands
+                p.bands,
+                p.winograd
             ),
         ),
         Kernel::ContextUpsample(p) => {
