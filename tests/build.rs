@@ -40,7 +40,8 @@ fn main() {
         ("synth_64x128_blocks_unfused", "cgi_stereo_synth.onnx", 64, 128, true, false, false, false),
         ("synth_256x512_blocks_unfused", "cgi_stereo_synth.onnx", 256, 512, true, false, false, false),
         ("synth_384x1248_blocks_unfused", "cgi_stereo_synth.onnx", 384, 1248, true, false, false, false),
-        // The host demo's build: 3x3 and 3x3x3 convolutions by F(2x2, 3x3).
+        // The host demo's build: 3x3 and 3x3x3 convolutions by F(2x2, 3x3),
+        // the 32- and 48-channel CGF blocks' 5x5 ones by F(2x2, 5x5).
         ("synth_256x512_winograd", "cgi_stereo_synth.onnx", 256, 512, true, true, false, true),
     ]);
     // CGI_STEREO_TESTS_RESOLUTIONS=HxW[,HxW..]: only the kernels at these

@@ -68,8 +68,10 @@ impl Builder {
     }
 
     /// Compute 3x3 and 3x3x3 convolutions of stride 1 by Winograd's F(2x2,
-    /// 3x3) (default off: on, fewer multiply-adds, but 16/9 of those layers'
-    /// weight bytes and a work buffer; see [`crate::Options::winograd`]).
+    /// 3x3), and 5x5 ones (the CGF blocks' among them) by F(2x2, 5x5), where
+    /// it pays off (default off: on, fewer multiply-adds, but 16/9 or 36/25
+    /// of those layers' weight bytes and a work buffer; see
+    /// [`crate::Options::winograd`]).
     pub fn winograd(mut self, on: bool) -> Self {
         self.options.winograd = on;
         self

@@ -69,10 +69,13 @@ pub struct Options {
     /// least 32 (2D) or 16 (3D) output channels by Winograd's F(2x2, 3x3)
     /// ([`cgi_stereo_runtime::conv::winograd`]): 4/9 of the multiply-adds,
     /// their weights 16/9 the size, an f32 work buffer per band; a pair of
-    /// convolutions one of which is so computed is not streamed. Default off:
-    /// at 256x512 the weights grow from 5,849,728 to 7,014,464 bytes and the
-    /// arena (4 threads) from 7,199,744 to 8,930,304, over 15 MiB together
-    /// (stop 36).
+    /// convolutions one of which is so computed is not streamed. Also the
+    /// 5x5 convolutions of 32 or more output channels and 64 or more output
+    /// pixels, those of the CGF blocks included, by F(2x2, 5x5): 36/100 of
+    /// the multiply-adds, weights 36/25 the size. Default off: at 256x512 the
+    /// weights grow from 5,849,728 to 7,160,896 bytes (7,014,464 with
+    /// F(2x2, 3x3) alone, stop 36) and the arena (4 threads) from 7,199,744
+    /// to 8,930,304, over 15 MiB together.
     pub winograd: bool,
 }
 

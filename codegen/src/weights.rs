@@ -119,7 +119,7 @@ pub struct ConvBlocking {
     pub ksize: usize,
     /// ONNX ConvTranspose layout (`[c_in, c_out / groups, k..]`).
     pub transposed: bool,
-    /// Transformed for F(2x2, 3x3) ([`Weights::conv_winograd`]).
+    /// Transformed for F(2x2, 3x3) or F(2x2, 5x5) ([`Weights::conv_winograd`]).
     pub winograd: bool,
     /// A transposed convolution's weights re-laid out for the ordinary
     /// convolution to its phases ([`Weights::conv_relaid`]).

@@ -4,7 +4,9 @@
 //! 3x3 convolutions of 32 or more output channels and 3x3x3 ones of 16 or more
 //! run by Winograd's F(2x2, 3x3) (when it came in, for 32 or more of either:
 //! 629.2 M -> 598.7 M instructions per inference on the Cortex-A76); the image
-//! has RAM to spare for the larger weights and arena.
+//! has RAM to spare for the larger weights and arena. The CGF blocks' 5x5
+//! convolutions stay direct: at 64x128 their planes (8x16 at 16 channels,
+//! 4x8 and 2x4 at 32 and 48) are below what F(2x2, 5x5) pays off for.
 
 use std::path::PathBuf;
 

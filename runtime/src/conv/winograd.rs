@@ -74,10 +74,14 @@ pub const MIN_CHANNELS: usize = 32;
 pub const MIN_CHANNELS_3D: usize = 16;
 /// Output pixels of a slice (16 tiles) from which F(2x2, 5x5) pays off.
 pub const MIN_PIXELS_5X5: usize = 64;
-/// Input columns the tiles read (at most: a 6x6 tile reads 4 past its 2).
-const COLS: usize = 2 * TILES + 4;
+/// Input columns the tiles of a 4x4 (6x6) transform read: 2 (4) past their 2.
+const COLS: usize = 2 * TILES + 2;
 /// Even (or odd) columns among them.
-const HALF: usize = TILES + 2;
+const HALF: usize = TILES + 1;
+/// [`COLS`] of F(2x2, 5x5).
+const COLS_5X5: usize = 2 * TILES + 4;
+/// [`HALF`] of F(2x2, 5x5).
+const HALF_5X5: usize = TILES + 2;
 
 /// A convolution [`Winograd::applies`] to, and the bands of output rows that
 /// may be computed at once (each with its own work memory).
@@ -243,10 +247,39 @@ pub fn winograd_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     Ok(())
 }
 
-/// Output rows `rows` of one image, on the widest SIMD the CPU has (chosen as
-/// for the direct convolution).
-#[allow(unsafe_code)]
+/// Output rows `rows` of one image, by F(2x2, 3x3) or F(2x2, 5x5) as the
+/// kernel's size says.
 fn band<I: Element, W: Element, O: Element, R: Rows<O>>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut R,
+    rows: Range<usize>,
+    work: &mut [f32],
+) -> Result<(), Error> {
+    if p.kernel[1] == 5 {
+        band_on::<I, W, O, R, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(p, x, w, b, y, rows, work)
+    } else {
+        band_on::<I, W, O, R, 4, POSITIONS, HALF, COLS>(p, x, w, b, y, rows, work)
+    }
+}
+
+/// [`tiles`] on the widest SIMD the CPU has (chosen as for the direct
+/// convolution). Each tile size is its own function per instruction set:
+/// with both inlined into one, the 3D 3x3x3 16 -> 16 at 24x32x64 took 9-11
+/// ms against 6-10 before F(2x2, 5x5) came in (one AVX2 core, stop 43).
+#[allow(unsafe_code)]
+fn band_on<
+    I: Element,
+    W: Element,
+    O: Element,
+    R: Rows<O>,
+    const A: usize,
+    const P: usize,
+    const H: usize,
+    const C: usize,
+>(
     p: &Conv,
     x: &[I],
     w: &[W],
@@ -260,20 +293,29 @@ fn band<I: Element, W: Element, O: Element, R: Rows<O>>(
         let f16c = std::is_x86_feature_detected!("f16c");
         if f16c && std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU reports AVX-512F and F16C, the features the function enables.
-            return unsafe { band_avx512(p, x, w, b, y, rows, work) };
+            return unsafe { band_avx512::<I, W, O, R, A, P, H, C>(p, x, w, b, y, rows, work) };
         }
         if f16c && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU reports AVX2, FMA and F16C, the features the function enables.
-            return unsafe { band_avx2(p, x, w, b, y, rows, work) };
+            return unsafe { band_avx2::<I, W, O, R, A, P, H, C>(p, x, w, b, y, rows, work) };
         }
     }
-    band_body::<I, W, O, R, BASE_ISA>(p, x, w, b, y, rows, work)
+    tiles::<I, W, O, R, BASE_ISA, A, P, H, C>(p, x, w, b, y, rows, work)
 }
 
-/// [`band_body`] compiled for AVX-512F.
+/// [`tiles`] compiled for AVX-512F.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[target_feature(enable = "avx512f,f16c")]
-fn band_avx512<I: Element, W: Element, O: Element, R: Rows<O>>(
+fn band_avx512<
+    I: Element,
+    W: Element,
+    O: Element,
+    R: Rows<O>,
+    const A: usize,
+    const P: usize,
+    const H: usize,
+    const C: usize,
+>(
     p: &Conv,
     x: &[I],
     w: &[W],
@@ -282,13 +324,22 @@ fn band_avx512<I: Element, W: Element, O: Element, R: Rows<O>>(
     rows: Range<usize>,
     work: &mut [f32],
 ) -> Result<(), Error> {
-    band_body::<I, W, O, R, AVX512>(p, x, w, b, y, rows, work)
+    tiles::<I, W, O, R, AVX512, A, P, H, C>(p, x, w, b, y, rows, work)
 }
 
-/// [`band_body`] compiled for AVX2.
+/// [`tiles`] compiled for AVX2.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[target_feature(enable = "avx2,fma,f16c")]
-fn band_avx2<I: Element, W: Element, O: Element, R: Rows<O>>(
+fn band_avx2<
+    I: Element,
+    W: Element,
+    O: Element,
+    R: Rows<O>,
+    const A: usize,
+    const P: usize,
+    const H: usize,
+    const C: usize,
+>(
     p: &Conv,
     x: &[I],
     w: &[W],
@@ -297,7 +348,7 @@ fn band_avx2<I: Element, W: Element, O: Element, R: Rows<O>>(
     rows: Range<usize>,
     work: &mut [f32],
 ) -> Result<(), Error> {
-    band_body::<I, W, O, R, AVX2>(p, x, w, b, y, rows, work)
+    tiles::<I, W, O, R, AVX2, A, P, H, C>(p, x, w, b, y, rows, work)
 }
 
 /// The tile rows that cover output rows `rows` (`oz * oh + oy`), in chunks of
@@ -307,27 +358,23 @@ fn band_avx2<I: Element, W: Element, O: Element, R: Rows<O>>(
 /// transform the input slices the slice's depth taps read that the previous
 /// slice did not, then per block of output channels multiply, gather the
 /// outputs and store the rows inside `rows`.
+///
+/// Tiles of `A x A` input pixels (`A` 4 for a 3x3 kernel, 6 for a 5x5 one),
+/// `P = A * A` transformed positions, rows of `C` input columns (`H` even or
+/// odd ones) per chunk.
 #[inline(always)]
-pub(super) fn band_body<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
-    p: &Conv,
-    x: &[I],
-    w: &[W],
-    b: Option<&[f32]>,
-    y: &mut R,
-    rows: Range<usize>,
-    work: &mut [f32],
-) -> Result<(), Error> {
-    if p.kernel[1] == 5 {
-        tiles::<I, W, O, R, ISA, 6, POSITIONS_5X5>(p, x, w, b, y, rows, work)
-    } else {
-        tiles::<I, W, O, R, ISA, 4, POSITIONS>(p, x, w, b, y, rows, work)
-    }
-}
-
-/// [`band_body`] for tiles of `A x A` input pixels (`A` 4 for a 3x3 kernel,
-/// 6 for a 5x5 one), `P = A * A` transformed positions.
-#[inline(always)]
-fn tiles<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8, const A: usize, const P: usize>(
+#[allow(clippy::too_many_arguments)]
+pub(super) fn tiles<
+    I: Element,
+    W: Element,
+    O: Element,
+    R: Rows<O>,
+    const ISA: u8,
+    const A: usize,
+    const P: usize,
+    const H: usize,
+    const C: usize,
+>(
     p: &Conv,
     x: &[I],
     w: &[W],
@@ -388,7 +435,7 @@ fn tiles<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8, const A:
                 for iz in needed.clone().filter(|iz| !held.contains(iz)) {
                     for j in 0..k {
                         let tiles = (ty0 + j, tx0, n, j * n, count);
-                        transform_input::<I, ISA, A>(p, x, (iz, iz % depth * p.c_in), tiles, work)?;
+                        transform_input::<I, ISA, A, H, C>(p, x, (iz, iz % depth * p.c_in), tiles, work)?;
                     }
                 }
                 held = needed;
@@ -457,7 +504,7 @@ const fn chunk_tiles(tiles_x: usize) -> NonZeroUsize {
 /// tile `tx0 + t` in lane `lane0 + t`; input outside the image is 0. Lanes
 /// past the `n` tiles (`count > n`) get values of stale input.
 #[inline(always)]
-fn transform_input<I: Element, const ISA: u8, const A: usize>(
+fn transform_input<I: Element, const ISA: u8, const A: usize, const H: usize, const C: usize>(
     p: &Conv,
     x: &[I],
     (iz, tap0): (usize, usize),
@@ -473,10 +520,10 @@ fn transform_input<I: Element, const ISA: u8, const A: usize>(
     let lo = c0.max(0) as usize;
     let hi = ((c0 + cols as isize).max(0) as usize).min(iw);
     let at = (lo as isize - c0) as usize;
-    let mut d = [[0f32; COLS]; A];
+    let mut d = [[0f32; C]; A];
     // The rows of `d`, then of `B^T d`, each split into its even and odd columns.
-    let mut split = [[[0f32; HALF]; A]; 2];
-    let mut bt = [[[0f32; HALF]; A]; 2];
+    let mut split = [[[0f32; H]; A]; 2];
+    let mut bt = [[[0f32; H]; A]; 2];
     for ci in 0..p.c_in {
         for (k, row) in d.iter_mut().enumerate() {
             row.iter_mut().take(cols).for_each(|v| *v = 0.0);
@@ -557,7 +604,7 @@ fn bt6_inner(j: usize, [a1, a2, a3, a4]: [f32; 4]) -> f32 {
 /// d0 - d2, d1 + d2, d2 - d1, d1 - d3; for a 6x6 one, [`bt6_first`] and
 /// [`bt6_inner`].
 #[inline(always)]
-fn transform_rows<const A: usize>(d: &[[f32; HALF]; A], s: &mut [[f32; HALF]; A]) {
+fn transform_rows<const A: usize, const H: usize>(d: &[[f32; H]; A], s: &mut [[f32; H]; A]) {
     match (d.as_slice(), s.as_mut_slice()) {
         ([d0, d1, d2, d3], [s0, s1, s2, s3]) => {
             let outs = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
@@ -569,7 +616,7 @@ fn transform_rows<const A: usize>(d: &[[f32; HALF]; A], s: &mut [[f32; HALF]; A]
             }
         }
         ([d0, d1, d2, d3, d4, d5], [s0, s1, s2, s3, s4, s5]) => {
-            for t in 0..HALF {
+            for t in 0..H {
                 let inner = [d1[t], d2[t], d3[t], d4[t]];
                 s0[t] = bt6_first(d0[t], d2[t], d4[t]);
                 s1[t] = bt6_inner(1, inner);

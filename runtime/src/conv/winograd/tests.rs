@@ -227,8 +227,21 @@ fn case(seed: u64, p: Conv, bias: bool) {
     let mut portable = vec![f16::ZERO; p.y_len()];
     let rows = p.output[0] * p.output[1];
     let mut out = Planes::new(&mut portable, 0, rows, p.output[2]);
-    band_body::<f16, f16, f16, _, PORTABLE>(&p, &x, &wt, bb, &mut out, 0..rows, &mut work[..k.band_work_len()])
-        .unwrap();
+    let mine = &mut work[..k.band_work_len()];
+    if r == 5 {
+        tiles::<f16, f16, f16, _, PORTABLE, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(
+            &p,
+            &x,
+            &wt,
+            bb,
+            &mut out,
+            0..rows,
+            mine,
+        )
+    } else {
+        tiles::<f16, f16, f16, _, PORTABLE, 4, POSITIONS, HALF, COLS>(&p, &x, &wt, bb, &mut out, 0..rows, mine)
+    }
+    .unwrap();
     assert_eq!(bits(&y), bits(&portable), "SIMD path differs from the portable path");
     for tasks in [2, 3, 7] {
         let mut split = vec![f16::ZERO; p.y_len()];
