@@ -137,7 +137,8 @@ impl Winograd {
     /// F(2x2, 5x5) (36 products for 100) pays off from [`MIN_CHANNELS`]
     /// output channels and [`MIN_PIXELS_5X5`] output pixels. Stop 43 timed
     /// the CGF's and AFV's 5x5 convolutions on one AVX2 core (Zen 3, minima
-    /// of 15 runs of every level, direct against F(2x2, 5x5)): 8 -> 8 at
+    /// of 15 runs of every level, direct against F(2x2, 5x5), one sitting;
+    /// the README's Speed section has the ranges of all): 8 -> 8 at
     /// 64x128 0.67x; 16 -> 16 at 32x64 0.96x and at 48x156 0.87x; 32 -> 32
     /// at 16x32 1.35x and at 24x78 1.21x; 48 -> 48 at 8x16 1.63x and at
     /// 12x39 1.45x; but 32 -> 32 at 4x8 1.01x and 48 -> 48 at 2x4 0.47x,
@@ -267,8 +268,9 @@ fn band<I: Element, W: Element, O: Element, R: Rows<O>>(
 
 /// [`tiles`] on the widest SIMD the CPU has (chosen as for the direct
 /// convolution). Each tile size is its own function per instruction set:
-/// with both inlined into one, the 3D 3x3x3 16 -> 16 at 24x32x64 took 9-11
-/// ms against 6-10 before F(2x2, 5x5) came in (one AVX2 core, stop 43).
+/// with both inlined into one, the 3D 3x3x3 16 -> 16 at 24x32x64 took
+/// 9.1-10.6 ms against 5.9-9.8 before F(2x2, 5x5) came in (one AVX2 core,
+/// stop 43, alternating runs).
 #[allow(unsafe_code)]
 fn band_on<
     I: Element,
