@@ -270,8 +270,12 @@ fn band<I: Element, W: Element, O: Element, R: Rows<O>>(
 /// convolution). Each tile size is its own function per instruction set:
 /// with both inlined into one, the 3D 3x3x3 16 -> 16 at 24x32x64 took
 /// 9.1-10.6 ms against 5.9-9.8 before F(2x2, 5x5) came in (one AVX2 core,
-/// stop 43, alternating runs).
+/// stop 43, alternating runs). Never inlined, so that the stack frame of a
+/// call holds only its own size's work arrays: inlined into [`band`], both
+/// sizes' arrays shared one frame, and the bare-metal aarch64 image's stack
+/// use went from 46,624 to 87,104 bytes.
 #[allow(unsafe_code)]
+#[inline(never)]
 fn band_on<
     I: Element,
     W: Element,
