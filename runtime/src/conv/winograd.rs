@@ -574,10 +574,16 @@ fn transform_input<I: Element, const ISA: u8, const A: usize, const H: usize, co
             for (v, ((a0, a2), a4)) in v.get_mut(span(0)).ok_or(bad)?.iter_mut().zip(ends) {
                 *v = bt6_first(*a0, *a2, *a4);
             }
-            for j in 1..5 {
-                for (v, ((a1, a2), (a3, a4))) in v.get_mut(span(j)).ok_or(bad)?.iter_mut().zip(inner.clone()) {
-                    *v = bt6_inner(j, [*a1, *a2, *a3, *a4]);
-                }
+            // Rows 1 to 4 in one pass, which shares their terms: the four
+            // rows of `v`, `taps * TILES` apart.
+            let stride = taps * TILES;
+            let four = v.get_mut(row(1)..row(4) + count).ok_or(bad)?;
+            let (v1, rest) = four.split_at_mut_checked(stride).ok_or(bad)?;
+            let (v2, rest) = rest.split_at_mut_checked(stride).ok_or(bad)?;
+            let (v3, v4) = rest.split_at_mut_checked(stride).ok_or(bad)?;
+            let outs = v1.iter_mut().zip(v2.iter_mut()).zip(v3.iter_mut().zip(v4.iter_mut()));
+            for (((v1, v2), (v3, v4)), ((a1, a2), (a3, a4))) in outs.take(count).zip(inner) {
+                [*v1, *v2, *v3, *v4] = bt6_inner([*a1, *a2, *a3, *a4]);
             }
             for (v, ((a1, a3), a5)) in v.get_mut(span(5)).ok_or(bad)?.iter_mut().zip(o0.iter().zip(o1).zip(o2)) {
                 *v = bt6_first(*a1, *a3, *a5);
@@ -594,16 +600,13 @@ fn bt6_first(a0: f32, a2: f32, a4: f32) -> f32 {
     4.0 * a0 - 5.0 * a2 + a4
 }
 
-/// Rows 1 to 4 (`j`) of `B^T` for a 6x6 tile, of `a1..=a4`:
+/// Rows 1 to 4 of `B^T` for a 6x6 tile, of `a1..=a4`:
 /// `(a4 - 4 a2) ± (a3 - 4 a1)` and `(a4 - a2) ± 2 (a3 - a1)`.
 #[inline(always)]
-fn bt6_inner(j: usize, [a1, a2, a3, a4]: [f32; 4]) -> f32 {
-    match j {
-        1 => (a4 - 4.0 * a2) + (a3 - 4.0 * a1),
-        2 => (a4 - 4.0 * a2) - (a3 - 4.0 * a1),
-        3 => (a4 - a2) + 2.0 * (a3 - a1),
-        _ => (a4 - a2) - 2.0 * (a3 - a1),
-    }
+fn bt6_inner([a1, a2, a3, a4]: [f32; 4]) -> [f32; 4] {
+    let (p, q) = (a4 - 4.0 * a2, a3 - 4.0 * a1);
+    let (r, s) = (a4 - a2, 2.0 * (a3 - a1));
+    [p + q, p - q, r + s, r - s]
 }
 
 /// `B^T d` of the `A` rows `d`, column by column. For a 4x4 tile: rows
@@ -623,12 +626,8 @@ fn transform_rows<const A: usize, const H: usize>(d: &[[f32; H]; A], s: &mut [[f
         }
         ([d0, d1, d2, d3, d4, d5], [s0, s1, s2, s3, s4, s5]) => {
             for t in 0..H {
-                let inner = [d1[t], d2[t], d3[t], d4[t]];
                 s0[t] = bt6_first(d0[t], d2[t], d4[t]);
-                s1[t] = bt6_inner(1, inner);
-                s2[t] = bt6_inner(2, inner);
-                s3[t] = bt6_inner(3, inner);
-                s4[t] = bt6_inner(4, inner);
+                [s1[t], s2[t], s3[t], s4[t]] = bt6_inner([d1[t], d2[t], d3[t], d4[t]]);
                 s5[t] = bt6_first(d1[t], d3[t], d5[t]);
             }
         }
@@ -718,11 +717,13 @@ fn output_6x6(m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5], o: usize, bias: f32,
     let pairs = l0.as_chunks_mut::<2>().0.iter_mut().zip(l1.as_chunks_mut::<2>().0.iter_mut());
     for (t, (q0, q1)) in pairs.enumerate().take(TILES) {
         let v = |e: usize| m[e][o][t];
-        // `A^T M`: rows 0 and 1 of transformed column `j`.
-        let col = |j: usize| [v(j), v(6 + j), v(12 + j), v(18 + j), v(24 + j), v(30 + j)];
-        let cols = [col(0), col(1), col(2), col(3), col(4), col(5)];
-        let a = cols.map(at0);
-        let b = cols.map(at1);
+        // `A^T M`: rows 0 and 1 of transformed column `j`, written out (an
+        // array of columns mapped by `at0` and `at1` ran as scalar code: at
+        // 16 -> 16 it took most of the kernel's time).
+        let r0 = |j: usize| v(j) + v(6 + j) + v(12 + j) + v(18 + j) + v(24 + j);
+        let r1 = |j: usize| (v(6 + j) - v(12 + j)) + 2.0 * (v(18 + j) - v(24 + j)) + v(30 + j);
+        let a = [r0(0), r0(1), r0(2), r0(3), r0(4), r0(5)];
+        let b = [r1(0), r1(1), r1(2), r1(3), r1(4), r1(5)];
         // Then `A`: columns 2t and 2t + 1 of tile t, side by side.
         *q0 = [at0(a) + bias, at1(a) + bias];
         *q1 = [at0(b) + bias, at1(b) + bias];
