@@ -735,7 +735,7 @@ impl Ctx<'_> {
                 let p = rt::cgf::Cgf { channels, levels, height, width, att, gate, agg, bands: self.bands, winograd };
                 let five = |this: &mut Self, i: usize, k: &rt::conv::Conv| {
                     if winograd {
-                        this.winograd_weight(node, i, &rt::cgf::Cgf::by_winograd(*k, 1))
+                        this.winograd_weight(node, i, &Winograd { conv: *k, bands: 1 })
                     } else {
                         this.conv_weight(node, i, k, false)
                     }
