@@ -359,7 +359,7 @@ pub(crate) fn computes_by_winograd(g: &Graph, n: &Node) -> bool {
 }
 
 /// Pad a shape with leading 1s to the runtime's fixed rank.
-fn shape6(node: &Node, s: &[usize]) -> std::result::Result<[usize; MAX_RANK], Diagnostic> {
+fn full_rank(node: &Node, s: &[usize]) -> std::result::Result<[usize; MAX_RANK], Diagnostic> {
     if s.len() > MAX_RANK {
         return Err(Diagnostic::node(
             &node.name,
@@ -373,7 +373,7 @@ fn shape6(node: &Node, s: &[usize]) -> std::result::Result<[usize; MAX_RANK], Di
 }
 
 /// Left-pad a per-axis vector to the runtime's fixed rank.
-fn pad6<T: Copy>(v: &[T], fill: T) -> [T; MAX_RANK] {
+fn pad_rank<T: Copy>(v: &[T], fill: T) -> [T; MAX_RANK] {
     let mut out = [fill; MAX_RANK];
     out[MAX_RANK - v.len()..].copy_from_slice(v);
     out
@@ -860,10 +860,10 @@ impl Ctx<'_> {
                     }
                 };
                 let p = rt::layout::Strided {
-                    out: shape6(node, &out_shape)?,
+                    out: full_rank(node, &out_shape)?,
                     x_len: x.iter().product(),
                     start,
-                    strides: pad6(&per_axis, 0),
+                    strides: pad_rank(&per_axis, 0),
                 };
                 vec![self.step(node, Kernel::Strided(p), vec![self.runtime(node, 0)?])]
             }
@@ -872,9 +872,9 @@ impl Ctx<'_> {
                 let geom = resolve::pad(g, node, &x)?;
                 let begin: Vec<isize> = geom.begin.iter().map(|v| *v as isize).collect();
                 let p = rt::layout::Pad {
-                    inp: shape6(node, &x)?,
-                    out: shape6(node, &geom.out_shape)?,
-                    begin: pad6(&begin, 0),
+                    inp: full_rank(node, &x)?,
+                    out: full_rank(node, &geom.out_shape)?,
+                    begin: pad_rank(&begin, 0),
                     value: geom.value,
                 };
                 vec![self.step(node, Kernel::Pad(p), vec![self.runtime(node, 0)?])]
@@ -898,8 +898,8 @@ impl Ctx<'_> {
             Op::Resize { .. } => {
                 let x = x_shape(0);
                 let geom = resolve::resize(g, node, &x)?;
-                let inp = shape6(node, &x)?;
-                let out = shape6(node, &geom.out_shape)?;
+                let inp = full_rank(node, &x)?;
+                let out = full_rank(node, &geom.out_shape)?;
                 // Leading padded axes have length 1: source index 0.
                 let mut table: Vec<f64> = vec![0.0; MAX_RANK - x.len()];
                 for m in &geom.maps {
@@ -957,10 +957,10 @@ impl Ctx<'_> {
             )],
             Op::Where => {
                 let p = rt::elementwise::Select {
-                    out: shape6(node, &out_shape)?,
-                    cond: shape6(node, &x_shape(0))?,
-                    a: shape6(node, &x_shape(1))?,
-                    b: shape6(node, &x_shape(2))?,
+                    out: full_rank(node, &out_shape)?,
+                    cond: full_rank(node, &x_shape(0))?,
+                    a: full_rank(node, &x_shape(1))?,
+                    b: full_rank(node, &x_shape(2))?,
                 };
                 let inputs = vec![self.operand(node, 0)?, self.operand(node, 1)?, self.operand(node, 2)?];
                 vec![self.step(node, Kernel::Select(p), inputs)]
@@ -1026,7 +1026,7 @@ fn in_place_concat(
     placed
 }
 
-type Shape6 = [usize; MAX_RANK];
+type RankShape = [usize; MAX_RANK];
 
 /// Broadcast shapes of a binary op, right-aligned and with adjacent axes merged
 /// where both operands are either full or broadcast alike, padded to the
@@ -1036,7 +1036,7 @@ fn collapse_broadcast(
     a: &[usize],
     b: &[usize],
     out: &[usize],
-) -> std::result::Result<((Shape6, Shape6), Shape6), Diagnostic> {
+) -> std::result::Result<((RankShape, RankShape), RankShape), Diagnostic> {
     let r = out.len();
     let align = |s: &[usize]| -> Vec<usize> {
         let mut v = vec![1; r - s.len()];
@@ -1068,7 +1068,8 @@ fn collapse_broadcast(
             format!("broadcast of {a:?} and {b:?} needs more than {MAX_RANK} axes"),
         ));
     }
-    let pick =
-        |f: fn(&(usize, usize, usize)) -> usize| -> Shape6 { pad6(&groups.iter().map(f).collect::<Vec<_>>(), 1) };
+    let pick = |f: fn(&(usize, usize, usize)) -> usize| -> RankShape {
+        pad_rank(&groups.iter().map(f).collect::<Vec<_>>(), 1)
+    };
     Ok(((pick(|g| g.0), pick(|g| g.1)), pick(|g| g.2)))
 }

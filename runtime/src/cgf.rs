@@ -348,8 +348,12 @@ mod tests {
         let bs: Vec<Vec<f32>> = (0..3).map(|i| values(7 + i, ch)).collect();
         // The unfused steps: broadcast add, convolution, gate, product, add, convolution.
         let vol = ch * d * h * w;
-        let bcast =
-            |op| Binary { op, out: [1, 1, 1, ch, d, h * w], a: [1, 1, 1, ch, d, h * w], b: [1, 1, 1, ch, 1, h * w] };
+        let bcast = |op| Binary {
+            op,
+            out: [1, 1, 1, 1, ch, d, h * w],
+            a: [1, 1, 1, 1, ch, d, h * w],
+            b: [1, 1, 1, 1, ch, 1, h * w],
+        };
         // The 5x5 convolutions by F(2x2, 5x5) level by level (as one 3D
         // convolution of kernel depth 1 they would be the same).
         let run = |k: &Conv, i: usize, src: &[f16]| {
@@ -377,8 +381,12 @@ mod tests {
         let s = run(&gate, 1, &run(&att, 0, &a));
         let mut m = vec![f16::ZERO; vol];
         binary(&bcast(BinaryOp::Mul), &s, &c, &mut m).unwrap();
-        let same =
-            Binary { op: BinaryOp::Add, out: [1, 1, 1, 1, 1, vol], a: [1, 1, 1, 1, 1, vol], b: [1, 1, 1, 1, 1, vol] };
+        let same = Binary {
+            op: BinaryOp::Add,
+            out: [1, 1, 1, 1, 1, 1, vol],
+            a: [1, 1, 1, 1, 1, 1, vol],
+            b: [1, 1, 1, 1, 1, 1, vol],
+        };
         let mut sum = vec![f16::ZERO; vol];
         binary(&same, &m, &x, &mut sum).unwrap();
         let want = run(&agg, 2, &sum);

@@ -392,7 +392,12 @@ mod tests {
     #[test]
     fn broadcasting_matches_explicit_indexing() {
         // a: [2, 1, 4], b: [1, 3, 1] -> [2, 3, 4]
-        let p = Binary { op: BinaryOp::Sub, out: [1, 1, 1, 2, 3, 4], a: [1, 1, 1, 2, 1, 4], b: [1, 1, 1, 1, 3, 1] };
+        let p = Binary {
+            op: BinaryOp::Sub,
+            out: [1, 1, 1, 1, 2, 3, 4],
+            a: [1, 1, 1, 1, 2, 1, 4],
+            b: [1, 1, 1, 1, 1, 3, 1],
+        };
         let a = to_f16(&values(1, 8));
         let b = values(2, 3);
         let mut y = vec![0f32; 24];
@@ -413,7 +418,12 @@ mod tests {
     #[test]
     fn a_split_over_tasks_gives_the_sequential_output() {
         // a: [2, 1, 5, 7], b: [1, 3, 1, 7] -> [2, 3, 5, 7]: 30 rows of 7.
-        let p = Binary { op: BinaryOp::Mul, out: [1, 1, 2, 3, 5, 7], a: [1, 1, 2, 1, 5, 7], b: [1, 1, 1, 3, 1, 7] };
+        let p = Binary {
+            op: BinaryOp::Mul,
+            out: [1, 1, 1, 2, 3, 5, 7],
+            a: [1, 1, 1, 2, 1, 5, 7],
+            b: [1, 1, 1, 1, 3, 1, 7],
+        };
         let (a, b) = (to_f16(&values(3, 70)), values(4, 21));
         let mut want = vec![f16::ZERO; 210];
         binary(&p, &a, &b, &mut want).unwrap();
@@ -429,9 +439,9 @@ mod tests {
         // Without broadcasting, one axis of 1000 (split inside the row).
         let p = Binary {
             op: BinaryOp::Sub,
-            out: [1, 1, 1, 1, 1, 1000],
-            a: [1, 1, 1, 1, 1, 1000],
-            b: [1, 1, 1, 1, 1, 1000],
+            out: [1, 1, 1, 1, 1, 1, 1000],
+            a: [1, 1, 1, 1, 1, 1, 1000],
+            b: [1, 1, 1, 1, 1, 1, 1000],
         };
         let (a, b) = (values(5, 1000), to_f16(&values(6, 1000)));
         for tasks in 1..5 {
@@ -443,14 +453,14 @@ mod tests {
 
     #[test]
     fn scalar_operands_on_both_sides() {
-        let p = Binary { op: BinaryOp::Div, out: [1, 1, 1, 1, 2, 3], a: [1; 6], b: [1, 1, 1, 1, 2, 3] };
+        let p = Binary { op: BinaryOp::Div, out: [1, 1, 1, 1, 1, 2, 3], a: [1; 7], b: [1, 1, 1, 1, 1, 2, 3] };
         let a = [2.0f32];
         let b = to_f16(&[1.0, 2.0, 4.0, 8.0, 0.5, -1.0]);
         let mut y = vec![f16::ZERO; 6];
         binary(&p, &a, &b, &mut y).unwrap();
         let got: std::vec::Vec<f32> = y.iter().map(|v| v.to_f32()).collect();
         assert_eq!(got, [2.0, 1.0, 0.5, 0.25, 4.0, -2.0]);
-        let p2 = Binary { op: BinaryOp::Max, out: [1; 6], a: [1; 6], b: [1; 6] };
+        let p2 = Binary { op: BinaryOp::Max, out: [1; 7], a: [1; 7], b: [1; 7] };
         let mut y = [0f32];
         binary(&p2, &[3.0f32], &[5.0f32], &mut y).unwrap();
         assert_eq!(y, [5.0]);
@@ -458,7 +468,7 @@ mod tests {
 
     #[test]
     fn bad_broadcast_is_an_error() {
-        let p = Binary { op: BinaryOp::Add, out: [1, 1, 1, 1, 2, 3], a: [1, 1, 1, 1, 2, 2], b: [1; 6] };
+        let p = Binary { op: BinaryOp::Add, out: [1, 1, 1, 1, 1, 2, 3], a: [1, 1, 1, 1, 1, 2, 2], b: [1; 7] };
         let mut y = [0f32; 6];
         assert!(binary(&p, &[0f32; 4], &[0f32], &mut y).is_err());
     }
@@ -466,7 +476,7 @@ mod tests {
     #[test]
     fn select_broadcasts_condition_and_values() {
         // cond [2, 1], a [1, 3], b scalar -> [2, 3]
-        let p = Select { out: [1, 1, 1, 1, 2, 3], cond: [1, 1, 1, 1, 2, 1], a: [1, 1, 1, 1, 1, 3], b: [1; 6] };
+        let p = Select { out: [1, 1, 1, 1, 1, 2, 3], cond: [1, 1, 1, 1, 1, 2, 1], a: [1, 1, 1, 1, 1, 1, 3], b: [1; 7] };
         let mut y = [0f32; 6];
         select(&p, &[1i64, 0], &[1.0f32, 2.0, 3.0], &[-1.0f32], &mut y).unwrap();
         assert_eq!(y, [1.0, 2.0, 3.0, -1.0, -1.0, -1.0]);

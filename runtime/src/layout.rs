@@ -354,17 +354,17 @@ mod tests {
     fn slice_with_negative_step_and_transpose() {
         // x: [3, 4]; y = x[2:0:-1, 1:4:2] -> [[9, 11], [5, 7]]
         let x = iota(12);
-        let p = Strided { out: [1, 1, 1, 1, 2, 2], x_len: 12, start: 9, strides: [0, 0, 0, 0, -4, 2] };
+        let p = Strided { out: [1, 1, 1, 1, 1, 2, 2], x_len: 12, start: 9, strides: [0, 0, 0, 0, 0, -4, 2] };
         let mut y = vec![0f32; 4];
         strided(&p, &x, &mut y).unwrap();
         assert_eq!(y, [9.0, 11.0, 5.0, 7.0]);
         // Transpose [3, 4] -> [4, 3]
-        let p = Strided { out: [1, 1, 1, 1, 4, 3], x_len: 12, start: 0, strides: [0, 0, 0, 0, 1, 4] };
+        let p = Strided { out: [1, 1, 1, 1, 1, 4, 3], x_len: 12, start: 0, strides: [0, 0, 0, 0, 0, 1, 4] };
         let mut y = vec![0f32; 12];
         strided(&p, &x, &mut y).unwrap();
         assert_eq!(&y[..6], &[0.0, 4.0, 8.0, 1.0, 5.0, 9.0]);
         // Out-of-bounds strides are refused.
-        let p = Strided { out: [1, 1, 1, 1, 4, 4], x_len: 12, start: 0, strides: [0, 0, 0, 0, 4, 1] };
+        let p = Strided { out: [1, 1, 1, 1, 1, 4, 4], x_len: 12, start: 0, strides: [0, 0, 0, 0, 0, 4, 1] };
         assert!(strided(&p, &x, &mut [0f32; 16]).is_err());
     }
 
@@ -375,10 +375,10 @@ mod tests {
         let plane = 2 * 3 * 4;
         let x = iota(8 * plane);
         let p = Strided {
-            out: [2, 2, 3, 2, 4, 2],
+            out: [1, 2, 2, 3, 2, 4, 2],
             x_len: 8 * plane,
             start: 0,
-            strides: [12, 4 * plane as isize, 4, 2 * plane as isize, 1, plane as isize],
+            strides: [0, 12, 4 * plane as isize, 4, 2 * plane as isize, 1, plane as isize],
         };
         let mut want = vec![0f32; 8 * plane];
         for (z, m, c, q) in
@@ -450,13 +450,15 @@ mod tests {
     fn pad_and_crop() {
         // x: [2, 3] padded by (1 row before, 2 cols before, 1 col after), then cropped.
         let x = iota(6);
-        let p = Pad { inp: [1, 1, 1, 1, 2, 3], out: [1, 1, 1, 1, 3, 6], begin: [0, 0, 0, 0, 1, 2], value: -1.0 };
+        let p =
+            Pad { inp: [1, 1, 1, 1, 1, 2, 3], out: [1, 1, 1, 1, 1, 3, 6], begin: [0, 0, 0, 0, 0, 1, 2], value: -1.0 };
         let mut y = vec![0f32; 18];
         pad(&p, &x, &mut y).unwrap();
         assert_eq!(&y[..6], &[-1.0; 6]);
         assert_eq!(&y[6..12], &[-1.0, -1.0, 0.0, 1.0, 2.0, -1.0]);
         assert_eq!(&y[12..], &[-1.0, -1.0, 3.0, 4.0, 5.0, -1.0]);
-        let p = Pad { inp: [1, 1, 1, 1, 2, 3], out: [1, 1, 1, 1, 2, 1], begin: [0, 0, 0, 0, 0, -2], value: 0.0 };
+        let p =
+            Pad { inp: [1, 1, 1, 1, 1, 2, 3], out: [1, 1, 1, 1, 1, 2, 1], begin: [0, 0, 0, 0, 0, 0, -2], value: 0.0 };
         let mut y = vec![0f32; 2];
         pad(&p, &x, &mut y).unwrap();
         assert_eq!(y, [2.0, 5.0]);

@@ -87,8 +87,8 @@ mod tests {
 
     #[test]
     fn nearest_x4_upsample() {
-        let p = Resize { inp: [1, 1, 1, 2, 2, 3], out: [1, 1, 1, 2, 8, 12] };
-        let mut table: Vec<i32> = vec![0, 0, 0, 0, 1];
+        let p = Resize { inp: [1, 1, 1, 1, 2, 2, 3], out: [1, 1, 1, 1, 2, 8, 12] };
+        let mut table: Vec<i32> = vec![0, 0, 0, 0, 0, 1];
         table.extend((0..8).map(|i| i / 4));
         table.extend((0..12).map(|i| i / 4));
         let x: Vec<f32> = (0..12).map(|v| v as f32).collect();
@@ -105,8 +105,8 @@ mod tests {
 
     #[test]
     fn out_of_range_table_is_an_error() {
-        let p = Resize { inp: [1, 1, 1, 1, 1, 2], out: [1, 1, 1, 1, 1, 2] };
-        let table = [0, 0, 0, 0, 0, 0, 2];
+        let p = Resize { inp: [1, 1, 1, 1, 1, 1, 2], out: [1, 1, 1, 1, 1, 1, 2] };
+        let table = [0, 0, 0, 0, 0, 0, 0, 2];
         let mut y = [0f32; 2];
         assert!(resize_nearest(&p, &[1f32, 2.0], &table, &mut y).is_err());
     }

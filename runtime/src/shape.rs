@@ -1,8 +1,10 @@
 //! Fixed-rank shapes for the general (broadcasting, strided) kernels.
 
-/// Every general kernel works on 6-d shapes; lower ranks are padded with
-/// leading 1s by the generator.
-pub const MAX_RANK: usize = 6;
+/// Every general kernel works on 7-d shapes; lower ranks are padded with
+/// leading 1s by the generator. Seven since stop 44: the copy that
+/// interleaves a 3D transposed convolution's phases has an output channel
+/// axis and a position and a phase axis per spatial axis.
+pub const MAX_RANK: usize = 7;
 
 /// A shape padded to [`MAX_RANK`] dimensions.
 pub type Shape = [usize; MAX_RANK];

@@ -234,7 +234,7 @@ mod tests {
         let mut c = vec![f16::ZERO; n];
         unary(&Unary { op: UnaryOp::Cast, len: n }, &ix, &mut c).unwrap();
         let mut m = vec![f16::ZERO; n];
-        let flat = [1, 1, 1, 1, 1, n];
+        let flat = [1, 1, 1, 1, 1, 1, n];
         binary(&Binary { op: BinaryOp::Mul, out: flat, a: flat, b: flat }, &c, &w, &mut m).unwrap();
         let mut want = vec![f16::ZERO; outer * inner];
         reduce(&Reduce { op: ReduceOp::Sum, outer, len: k, inner }, &m, &mut want).unwrap();
