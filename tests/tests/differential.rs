@@ -264,14 +264,21 @@ fn random_graphs_agree_with_tract() {
     assert!(compared >= 950, "only {compared} graphs compared");
 }
 
-/// Transposed convolutions of stride 2, kernel 4 and padding 1 to one
-/// channel block of phases (3D to 1 channel, 2D to 2, 1D to 4, with and
-/// without bias and activation) are computed by the phase convolution and its
-/// interleaving copy, and agree with tract like every other graph.
+/// Transposed convolutions of stride 2, kernel 4 and padding 1 where the
+/// phases pay off (3D to 1 and to 3 channels, 2D to 2 and from 128 channels
+/// to 9, 1D to 4, with and without bias and activation) are computed by the
+/// phase convolution and its interleaving copy, and agree with tract like
+/// every other graph.
 #[test]
 fn transposed_convolutions_by_phases_agree_with_tract() {
-    let cases: [(&[usize], usize, bool); 4] =
-        [(&[1, 3, 3, 4, 5], 1, true), (&[1, 3, 5, 6], 2, false), (&[1, 2, 7], 4, true), (&[1, 4, 2, 3, 2], 1, false)];
+    let cases: [(&[usize], usize, bool); 6] = [
+        (&[1, 3, 3, 4, 5], 1, true),
+        (&[1, 3, 5, 6], 2, false),
+        (&[1, 2, 7], 4, true),
+        (&[1, 4, 2, 3, 2], 1, false),
+        (&[1, 5, 3, 4, 6], 3, true),
+        (&[1, 128, 5, 7], 9, true),
+    ];
     for (seed, (x_shape, c_out, bias)) in cases.into_iter().enumerate() {
         let n = x_shape.len() - 2;
         let c_in = x_shape[1] as i64;

@@ -1,18 +1,24 @@
-//! A transposed convolution of stride 2, kernel 4 and padding 1 to so few
-//! channels that its output phases fit one channel block, lowered as an
-//! ordinary convolution to those phases plus an interleaving copy.
+//! A transposed convolution of stride 2, kernel 4 and padding 1, lowered as
+//! an ordinary convolution to its output phases plus an interleaving copy,
+//! where that is faster than the transposed kernel ([`PhaseSplit::pays_off`]).
 //!
 //! Output element `o = 2m + p` of such an axis receives kernel taps `k = 1, 3`
 //! from inputs `m, m - 1` (phase `p = 0`) or taps `k = 0, 2` from inputs
-//! `m + 1, m` (phase 1): every phase is a 3-tap convolution of the input
-//! with padding 1 (input `m + t - 1` for tap `t`, kernel tap `k = p + 3 - 2t`
-//! where that lies in `0..4`, zero otherwise). With `n` such axes the
-//! `c_out * 2^n` phase channels are one convolution that reads each input
-//! stretch once for all of them, where the transposed kernel would run a
-//! channel block for `c_out` channels alone (the network's last 3D layer, 16
-//! to 1 channel: 6.8 ms at 256x512, a block kernel with one of its eight
-//! channels in use). The phases' zero taps cost `(3/2)^n` times the
-//! multiply-adds; `totals:` still counts the transposed convolution's.
+//! `m + 1, m` (phase 1). So every phase is a 2-tap convolution of the input
+//! with padding 1, whose output `j` reads inputs `j - 1 + t` with kernel tap
+//! `k = 3 - p - 2t`: phase `p`'s element `m` is its output `m + p`, and each
+//! phase has one output more than the input along the axis. With `n` such
+//! axes the `c_out * 2^n` phase channels are one convolution that reads each
+//! input stretch once for all of them. Every tap is one of the transposed
+//! kernel's (no zeros); the extra output row, column and slice cost
+//! `prod (len + 1) / len` times the multiply-adds. `totals:` still counts the
+//! transposed convolution's.
+//!
+//! Until stop 44 the phases were 3-tap convolutions with zero taps (output as
+//! long as the input, `(3/2)^n` times the multiply-adds), used only where the
+//! phase channels fit one channel block: the network's last 3D layer, 16 to 1
+//! channel (6.8 ms at 256x512 by the transposed kernel, a block kernel with
+//! one of its eight channels in use).
 
 use cgi_stereo_runtime as rt;
 use rt::conv::{Conv, OC_BLOCK};
@@ -20,7 +26,9 @@ use rt::layout::Strided;
 use rt::shape::MAX_RANK;
 
 /// Taps of a phase convolution per split axis.
-const TAPS: usize = 3;
+const TAPS: usize = 2;
+/// Input channels from which a 2D split pays off ([`PhaseSplit::pays_off`]).
+const MIN_CHANNELS_IN_2D: usize = 128;
 
 /// A transposed convolution computed by phases.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -57,13 +65,17 @@ impl PhaseSplit {
             *s = halving;
         }
         let phases = 1usize << split.iter().filter(|s| **s).count();
-        if phases == 1 || p.c_out * phases > OC_BLOCK {
+        if phases == 1 || !Self::pays_off(p, phases) {
             return None;
         }
         let per_axis = |on: usize, off: usize| split.map(|s| if s { on } else { off });
+        let mut output = p.input;
+        for (o, s) in output.iter_mut().zip(split) {
+            *o += usize::from(s);
+        }
         let conv = Conv {
             c_out: p.c_out * phases,
-            output: p.input,
+            output,
             kernel: per_axis(TAPS, 1),
             stride: [1; 3],
             dilation: [1; 3],
@@ -72,6 +84,21 @@ impl PhaseSplit {
         };
         let s = PhaseSplit { transposed: *p, conv, split };
         (s.interleave_axes().len() <= MAX_RANK).then_some(s)
+    }
+
+    /// Whether the phases beat the transposed kernel for `p` (split into
+    /// `phases`): in 3D (`phases == 8`), where the phase channels fit one
+    /// channel block (the transposed kernel would run a block for a few
+    /// channels), and in 2D from [`MIN_CHANNELS_IN_2D`] input channels.
+    /// Stop 44 timed the network's transposed convolutions alone on one AVX2
+    /// core (minima of 15 runs, the interleaving copy not included) and in
+    /// the network (per-step minima, copy included). At 256x512 the 3D ones
+    /// took 0.35-0.82 of the transposed kernel's time alone (0.35: 16 -> 1),
+    /// the 2D ones from 160 and 192 channels 0.79-0.85, but 2D 64 -> 24
+    /// 1.28, 32 -> 32 1.12 and 64 -> 9 (the superpixel head, with the copy)
+    /// 1.03.
+    fn pays_off(p: &Conv, phases: usize) -> bool {
+        phases == 8 || p.c_out * phases <= OC_BLOCK || p.c_in >= MIN_CHANNELS_IN_2D
     }
 
     /// Phase channels per output channel.
@@ -94,7 +121,7 @@ impl PhaseSplit {
                     for (t, [tz, ty, tx]) in taps([td, th, tw]).enumerate() {
                         let k = |a: usize, t: usize| {
                             if self.split[a] {
-                                (parity[a] + 3).checked_sub(2 * t).filter(|k| *k < 4)
+                                (3 - parity[a].min(1)).checked_sub(2 * t)
                             } else {
                                 Some(0)
                             }
@@ -148,10 +175,13 @@ impl PhaseSplit {
         let mut axes = vec![(self.transposed.c_out, self.phases() * plane)];
         let mut weight = self.phases();
         for ((len, along), split) in self.conv.output.into_iter().zip(along).zip(self.split) {
-            axes.push((len, along));
             if split {
+                // Output `2m + p` is phase `p`'s element `m + p`.
                 weight /= 2;
-                axes.push((2, weight * plane));
+                axes.push((len.saturating_sub(1), along));
+                axes.push((2, weight * plane + along));
+            } else {
+                axes.push((len, along));
             }
         }
         axes.retain(|(len, _)| *len != 1);
@@ -260,10 +290,17 @@ mod tests {
 
     #[test]
     fn phases_then_interleave_equal_the_transposed_convolution() {
-        for (c_in, c_out, input) in [(3, 1, [3, 4, 5]), (2, 2, [1, 3, 4]), (2, 1, [1, 5, 2]), (3, 2, [1, 1, 6])] {
+        let cases = [
+            (3, 1, [3, 4, 5]),
+            (2, 2, [1, 3, 4]),
+            (2, 1, [1, 5, 2]),
+            (3, 2, [1, 1, 6]),
+            (2, 3, [2, 3, 4]),
+            (128, 9, [1, 3, 4]),
+        ];
+        for (c_in, c_out, input) in cases {
             let p = transposed(c_in, c_out, input);
             let s = PhaseSplit::of(&p).unwrap_or_else(|| panic!("{input:?} {c_out} should split"));
-            assert!(s.conv.c_out <= OC_BLOCK);
             let x = values(p.x_len(), 1);
             let w = values(p.w_len(), 2);
             let want = reference(&p, &x, &w);
@@ -276,14 +313,16 @@ mod tests {
     }
 
     #[test]
-    fn only_stride_two_kernel_four_padding_one_to_one_block() {
+    fn only_stride_two_kernel_four_padding_one_where_it_pays_off() {
         let p = transposed(4, 1, [3, 4, 5]);
-        assert!(PhaseSplit::of(&Conv { c_out: 2, ..p }).is_none(), "16 phase channels");
+        assert!(PhaseSplit::of(&Conv { c_out: 2, ..p }).is_some(), "3D: always");
         assert!(PhaseSplit::of(&Conv { pad: [1, 1, 0], output: [6, 8, 9], ..p }).is_none(), "padding 0");
         assert!(PhaseSplit::of(&Conv { kernel: [4, 4, 3], output: [6, 8, 9], ..p }).is_none(), "kernel 3");
         assert!(PhaseSplit::of(&Conv { groups: 2, c_in: 4, c_out: 2, ..p }).is_none(), "groups");
         assert!(PhaseSplit::of(&Conv { dilation: [1, 2, 1], ..p }).is_none(), "dilation");
-        assert!(PhaseSplit::of(&transposed(4, 9, [1, 4, 5])).is_none(), "36 phase channels");
-        assert!(PhaseSplit::of(&transposed(4, 2, [1, 4, 5])).is_some());
+        assert!(PhaseSplit::of(&transposed(4, 2, [1, 4, 5])).is_some(), "2D to one block of phases");
+        assert!(PhaseSplit::of(&transposed(128, 9, [1, 64, 128])).is_some(), "2D from 128 channels");
+        assert!(PhaseSplit::of(&transposed(64, 9, [1, 64, 128])).is_none(), "2D 64 -> 9 (the superpixel head)");
+        assert!(PhaseSplit::of(&transposed(32, 32, [1, 64, 128])).is_none(), "2D 32 -> 32");
     }
 }
