@@ -491,6 +491,18 @@ impl Ctx<'_> {
         })
     }
 
+    /// Whether every node that reads `node`'s weights is a transposed
+    /// convolution, lowered alike: weights that a streamed pair also reads (the
+    /// right feature network's twin of a left layer) stay in the transposed
+    /// layout for both, stored once.
+    fn weights_only_transposed(&self, node: &Node) -> bool {
+        let Some(w) = node.input(1) else { return false };
+        let readers = self.g.consumers();
+        readers.get(w).is_some_and(|r| {
+            r.iter().all(|&i| matches!(self.g.nodes.get(i).map(|n| &n.op), Some(Op::ConvTranspose(_))))
+        })
+    }
+
     /// Transposed convolution `node` computed by `split`: the ordinary
     /// convolution to the phase channels, into a work buffer, then the copy
     /// that interleaves them into the output.
@@ -572,7 +584,9 @@ impl Ctx<'_> {
                 let transposed = matches!(node.op, Op::ConvTranspose(_));
                 let p = Self::conv_params(node, a, &x_shape(0), &x_shape(1), transposed)?;
                 if let Some(split) = transposed.then(|| PhaseSplit::of(&p)).flatten() {
-                    return self.by_phases(node, &split);
+                    if self.weights_only_transposed(node) {
+                        return self.by_phases(node, &split);
+                    }
                 }
                 let wino = (self.winograd && !transposed && by_winograd(&p))
                     .then_some(Winograd { conv: p, bands: self.bands });

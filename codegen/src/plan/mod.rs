@@ -292,8 +292,9 @@ pub fn container(within: &[Option<(usize, usize)>], mut t: usize) -> Option<(usi
 }
 
 /// Decide which of the lowering's in-place candidates (a concatenation input
-/// its producer could write straight into the concatenation) to take: one at a
-/// time, largest first, each kept when it makes neither the planned arena
+/// its producer could write straight into the concatenation) to take: those of
+/// one concatenation together first, then one at a time, largest first, each
+/// kept when it makes neither the planned arena
 /// ([`searched_greedy`]) nor the schedule's peak of live bytes larger (writing
 /// early into a long-lived concatenation can). A taken candidate's copy step
 /// is removed. Returns how many were taken.
@@ -320,7 +321,37 @@ pub fn choose_in_place(p: &mut Program) -> usize {
     };
     let mut peak = cost(&within, &skip);
     let mut taken = 0;
+    // First all candidates of one concatenation together: each alone can
+    // raise the peak where together they do not (a producer with work of its
+    // own, such as a transposed convolution by phases, live beside the
+    // concatenation and its other input).
+    let mut containers: Vec<usize> = cands.iter().map(|(_, _, c, _)| *c).collect();
+    containers.sort_unstable();
+    containers.dedup();
+    for container in containers {
+        let group: Vec<_> = cands.iter().filter(|(_, _, c, _)| *c == container).copied().collect();
+        if group.len() < 2 {
+            continue;
+        }
+        for &(s, t, c, off) in &group {
+            within[t] = Some((c, off));
+            skip[s] = true;
+        }
+        let trial = cost(&within, &skip);
+        if trial.0 <= peak.0 && trial.1 <= peak.1 {
+            peak = trial;
+            taken += group.len();
+        } else {
+            for &(s, t, ..) in &group {
+                within[t] = None;
+                skip[s] = false;
+            }
+        }
+    }
     for (s, t, c, off) in cands {
+        if skip[s] {
+            continue;
+        }
         within[t] = Some((c, off));
         skip[s] = true;
         let trial = cost(&within, &skip);
