@@ -583,7 +583,7 @@ impl Ctx<'_> {
             Op::Conv(a) | Op::ConvTranspose(a) => {
                 let transposed = matches!(node.op, Op::ConvTranspose(_));
                 let p = Self::conv_params(node, a, &x_shape(0), &x_shape(1), transposed)?;
-                if let Some(split) = transposed.then(|| PhaseSplit::of(&p)).flatten() {
+                if let Some(split) = transposed.then(|| PhaseSplit::of(&p, self.winograd)).flatten() {
                     if self.weights_only_transposed(node) {
                         return self.by_phases(node, &split);
                     }

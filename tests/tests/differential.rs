@@ -265,10 +265,10 @@ fn random_graphs_agree_with_tract() {
 }
 
 /// Transposed convolutions of stride 2, kernel 4 and padding 1 where the
-/// phases pay off (3D to 1 and to 3 channels, 2D to 2 and from 128 channels
-/// to 9, 1D to 4, with and without bias and activation) are computed by the
-/// phase convolution and its interleaving copy, and agree with tract like
-/// every other graph.
+/// phases pay off in the speed build (3D to 1 and to 3 channels, 2D to 2 and
+/// from 128 channels to 9, 1D to 4, with and without bias and activation) are
+/// computed by the phase convolution and its interleaving copy, and agree
+/// with tract like every other graph.
 #[test]
 fn transposed_convolutions_by_phases_agree_with_tract() {
     let cases: [(&[usize], usize, bool); 6] = [
@@ -308,6 +308,9 @@ fn transposed_convolutions_by_phases_agree_with_tract() {
         let src = parse::decode(&bytes, std::path::Path::new("phases.onnx")).expect("decode");
         let mut options = Options::generic(vec![x_shape.to_vec()]);
         options.f32_reference = true;
+        // The speed build (Winograd on), which also splits 3D layers to more
+        // channels and 2D ones from 128 input channels.
+        options.winograd = true;
         let compiled = compile::compile_source(&src, &options).expect("compile");
         let kernels: Vec<&str> = compiled.program.steps.iter().map(|s| s.kernel.name()).collect();
         assert!(

@@ -47,7 +47,7 @@ impl PhaseSplit {
     /// one group, every spatial axis either unused (length and kernel 1) or
     /// of stride 2, kernel 4, dilation 1, begin padding 1 and an output twice
     /// the input, and `c_out * 2^axes` channels in one block.
-    pub fn of(p: &Conv) -> Option<Self> {
+    pub fn of(p: &Conv, speed: bool) -> Option<Self> {
         if p.batch != 1 || p.groups != 1 {
             return None;
         }
@@ -65,7 +65,7 @@ impl PhaseSplit {
             *s = halving;
         }
         let phases = 1usize << split.iter().filter(|s| **s).count();
-        if phases == 1 || !Self::pays_off(p, phases) {
+        if phases == 1 || !Self::pays_off(p, phases, speed) {
             return None;
         }
         let per_axis = |on: usize, off: usize| split.map(|s| if s { on } else { off });
@@ -87,9 +87,16 @@ impl PhaseSplit {
     }
 
     /// Whether the phases beat the transposed kernel for `p` (split into
-    /// `phases`): in 3D (`phases == 8`), where the phase channels fit one
-    /// channel block (the transposed kernel would run a block for a few
-    /// channels), and in 2D from [`MIN_CHANNELS_IN_2D`] input channels.
+    /// `phases`): where the phase channels fit one channel block (the
+    /// transposed kernel would run a block for a few channels), and with
+    /// `speed` (the generator's Winograd option, the host build that trades
+    /// arena for speed) also in 3D (`phases == 8`) and in 2D from
+    /// [`MIN_CHANNELS_IN_2D`] input channels. Without `speed` those stay
+    /// with the transposed kernel: the 3D 32 -> 16 layer's phase tensor,
+    /// live beside the concatenation after it, raised the default arena at
+    /// 256x512 from 6,727,424 to 6,827,264 bytes, past the 12 MiB of arena
+    /// plus weights.
+    ///
     /// Stop 44 timed the network's transposed convolutions alone on one AVX2
     /// core (minima of 15 runs, the interleaving copy not included) and in
     /// the network (per-step minima, copy included). At 256x512 the 3D ones
@@ -97,8 +104,8 @@ impl PhaseSplit {
     /// the 2D ones from 160 and 192 channels 0.79-0.85, but 2D 64 -> 24
     /// 1.28, 32 -> 32 1.12 and 64 -> 9 (the superpixel head, with the copy)
     /// 1.03.
-    fn pays_off(p: &Conv, phases: usize) -> bool {
-        phases == 8 || p.c_out * phases <= OC_BLOCK || p.c_in >= MIN_CHANNELS_IN_2D
+    fn pays_off(p: &Conv, phases: usize, speed: bool) -> bool {
+        p.c_out * phases <= OC_BLOCK || (speed && (phases == 8 || p.c_in >= MIN_CHANNELS_IN_2D))
     }
 
     /// Phase channels per output channel.
@@ -300,7 +307,7 @@ mod tests {
         ];
         for (c_in, c_out, input) in cases {
             let p = transposed(c_in, c_out, input);
-            let s = PhaseSplit::of(&p).unwrap_or_else(|| panic!("{input:?} {c_out} should split"));
+            let s = PhaseSplit::of(&p, true).unwrap_or_else(|| panic!("{input:?} {c_out} should split"));
             let x = values(p.x_len(), 1);
             let w = values(p.w_len(), 2);
             let want = reference(&p, &x, &w);
@@ -315,14 +322,21 @@ mod tests {
     #[test]
     fn only_stride_two_kernel_four_padding_one_where_it_pays_off() {
         let p = transposed(4, 1, [3, 4, 5]);
-        assert!(PhaseSplit::of(&Conv { c_out: 2, ..p }).is_some(), "3D: always");
-        assert!(PhaseSplit::of(&Conv { pad: [1, 1, 0], output: [6, 8, 9], ..p }).is_none(), "padding 0");
-        assert!(PhaseSplit::of(&Conv { kernel: [4, 4, 3], output: [6, 8, 9], ..p }).is_none(), "kernel 3");
-        assert!(PhaseSplit::of(&Conv { groups: 2, c_in: 4, c_out: 2, ..p }).is_none(), "groups");
-        assert!(PhaseSplit::of(&Conv { dilation: [1, 2, 1], ..p }).is_none(), "dilation");
-        assert!(PhaseSplit::of(&transposed(4, 2, [1, 4, 5])).is_some(), "2D to one block of phases");
-        assert!(PhaseSplit::of(&transposed(128, 9, [1, 64, 128])).is_some(), "2D from 128 channels");
-        assert!(PhaseSplit::of(&transposed(64, 9, [1, 64, 128])).is_none(), "2D 64 -> 9 (the superpixel head)");
-        assert!(PhaseSplit::of(&transposed(32, 32, [1, 64, 128])).is_none(), "2D 32 -> 32");
+        let fast = |c: &Conv| PhaseSplit::of(c, true).is_some();
+        assert!(fast(&p) && PhaseSplit::of(&p, false).is_some(), "3D to one block of phases: always");
+        assert!(fast(&Conv { c_out: 2, ..p }), "3D to 16 phase channels: with speed");
+        assert!(PhaseSplit::of(&Conv { c_out: 2, ..p }, false).is_none(), "3D to 16 phase channels: not without");
+        assert!(!fast(&Conv { pad: [1, 1, 0], output: [6, 8, 9], ..p }), "padding 0");
+        assert!(!fast(&Conv { kernel: [4, 4, 3], output: [6, 8, 9], ..p }), "kernel 3");
+        assert!(!fast(&Conv { groups: 2, c_in: 4, c_out: 2, ..p }), "groups");
+        assert!(!fast(&Conv { dilation: [1, 2, 1], ..p }), "dilation");
+        assert!(PhaseSplit::of(&transposed(4, 2, [1, 4, 5]), false).is_some(), "2D to one block of phases");
+        assert!(fast(&transposed(128, 9, [1, 64, 128])), "2D from 128 channels, with speed");
+        assert!(
+            PhaseSplit::of(&transposed(128, 9, [1, 64, 128]), false).is_none(),
+            "2D from 128 channels, not without"
+        );
+        assert!(!fast(&transposed(64, 9, [1, 64, 128])), "2D 64 -> 9 (the superpixel head)");
+        assert!(!fast(&transposed(32, 32, [1, 64, 128])), "2D 32 -> 32");
     }
 }
