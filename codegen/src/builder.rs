@@ -67,10 +67,11 @@ impl Builder {
         self
     }
 
-    /// Compute 3x3 and 3x3x3 convolutions of stride 1 by Winograd's F(2x2,
-    /// 3x3), and 5x5 ones (the CGF blocks' among them) by F(2x2, 5x5), where
-    /// it pays off (default off: on, fewer multiply-adds, but 16/9 or 36/25
-    /// of those layers' weight bytes and a work buffer; see
+    /// Compute 3x3 and 3x3x3 convolutions of stride 1 by Winograd's F(4x4,
+    /// 3x3) or F(2x2, 3x3), and 5x5 ones (the CGF blocks' among them) by
+    /// F(2x2, 5x5), where it pays off, and split more transposed
+    /// convolutions into phases (default off: on, fewer multiply-adds, but
+    /// up to 4 times those layers' weight bytes and a work buffer; see
     /// [`crate::Options::winograd`]).
     pub fn winograd(mut self, on: bool) -> Self {
         self.options.winograd = on;

@@ -66,16 +66,19 @@ pub struct Options {
     /// threads. Any thread count gives the same output.
     pub threads: usize,
     /// Compute 3x3 (2D) and `kd`x3x3 (3D) convolutions of stride 1 with at
-    /// least 32 (2D) or 16 (3D) output channels by Winograd's F(2x2, 3x3)
-    /// ([`cgi_stereo_runtime::conv::winograd`]): 4/9 of the multiply-adds,
-    /// their weights 16/9 the size, an f32 work buffer per band; a pair of
+    /// least 32 (2D) or 16 (3D) output channels by Winograd's minimal
+    /// filtering ([`cgi_stereo_runtime::conv::winograd`]): by F(4x4, 3x3)
+    /// where an output slice has at least 512 pixels (1/4 of the
+    /// multiply-adds, weights 4 times the size), else by F(2x2, 3x3) (4/9,
+    /// weights 16/9 the size), with an f32 work buffer per band; a pair of
     /// convolutions one of which is so computed is not streamed. Also the
     /// 5x5 convolutions of 32 or more output channels and 64 or more output
     /// pixels, those of the CGF blocks included, by F(2x2, 5x5): 36/100 of
-    /// the multiply-adds, weights 36/25 the size. Default off: at 256x512 the
-    /// weights grow from 5,849,728 to 7,160,896 bytes (7,014,464 with
-    /// F(2x2, 3x3) alone, stop 36) and the arena (4 threads) from 7,199,744
-    /// to 8,930,304, over 15 MiB together.
+    /// the multiply-adds, weights 36/25 the size. Transposed convolutions
+    /// split into phases more widely (see `PhaseSplit` in the lowering).
+    /// Default off: at 256x512 the weights grow from 5,844,864 to
+    /// 10,210,432 bytes and the arena (4 threads) from 6,727,424 to
+    /// 9,585,664, 19.8 MB together (stop 45).
     pub winograd: bool,
 }
 

@@ -588,8 +588,11 @@ impl Ctx<'_> {
                         return self.by_phases(node, &split);
                     }
                 }
-                let wino = (self.winograd && !transposed && by_winograd(&p))
-                    .then_some(Winograd { conv: p, bands: self.bands });
+                let wino = (self.winograd && !transposed && by_winograd(&p)).then_some(Winograd {
+                    conv: p,
+                    bands: self.bands,
+                    tile: Winograd::best_tile(&p),
+                });
                 let w = match wino {
                     Some(k) => self.winograd_weight(node, 1, &k)?,
                     None => self.conv_weight(node, 1, &p, transposed)?,
@@ -749,7 +752,7 @@ impl Ctx<'_> {
                 let p = rt::cgf::Cgf { channels, levels, height, width, att, gate, agg, bands: self.bands, winograd };
                 let five = |this: &mut Self, i: usize, k: &rt::conv::Conv| {
                     if winograd {
-                        this.winograd_weight(node, i, &Winograd { conv: *k, bands: 1 })
+                        this.winograd_weight(node, i, &Winograd { conv: *k, bands: 1, tile: 2 })
                     } else {
                         this.conv_weight(node, i, k, false)
                     }

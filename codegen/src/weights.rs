@@ -207,12 +207,13 @@ impl Weights {
     }
 
     /// The entry for the 3x3 weights `t` (`[c_out, c_in, 3, 3]`, or `[c_out,
-    /// c_in, kd, 3, 3]` in 3D) of a convolution computed by F(2x2, 3x3), or
-    /// the 5x5 ones (`[c_out, c_in, 5, 5]` or `[c_out, c_in, 1, 5, 5]`) of one
+    /// c_in, kd, 3, 3]` in 3D) of a convolution computed by F(2x2, 3x3) or
+    /// F(4x4, 3x3) (as `k.tile` says), or the 5x5 ones (`[c_out, c_in, 5, 5]` or `[c_out, c_in, 1, 5, 5]`) of one
     /// computed by F(2x2, 5x5), added on first use: each `r x r` kernel `g`
     /// transformed to `G g G^T` (in f64, rounded once to `format`), laid out
     /// as [`cgi_stereo_runtime::conv::winograd`] reads it: the blocked layout
-    /// with the `P` = 16 (36) transformed positions as kernel positions,
+    /// with the `P` = 16 (36) transformed positions of the 4x4 (6x6) tile as
+    /// kernel positions,
     /// position major (`[P][kd][c_in][nb]` per block of `nb` output
     /// channels).
     pub fn conv_winograd(&mut self, g: &Graph, t: TensorId, format: Format, k: &rt::conv::winograd::Winograd) -> usize {
@@ -241,7 +242,20 @@ impl Weights {
             &[1.0 / 24.0, -2.0 / 24.0, 4.0 / 24.0, -8.0 / 24.0, 16.0 / 24.0],
             &[0.0, 0.0, 0.0, 0.0, 1.0],
         ];
-        let (gm, r): (&[&[f64]], usize) = if k.conv.kernel[1] == 5 { (&G5, 5) } else { (&G, 3) };
+        /// `G` of F(4x4, 3x3): the rows `s_p (1, p, p^2)` of the same points.
+        const G4: [&[f64]; 6] = [
+            &[0.25, 0.0, 0.0],
+            &[-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+            &[-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+            &[1.0 / 24.0, 2.0 / 24.0, 4.0 / 24.0],
+            &[1.0 / 24.0, -2.0 / 24.0, 4.0 / 24.0],
+            &[0.0, 0.0, 1.0],
+        ];
+        let (gm, r): (&[&[f64]], usize) = match (k.conv.kernel[1], k.tile) {
+            (5, _) => (&G5, 5),
+            (_, 4) => (&G4, 3),
+            _ => (&G, 3),
+        };
         let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
         let mut values = vec![0.0; k.w_len()];
         for oc in 0..c_out {

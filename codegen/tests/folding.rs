@@ -124,31 +124,65 @@ fn convolution_weights_are_blocked_without_padding() {
     assert_eq!(wd.values, (0..10).map(f64::from).collect::<Vec<_>>());
 }
 
+/// `G` of F(2x2, 3x3).
+const G2: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+/// `G` of F(4x4, 3x3) (points 0, 1, -1, 2, -2 and infinity).
+const G4: [[f64; 3]; 6] = [
+    [0.25, 0.0, 0.0],
+    [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+    [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+    [1.0 / 24.0, 2.0 / 24.0, 4.0 / 24.0],
+    [1.0 / 24.0, -2.0 / 24.0, 4.0 / 24.0],
+    [0.0, 0.0, 1.0],
+];
+
+/// That the transformed weights `values` of a 3x3 (or `kd`x3x3) convolution
+/// `c_in -> 34` hold `G g G^T` of kernels `(oc, ci, kz)` (the weight at ONNX
+/// index `i` being `i`), position `e = a i + j` at the block's
+/// `[P][kd][c_in][nb]` place: against the formula written out here.
+fn assert_transformed<const A: usize>(
+    values: &[f64],
+    g: &[[f64; 3]; A],
+    c_in: usize,
+    kd: usize,
+    kernels: &[(usize, usize, usize)],
+) {
+    let (positions, taps) = (A * A, kd * c_in);
+    for &(oc, ci, kz) in kernels {
+        let (start, nb) = if oc < 32 { (oc / 8 * 8 * positions * taps, 8) } else { (32 * positions * taps, 2) };
+        for e in 0..positions {
+            let (i, j) = (e / A, e % A);
+            let mut u = 0.0;
+            for (k, gi) in g[i].iter().enumerate() {
+                for (l, gj) in g[j].iter().enumerate() {
+                    u += gi * ((((oc * c_in + ci) * kd + kz) * 9 + k * 3 + l) as f64) * gj;
+                }
+            }
+            let at = start + (e * taps + kz * c_in + ci) * nb + oc % 8;
+            assert!((values[at] - u).abs() < 1e-9, "({oc}, {ci}, {kz}, {e}): {} vs {u}", values[at]);
+        }
+    }
+}
+
+/// The Winograd steps' output tile sides.
+fn tiles(c: &cgi_stereo_codegen::Compiled) -> Vec<usize> {
+    c.program
+        .steps
+        .iter()
+        .filter_map(|s| if let Kernel::Winograd(k) = &s.kernel { Some(k.tile) } else { None })
+        .collect()
+}
+
 #[test]
 fn a_3x3_convolution_of_stride_1_gets_the_winograd_kernel_and_transformed_weights() {
     let on = cgi_stereo_codegen::Options { winograd: true, ..cgi_stereo_codegen::Options::new(64, 128) };
     let c = compile_with(&channels_model(34).bytes(), &on).expect("compiles");
     let kinds: Vec<&str> = c.program.steps.iter().map(|s| s.kernel.name()).collect();
     assert_eq!(kinds, ["input", "input", "winograd", "conv"], "the 1x1 head stays direct");
+    assert_eq!(tiles(&c), [4], "64x128 outputs: F(4x4, 3x3)");
     let w = c.program.weights.entries.iter().find(|e| e.name == "w").expect("weight");
-    assert_eq!((w.values.len(), w.params), (16 * 918 / 9, 918), "16 values per kernel, 9 parameters");
-    // G g G^T of kernel (oc, ci), position e = 4 i + j, at the block's
-    // [16][c_in][nb] place: checked against the formula written out here.
-    let g = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
-    for (oc, ci) in [(0, 0), (7, 2), (8, 1), (32, 0), (33, 2)] {
-        let (start, nb) = if oc < 32 { (oc / 8 * 8 * 48, 8) } else { (32 * 48, 2) };
-        for e in 0..16 {
-            let (i, j) = (e / 4, e % 4);
-            let mut u = 0.0;
-            for (k, gi) in g[i].iter().enumerate() {
-                for (l, gj) in g[j].iter().enumerate() {
-                    u += gi * ((oc * 27 + ci * 9 + k * 3 + l) as f64) * gj;
-                }
-            }
-            let at = start + (e * 3 + ci) * nb + oc % 8;
-            assert!((w.values[at] - u).abs() < 1e-9, "({oc}, {ci}, {e}): {} vs {u}", w.values[at]);
-        }
-    }
+    assert_eq!((w.values.len(), w.params), (36 * 918 / 9, 918), "36 values per kernel, 9 parameters");
+    assert_transformed(&w.values, &G4, 3, 1, &[(0, 0, 0), (7, 2, 0), (8, 1, 0), (32, 0, 0), (33, 2, 0)]);
     // With fewer than four channel blocks a 2D convolution stays direct.
     assert_eq!(kinds_with_winograd(&ten_channel_model()), ["input", "input", "conv", "conv"], "10 channels: direct");
     assert_eq!(kinds_with_winograd(&channels_model(16)), ["input", "input", "conv", "conv"], "16 channels: direct");
@@ -182,6 +216,31 @@ fn kinds_with_winograd(m: &Model) -> Vec<&'static str> {
 }
 
 #[test]
+fn a_3x3_convolution_of_small_output_slices_takes_2x2_tiles() {
+    // A 1x1 convolution of stride 8 first: the 3x3 one sees 8x16 pixels,
+    // fewer than 32 tiles of 4x4.
+    let mut m = Model::new();
+    images(&mut m)
+        .init_f32("w0", &[3, 3, 1, 1], (0..9).map(|i| i as f32).collect())
+        .init_f32("w", &[34, 3, 3, 3], (0..34 * 27).map(|i| i as f32).collect())
+        .init_f32("wd", &[1, 34, 1, 1], (0..34).map(|i| i as f32).collect())
+        .init_i64("axes", &[1], vec![1])
+        .node("down", "Conv", &["left", "w0"], &["l8"], vec![("strides", A::Ints(vec![8, 8]))])
+        .node("conv", "Conv", &["l8", "w"], &["c"], vec![("pads", A::Ints(vec![1, 1, 1, 1]))])
+        .node("head", "Conv", &["c", "wd"], &["d"], vec![])
+        .init_f32("scales", &[4], vec![1.0, 1.0, 8.0, 8.0])
+        .node("up", "Resize", &["d", "", "scales"], &["u"], vec![("mode", A::Str("nearest".into()))])
+        .node("sq", "Squeeze", &["u", "axes"], &["disparity"], vec![])
+        .output("disparity");
+    let on = cgi_stereo_codegen::Options { winograd: true, ..cgi_stereo_codegen::Options::new(64, 128) };
+    let c = compile_with(&m.bytes(), &on).expect("compiles");
+    assert_eq!(tiles(&c), [2], "8x16 outputs: F(2x2, 3x3)");
+    let w = c.program.weights.entries.iter().find(|e| e.name == "w").expect("weight");
+    assert_eq!((w.values.len(), w.params), (16 * 918 / 9, 918), "16 values per kernel, 9 parameters");
+    assert_transformed(&w.values, &G2, 3, 1, &[(0, 0, 0), (7, 2, 0), (8, 1, 0), (32, 0, 0), (33, 2, 0)]);
+}
+
+#[test]
 fn a_3x3x3_convolution_pays_off_by_winograd_from_two_channel_blocks() {
     let by_winograd = |c_out| kinds_with_winograd(&depth_model(c_out)).contains(&"winograd");
     assert!(by_winograd(16), "16 output channels (the hourglass's 16 -> 16 layers)");
@@ -202,22 +261,8 @@ fn a_3x3x3_convolution_of_stride_1_gets_the_winograd_kernel_with_its_depth_taps(
     assert_eq!(wino.len(), 1, "the 3x3x3 convolution is the one Winograd step");
     assert_eq!((wino[0].input, wino[0].kernel), ([3, 64, 128], [3, 3, 3]));
     let w = c.program.weights.entries.iter().find(|e| e.name == "w").expect("weight");
-    assert_eq!((w.values.len(), w.params), (16 * 2754 / 9, 2754), "16 values per 3x3 kernel, 27 parameters each");
-    // G g G^T of the 3x3 kernel (oc, ci, kz) at the block's [16][kd][c_in][nb]
-    // place (taps kz * c_in + ci, 9 of them): against the formula written out here.
-    let g = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
-    for (oc, ci, kz) in [(0, 0, 0), (7, 2, 1), (8, 1, 2), (32, 1, 1), (33, 2, 0)] {
-        let (start, nb) = if oc < 32 { (oc / 8 * 8 * 16 * 9, 8) } else { (32 * 16 * 9, 2) };
-        for e in 0..16 {
-            let (i, j) = (e / 4, e % 4);
-            let mut u = 0.0;
-            for (k, gi) in g[i].iter().enumerate() {
-                for (l, gj) in g[j].iter().enumerate() {
-                    u += gi * ((oc * 81 + ci * 27 + kz * 9 + k * 3 + l) as f64) * gj;
-                }
-            }
-            let at = start + (e * 9 + kz * 3 + ci) * nb + oc % 8;
-            assert!((w.values[at] - u).abs() < 1e-9, "({oc}, {ci}, {kz}, {e}): {} vs {u}", w.values[at]);
-        }
-    }
+    assert_eq!(tiles(&c), [4], "64x128 slices: F(4x4, 3x3)");
+    assert_eq!((w.values.len(), w.params), (36 * 2754 / 9, 2754), "36 values per 3x3 kernel, 27 parameters each");
+    // Taps kz * c_in + ci, 9 of them.
+    assert_transformed(&w.values, &G4, 3, 3, &[(0, 0, 0), (7, 2, 1), (8, 1, 2), (32, 1, 1), (33, 2, 0)]);
 }

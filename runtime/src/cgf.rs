@@ -80,8 +80,8 @@ impl Cgf {
             return 0;
         }
         let (a, g) = (
-            Winograd { conv: self.att, bands: 1 }.band_work_len(),
-            Winograd { conv: self.agg, bands: 1 }.band_work_len(),
+            Winograd { conv: self.att, bands: 1, tile: 2 }.band_work_len(),
+            Winograd { conv: self.agg, bands: 1, tile: 2 }.band_work_len(),
         );
         (if a > g { a } else { g }) * if self.bands > 1 { self.bands } else { 1 }
     }
@@ -109,7 +109,7 @@ impl Cgf {
             // The gate (i == 1) is never transformed.
             ok = ok
                 && if self.winograd && i != 1 {
-                    let wk = Winograd { conv: *k, bands: 1 };
+                    let wk = Winograd { conv: *k, bands: 1, tile: 2 };
                     Winograd::applies(k) && w[i] == wk.w_len()
                 } else {
                     w[i] == k.w_len()
@@ -223,7 +223,7 @@ fn five_by_five<Q: Parallel + ?Sized, E: Element, W: Element>(
     wwork: &mut [f32],
 ) -> Result<(), Error> {
     if p.winograd {
-        let wk = Winograd { conv: *k, bands: wbands };
+        let wk = Winograd { conv: *k, bands: wbands, tile: 2 };
         let work = wwork.get_mut(..wk.work_len()).ok_or(Error::Shape { kernel: "cgf" })?;
         winograd_par(par, &wk, x, w, Some(b), y, work)
     } else {
@@ -336,7 +336,7 @@ mod tests {
         let one = |k: Conv| Conv { input: [1, h, w], output: [1, h, w], ..k };
         let w_len = |i: usize, k: &Conv| {
             if winograd && i != 1 {
-                Winograd { conv: one(*k), bands: 1 }.w_len()
+                Winograd { conv: one(*k), bands: 1, tile: 2 }.w_len()
             } else {
                 k.w_len()
             }
@@ -359,7 +359,7 @@ mod tests {
         let run = |k: &Conv, i: usize, src: &[f16]| {
             let mut out = vec![f16::ZERO; vol];
             if winograd && i != 1 {
-                let wk = Winograd { conv: one(*k), bands: 1 };
+                let wk = Winograd { conv: one(*k), bands: 1, tile: 2 };
                 let mut work = vec![0f32; wk.work_len()];
                 let (mut level, mut got) = (vec![f16::ZERO; ch * h * w], vec![f16::ZERO; ch * h * w]);
                 for z in 0..d {

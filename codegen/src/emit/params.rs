@@ -80,7 +80,7 @@ pub fn literal(k: &Kernel) -> Option<(&'static str, String)> {
         Kernel::Conv(p) | Kernel::ConvTranspose(p) => ("rt::conv::Conv", conv(p)),
         Kernel::Winograd(p) => (
             "rt::conv::winograd::Winograd",
-            format!("rt::conv::winograd::Winograd {{ conv: {}, bands: {} }}", conv(&p.conv), p.bands),
+            format!("rt::conv::winograd::Winograd {{ conv: {}, bands: {}, tile: {} }}", conv(&p.conv), p.bands, p.tile),
         ),
         Kernel::ConvPair(p) => {
             let (a, b, t, n, r) = (conv(&p.a), conv(&p.b), p.transposed, p.bands, p.rows);

@@ -1,10 +1,12 @@
 //! 3x3 and 5x5 convolutions of stride 1 by Winograd's minimal filtering,
-//! F(2x2, 3x3) and F(2x2, 5x5): each 2x2 block of output pixels (a tile) is
-//! `A^T [(G g G^T) . (B^T d B)] A` for its 4x4 (6x6) input patch `d`, 16
-//! (36) multiply-adds per input channel instead of the direct form's 36
-//! (100). F(2x2, 5x5) evaluates at 0, 1, -1, 2, -2 and infinity (the points
-//! of the better-known F(4x4, 3x3), whose `B^T` it shares); it computes the
-//! CGF blocks' 5x5 convolutions ([`crate::cgf`]) where it pays off.
+//! F(2x2, 3x3), F(4x4, 3x3) and F(2x2, 5x5): each 2x2 (4x4) block of output
+//! pixels (a tile) is `A^T [(G g G^T) . (B^T d B)] A` for its 4x4 (6x6)
+//! input patch `d`, 16 multiply-adds per input channel for 4 outputs instead
+//! of the direct form's 36, 36 for 16 (direct 144), 36 for 4 (direct 100).
+//! F(4x4, 3x3) and F(2x2, 5x5) evaluate at 0, 1, -1, 2, -2 and infinity and
+//! share `B^T`; F(4x4, 3x3) serves the larger planes ([`Winograd::best_tile`]),
+//! F(2x2, 5x5) the CGF blocks' 5x5 convolutions ([`crate::cgf`]) where it
+//! pays off.
 //! A 3D convolution of kernel `[kd, 3, 3]` (the hourglass's 3x3x3) is the sum
 //! over its `kd` depth taps of such 2D ones: each output slice's products take
 //! the transformed patches of the `kd` input slices it reads as further taps
@@ -74,6 +76,9 @@ pub const MIN_CHANNELS: usize = 32;
 pub const MIN_CHANNELS_3D: usize = 16;
 /// Output pixels of a slice (16 tiles) from which F(2x2, 5x5) pays off.
 pub const MIN_PIXELS_5X5: usize = 64;
+/// Output pixels of a slice (32 tiles of 4x4, one chunk's lanes) from which
+/// a 3x3 convolution that pays off by Winograd takes F(4x4, 3x3).
+pub const MIN_PIXELS_4X4: usize = 16 * TILES;
 /// Input columns the tiles of a 4x4 (6x6) transform read: 2 (4) past their 2.
 const COLS: usize = 2 * TILES + 2;
 /// Even (or odd) columns among them.
@@ -82,6 +87,14 @@ const HALF: usize = TILES + 1;
 const COLS_5X5: usize = 2 * TILES + 4;
 /// [`HALF`] of F(2x2, 5x5).
 const HALF_5X5: usize = TILES + 2;
+/// Input columns of each residue modulo 4 that the tiles of F(4x4, 3x3)
+/// read: tile `t` reads columns `4t..4t + 6`.
+const QUARTER: usize = TILES + 1;
+/// The columns of a chunk's input rows for F(4x4, 3x3): [`QUARTER`] of each
+/// residue (the last 2 of them past the tiles' `4 * TILES + 2`).
+const COLS_4X4: usize = 4 * QUARTER;
+/// Output columns of a chunk's rows: [`TILES`] tiles of up to 4 columns.
+const LINE: usize = 4 * TILES;
 
 /// A convolution [`Winograd::applies`] to, and the bands of output rows that
 /// may be computed at once (each with its own work memory).
@@ -92,6 +105,9 @@ pub struct Winograd {
     /// Bands of rows at once (at least 1): the work is
     /// [`Self::band_work_len`] times this.
     pub bands: usize,
+    /// Output tile side: 2 (F(2x2, 3x3) or F(2x2, 5x5)) or, for a 3x3
+    /// kernel, 4 (F(4x4, 3x3), see [`Self::best_tile`]).
+    pub tile: usize,
 }
 
 impl Winograd {
@@ -150,16 +166,44 @@ impl Winograd {
         c.c_out >= if c.kernel[0] > 1 { MIN_CHANNELS_3D } else { MIN_CHANNELS }
     }
 
+    /// Whether the tile side is one the kernel has for this kernel size: 2,
+    /// or 4 for a 3x3 kernel.
+    pub const fn tile_fits(&self) -> bool {
+        self.tile == 2 || (self.tile == 4 && self.conv.kernel[1] == 3)
+    }
+
+    /// The output tile side for `c` (which it must [`apply`](Self::applies)
+    /// to and [`pay off`](Self::pays_off) for): 4, F(4x4, 3x3), for a 3x3
+    /// kernel whose output slices have at least [`MIN_PIXELS_4X4`] pixels,
+    /// else 2. A 6x6 tile of 4x4 outputs takes 36 products for 16 outputs per
+    /// input channel (F(2x2, 3x3): 16 for 4), and its transforms cost about
+    /// as much per output, but a slice of fewer than 32 such tiles leaves
+    /// lanes of the register kernels empty. Stop 45 timed the network's
+    /// shapes on one AVX2 core (Zen 3, minima of 9-30 runs, F(2x2, 3x3)
+    /// against F(4x4, 3x3), one sitting): 64 -> 64 at 128x256 1.51x, 48 ->
+    /// 48 at 64x128 1.52x, 96 -> 48 at 64x128 1.42x, 32 -> 32 at 128x256
+    /// 1.35x, 192 -> 192 at 16x32 1.33x, 3x3x3 16 -> 16 at 24x32x64 1.35x and
+    /// 32 -> 32 at 12x16x32 1.25x; at 512 pixels 48 -> 48 (16x32) 1.13x, 64
+    /// -> 64 1.03x; below it, 192 -> 192 and 64 -> 64 at 8x16 0.72x and
+    /// 0.71x, 3x3x3 16 -> 16 at 24x8x16 0.71x, 32 -> 32 at 12x4x8 0.39x.
+    pub const fn best_tile(c: &Conv) -> usize {
+        if c.kernel[1] == 3 && c.output[1] * c.output[2] >= MIN_PIXELS_4X4 {
+            4
+        } else {
+            2
+        }
+    }
+
     /// Taps of one transformed position's product: the input channels of
     /// every depth tap, `kd * c_in`.
     pub const fn taps(&self) -> usize {
         self.conv.kernel[0] * self.conv.c_in
     }
 
-    /// Transformed positions: [`POSITIONS`] for a 3x3 kernel,
-    /// [`POSITIONS_5X5`] for a 5x5 one.
+    /// Transformed positions: [`POSITIONS`] for F(2x2, 3x3),
+    /// [`POSITIONS_5X5`] (6x6 input tiles) for F(2x2, 5x5) and F(4x4, 3x3).
     pub const fn positions(&self) -> usize {
-        if self.conv.kernel[1] == 5 {
+        if self.conv.kernel[1] == 5 || self.tile == 4 {
             POSITIONS_5X5
         } else {
             POSITIONS
@@ -192,13 +236,15 @@ impl Winograd {
     /// True when the kernel applies and the slice lengths match.
     pub const fn check(&self, x_len: usize, w_len: usize, b_len: usize, y_len: usize, work_len: usize) -> bool {
         Self::applies(&self.conv)
+            && self.tile_fits()
             && self.conv.check(x_len, self.conv.w_len(), b_len, y_len)
             && w_len == self.w_len()
             && work_len == self.work_len()
     }
 }
 
-/// `y = act(conv(x, w) + b)` by F(2x2, 3x3), its output rows split over up to
+/// `y = act(conv(x, w) + b)` by Winograd's minimal filtering (the form
+/// `p.tile` and the kernel size name), its output rows split over up to
 /// [`Winograd::bands`] of `par`'s tasks; the bits are the same for any split.
 pub fn winograd_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     par: &Q,
@@ -217,14 +263,14 @@ pub fn winograd_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     // Output rows `oz * oh + oy` of every slice, split into bands.
     let (rows, width) = (c.output[0] * c.output[1], c.output[2]);
     let band_len = p.band_work_len();
-    let tile_rows = c.output[0] * c.output[1].div_ceil(2);
+    let tile_rows = c.output[0] * c.output[1].div_ceil(p.tile.max(1));
     let tasks = par.tasks().clamp(1, MAX_TASKS).min(p.bands.max(1)).min(tile_rows);
     for n in 0..c.batch {
         let xs = x.get(n * xn..(n + 1) * xn).ok_or(bad)?;
         let ys = y.get_mut(n * yn..(n + 1) * yn).ok_or(bad)?;
         if tasks <= 1 {
             let mine = work.get_mut(..band_len).ok_or(bad)?;
-            band(c, xs, w, b, &mut Planes::new(ys, 0, rows, width), 0..rows, mine)?;
+            band(p, xs, w, b, &mut Planes::new(ys, 0, rows, width), 0..rows, mine)?;
             continue;
         }
         let mut results = [Ok(()); MAX_TASKS];
@@ -236,7 +282,7 @@ pub fn winograd_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
                 let (mine, tail) = rest.split_at_mut_checked(band_len).ok_or(bad)?;
                 rest = tail;
                 let range = part.range();
-                let job = move || *result = band(c, xs, w, b, part, range.clone(), mine);
+                let job = move || *result = band(p, xs, w, b, part, range.clone(), mine);
                 if jobs.push(job).is_err() {
                     return Err(bad);
                 }
@@ -248,10 +294,10 @@ pub fn winograd_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     Ok(())
 }
 
-/// Output rows `rows` of one image, by F(2x2, 3x3) or F(2x2, 5x5) as the
-/// kernel's size says.
+/// Output rows `rows` of one image, by F(2x2, 3x3), F(4x4, 3x3) or F(2x2,
+/// 5x5) as the kernel's size and the tile side say.
 fn band<I: Element, W: Element, O: Element, R: Rows<O>>(
-    p: &Conv,
+    k: &Winograd,
     x: &[I],
     w: &[W],
     b: Option<&[f32]>,
@@ -259,10 +305,13 @@ fn band<I: Element, W: Element, O: Element, R: Rows<O>>(
     rows: Range<usize>,
     work: &mut [f32],
 ) -> Result<(), Error> {
+    let p = &k.conv;
     if p.kernel[1] == 5 {
-        band_on::<I, W, O, R, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(p, x, w, b, y, rows, work)
+        band_on::<I, W, O, R, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(p, x, w, b, y, rows, work)
+    } else if k.tile == 4 {
+        band_on::<I, W, O, R, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(p, x, w, b, y, rows, work)
     } else {
-        band_on::<I, W, O, R, 4, POSITIONS, HALF, COLS>(p, x, w, b, y, rows, work)
+        band_on::<I, W, O, R, 2, 4, POSITIONS, HALF, COLS>(p, x, w, b, y, rows, work)
     }
 }
 
@@ -281,6 +330,7 @@ fn band_on<
     W: Element,
     O: Element,
     R: Rows<O>,
+    const S: usize,
     const A: usize,
     const P: usize,
     const H: usize,
@@ -299,14 +349,14 @@ fn band_on<
         let f16c = std::is_x86_feature_detected!("f16c");
         if f16c && std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU reports AVX-512F and F16C, the features the function enables.
-            return unsafe { band_avx512::<I, W, O, R, A, P, H, C>(p, x, w, b, y, rows, work) };
+            return unsafe { band_avx512::<I, W, O, R, S, A, P, H, C>(p, x, w, b, y, rows, work) };
         }
         if f16c && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU reports AVX2, FMA and F16C, the features the function enables.
-            return unsafe { band_avx2::<I, W, O, R, A, P, H, C>(p, x, w, b, y, rows, work) };
+            return unsafe { band_avx2::<I, W, O, R, S, A, P, H, C>(p, x, w, b, y, rows, work) };
         }
     }
-    tiles::<I, W, O, R, BASE_ISA, A, P, H, C>(p, x, w, b, y, rows, work)
+    tiles::<I, W, O, R, BASE_ISA, S, A, P, H, C>(p, x, w, b, y, rows, work)
 }
 
 /// [`tiles`] compiled for AVX-512F.
@@ -317,6 +367,7 @@ fn band_avx512<
     W: Element,
     O: Element,
     R: Rows<O>,
+    const S: usize,
     const A: usize,
     const P: usize,
     const H: usize,
@@ -330,7 +381,7 @@ fn band_avx512<
     rows: Range<usize>,
     work: &mut [f32],
 ) -> Result<(), Error> {
-    tiles::<I, W, O, R, AVX512, A, P, H, C>(p, x, w, b, y, rows, work)
+    tiles::<I, W, O, R, AVX512, S, A, P, H, C>(p, x, w, b, y, rows, work)
 }
 
 /// [`tiles`] compiled for AVX2.
@@ -341,6 +392,7 @@ fn band_avx2<
     W: Element,
     O: Element,
     R: Rows<O>,
+    const S: usize,
     const A: usize,
     const P: usize,
     const H: usize,
@@ -354,7 +406,7 @@ fn band_avx2<
     rows: Range<usize>,
     work: &mut [f32],
 ) -> Result<(), Error> {
-    tiles::<I, W, O, R, AVX2, A, P, H, C>(p, x, w, b, y, rows, work)
+    tiles::<I, W, O, R, AVX2, S, A, P, H, C>(p, x, w, b, y, rows, work)
 }
 
 /// The tile rows that cover output rows `rows` (`oz * oh + oy`), in chunks of
@@ -365,9 +417,10 @@ fn band_avx2<
 /// slice did not, then per block of output channels multiply, gather the
 /// outputs and store the rows inside `rows`.
 ///
-/// Tiles of `A x A` input pixels (`A` 4 for a 3x3 kernel, 6 for a 5x5 one),
-/// `P = A * A` transformed positions, rows of `C` input columns (`H` even or
-/// odd ones) per chunk.
+/// Tiles of `S x S` output pixels and `A x A` input pixels (`S, A` = 2, 4
+/// for F(2x2, 3x3), 4, 6 for F(4x4, 3x3), 2, 6 for F(2x2, 5x5)), `P = A * A`
+/// transformed positions, rows of `C` input columns (`H` of each residue
+/// modulo `S`) per chunk.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(super) fn tiles<
@@ -376,6 +429,7 @@ pub(super) fn tiles<
     O: Element,
     R: Rows<O>,
     const ISA: u8,
+    const S: usize,
     const A: usize,
     const P: usize,
     const H: usize,
@@ -396,7 +450,7 @@ pub(super) fn tiles<
     // A divisor without a panic path (the no_std images link no panic).
     let depth = NonZeroUsize::new(kd).ok_or(bad)?;
     let taps = kd * p.c_in;
-    let tiles_x = ow.div_ceil(2);
+    let tiles_x = ow.div_ceil(S);
     // Narrow rows: a chunk holds whole tile rows, as many as fit, so that
     // each weight widened serves up to TILES tiles (and the register kernels
     // keep their widest chunk of lanes).
@@ -413,9 +467,9 @@ pub(super) fn tiles<
     // The tile rows of slice `oz` that hold output rows inside `rows`.
     let tile_rows = |oz: usize| {
         let first = oz * oh;
-        (rows.start.max(first) - first) / 2..(rows.end.min(first + oh) - first).div_ceil(2)
+        (rows.start.max(first) - first) / S..(rows.end.min(first + oh) - first).div_ceil(S)
     };
-    let all_rows = oh.div_ceil(2);
+    let all_rows = oh.div_ceil(S);
     for ty0 in (0..all_rows).step_by(per_chunk.get()) {
         // Tile rows ty0..ty0 + k, each in lanes `j * n..` of the chunk.
         let k = per_chunk.get().min(all_rows - ty0);
@@ -441,7 +495,7 @@ pub(super) fn tiles<
                 for iz in needed.clone().filter(|iz| !held.contains(iz)) {
                     for j in 0..k {
                         let tiles = (ty0 + j, tx0, n, j * n, count);
-                        transform_input::<I, ISA, A, H, C>(p, x, (iz, iz % depth * p.c_in), tiles, work)?;
+                        transform_input::<I, ISA, S, A, H, C>(p, x, (iz, iz % depth * p.c_in), tiles, work)?;
                     }
                 }
                 held = needed;
@@ -470,7 +524,7 @@ pub(super) fn tiles<
                             apply_taps::<f32, W, ISA>(acc, &Reads::new(panel, &offsets[..len]), &ws[..len], nb, k * n);
                         }
                     }
-                    store_tiles::<O, R, ISA>(p, &products[..], b, y, (ob, nb), (oz, ty0, k, tx0, n), &rows)?;
+                    store_tiles::<O, R, ISA, S>(p, &products[..], b, y, (ob, nb), (oz, ty0, k, tx0, n), &rows)?;
                 }
             }
         }
@@ -506,11 +560,12 @@ const fn chunk_tiles(tiles_x: usize) -> NonZeroUsize {
 /// `V = B^T d B` of every input channel of input slice `iz` for tiles
 /// `tx0..tx0 + n` of tile row `ty`, into lanes `lane0..lane0 + count` of
 /// `v[(e * taps + tap0 + ci) * TILES..]` (`taps` the kernel's taps per
-/// position, `e = A * i + j` the transformed position of an `A x A` tile),
-/// tile `tx0 + t` in lane `lane0 + t`; input outside the image is 0. Lanes
-/// past the `n` tiles (`count > n`) get values of stale input.
+/// position, `e = A * i + j` the transformed position of an `A x A` tile
+/// whose output is `S x S`), tile `tx0 + t` in lane `lane0 + t`; input
+/// outside the image is 0. Lanes past the `n` tiles (`count > n`) get values
+/// of stale input.
 #[inline(always)]
-fn transform_input<I: Element, const ISA: u8, const A: usize, const H: usize, const C: usize>(
+fn transform_input<I: Element, const ISA: u8, const S: usize, const A: usize, const H: usize, const C: usize>(
     p: &Conv,
     x: &[I],
     (iz, tap0): (usize, usize),
@@ -520,20 +575,21 @@ fn transform_input<I: Element, const ISA: u8, const A: usize, const H: usize, co
     let bad = Error::Shape { kernel: "winograd" };
     let [id, ih, iw] = p.input;
     let taps = p.kernel[0] * p.c_in;
-    let cols = 2 * n + A - 2;
-    let c0 = (2 * tx0) as isize - p.pad[2] as isize;
+    let cols = S * n + A - S;
+    let c0 = (S * tx0) as isize - p.pad[2] as isize;
     // The input columns inside the image, and where they go in a row of `d`.
     let lo = c0.max(0) as usize;
     let hi = ((c0 + cols as isize).max(0) as usize).min(iw);
     let at = (lo as isize - c0) as usize;
     let mut d = [[0f32; C]; A];
-    // The rows of `d`, then of `B^T d`, each split into its even and odd columns.
-    let mut split = [[[0f32; H]; A]; 2];
-    let mut bt = [[[0f32; H]; A]; 2];
+    // The rows of `d`, then of `B^T d`, each split into its columns of each
+    // residue modulo `S` (even and odd ones for `S` = 2).
+    let mut split = [[[0f32; H]; A]; S];
+    let mut bt = [[[0f32; H]; A]; S];
     for ci in 0..p.c_in {
         for (k, row) in d.iter_mut().enumerate() {
             row.iter_mut().take(cols).for_each(|v| *v = 0.0);
-            let iy = (2 * ty + k) as isize - p.pad[1] as isize;
+            let iy = (S * ty + k) as isize - p.pad[1] as isize;
             if iy < 0 || iy as usize >= ih || lo >= hi || iz >= id {
                 continue;
             }
@@ -544,22 +600,26 @@ fn transform_input<I: Element, const ISA: u8, const A: usize, const H: usize, co
         // Every column of the work arrays is computed, also those past the
         // chunk's (from stale input): the loops then have fixed lengths and
         // vectorise, and no product of those columns is stored.
-        let [even, odd] = &mut split;
-        for ((row, e), o) in d.iter().zip(even.iter_mut()).zip(odd.iter_mut()) {
-            for ((pair, e), o) in row.as_chunks::<2>().0.iter().zip(e.iter_mut()).zip(o.iter_mut()) {
-                (*e, *o) = (pair[0], pair[1]);
-            }
+        deinterleave(&d, &mut split);
+        for (part, out) in split.iter().zip(bt.iter_mut()) {
+            transform_rows(part, out);
         }
-        for (half, out) in split.iter().zip(bt.iter_mut()) {
-            transform_rows(half, out);
-        }
-        // Then B: tile t reads columns 2t..2t + A of each row, that is even
-        // and odd columns t..t + A / 2.
-        let [even, odd] = &bt;
+        // Then B: tile t reads columns S t..S t + A of each row, that is
+        // column t + c / S of residue c % S for its column c.
         let count = count.min(TILES);
-        for (i, (e, o)) in even.iter().zip(odd).enumerate() {
+        for i in 0..A {
             let row = |j: usize| ((A * i + j) * taps + tap0 + ci) * TILES + lane0;
             let span = |j: usize| row(j)..row(j) + count;
+            let residue = |r: usize| bt.get(r).and_then(|b| b.get(i)).map_or(&[][..], |b| &b[..]);
+            if S == 4 {
+                // Columns 4t..4t + 6: a0..a3 of the four residues, a4 and a5
+                // of residues 0 and 1 one on.
+                let (q0, q1, q2, q3) = (residue(0), residue(1), residue(2), residue(3));
+                let cols = [&q0[..count], &q1[..count], &q2[..count], &q3[..count], &q0[1..], &q1[1..]];
+                transform_cols6(cols, v, row, count, taps * TILES)?;
+                continue;
+            }
+            let (e, o) = (residue(0), residue(1));
             let (e0, e1, o0, o1) = (&e[..count], &e[1..], &o[..count], &o[1..]);
             if A == 4 {
                 v.get_mut(span(0)).ok_or(bad)?.iter_mut().zip(e0.iter().zip(e1)).for_each(|(v, (a0, a2))| *v = a0 - a2);
@@ -569,26 +629,68 @@ fn transform_input<I: Element, const ISA: u8, const A: usize, const H: usize, co
                 continue;
             }
             // Columns 2t..2t + 6: a0 = e0, a1 = o0, a2 = e1, a3 = o1, a4 = e2, a5 = o2.
-            let (e2, o2) = (&e[2..], &o[2..]);
-            let (inner, ends) = (o0.iter().zip(e1).zip(o1.iter().zip(e2)), (e0.iter().zip(e1).zip(e2)));
-            for (v, ((a0, a2), a4)) in v.get_mut(span(0)).ok_or(bad)?.iter_mut().zip(ends) {
-                *v = bt6_first(*a0, *a2, *a4);
-            }
-            // Rows 1 to 4 in one pass, which shares their terms: the four
-            // rows of `v`, `taps * TILES` apart.
-            let stride = taps * TILES;
-            let four = v.get_mut(row(1)..row(4) + count).ok_or(bad)?;
-            let (v1, rest) = four.split_at_mut_checked(stride).ok_or(bad)?;
-            let (v2, rest) = rest.split_at_mut_checked(stride).ok_or(bad)?;
-            let (v3, v4) = rest.split_at_mut_checked(stride).ok_or(bad)?;
-            let outs = v1.iter_mut().zip(v2.iter_mut()).zip(v3.iter_mut().zip(v4.iter_mut()));
-            for (((v1, v2), (v3, v4)), ((a1, a2), (a3, a4))) in outs.take(count).zip(inner) {
-                [*v1, *v2, *v3, *v4] = bt6_inner([*a1, *a2, *a3, *a4]);
-            }
-            for (v, ((a1, a3), a5)) in v.get_mut(span(5)).ok_or(bad)?.iter_mut().zip(o0.iter().zip(o1).zip(o2)) {
-                *v = bt6_first(*a1, *a3, *a5);
+            transform_cols6([e0, o0, e1, o1, &e[2..], &o[2..]], v, row, count, taps * TILES)?;
+        }
+    }
+    Ok(())
+}
+
+/// The rows of `d` split by column residue modulo `S`: `parts[r][k][t]` is
+/// `d[k][S * t + r]`.
+#[inline(always)]
+fn deinterleave<const S: usize, const A: usize, const H: usize, const C: usize>(
+    d: &[[f32; C]; A],
+    parts: &mut [[[f32; H]; A]; S],
+) {
+    if let [p0, p1, p2, p3] = parts.as_mut_slice() {
+        for (k, row) in d.iter().enumerate() {
+            let (Some(a), Some(b), Some(c), Some(e)) = (p0.get_mut(k), p1.get_mut(k), p2.get_mut(k), p3.get_mut(k))
+            else {
+                continue;
+            };
+            let outs = a.iter_mut().zip(b.iter_mut()).zip(c.iter_mut().zip(e.iter_mut()));
+            for (((a, b), (c, e)), q) in outs.zip(row.as_chunks::<4>().0) {
+                (*a, *b, *c, *e) = (q[0], q[1], q[2], q[3]);
             }
         }
+    } else if let [even, odd] = parts.as_mut_slice() {
+        for ((row, e), o) in d.iter().zip(even.iter_mut()).zip(odd.iter_mut()) {
+            for ((pair, e), o) in row.as_chunks::<2>().0.iter().zip(e.iter_mut()).zip(o.iter_mut()) {
+                (*e, *o) = (pair[0], pair[1]);
+            }
+        }
+    }
+}
+
+/// `B` of a 6x6 tile on one row `i` of `B^T d`: `a[c]` holds column `c` of
+/// each of the `count` tiles; `row(j)` is where transformed position `6 i +
+/// j` of the first tile goes in `v`, the rows `stride` apart.
+#[inline(always)]
+fn transform_cols6(
+    [a0, a1, a2, a3, a4, a5]: [&[f32]; 6],
+    v: &mut [f32],
+    row: impl Fn(usize) -> usize,
+    count: usize,
+    stride: usize,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "winograd" };
+    let ends = a0.iter().zip(a2).zip(a4);
+    for (v, ((a0, a2), a4)) in v.get_mut(row(0)..row(0) + count).ok_or(bad)?.iter_mut().zip(ends) {
+        *v = bt6_first(*a0, *a2, *a4);
+    }
+    // Rows 1 to 4 in one pass, which shares their terms: the four rows of
+    // `v`, `stride` apart.
+    let four = v.get_mut(row(1)..row(4) + count).ok_or(bad)?;
+    let (v1, rest) = four.split_at_mut_checked(stride).ok_or(bad)?;
+    let (v2, rest) = rest.split_at_mut_checked(stride).ok_or(bad)?;
+    let (v3, v4) = rest.split_at_mut_checked(stride).ok_or(bad)?;
+    let outs = v1.iter_mut().zip(v2.iter_mut()).zip(v3.iter_mut().zip(v4.iter_mut()));
+    let inner = a1.iter().zip(a2).zip(a3.iter().zip(a4));
+    for (((v1, v2), (v3, v4)), ((a1, a2), (a3, a4))) in outs.take(count).zip(inner) {
+        [*v1, *v2, *v3, *v4] = bt6_inner([*a1, *a2, *a3, *a4]);
+    }
+    for (v, ((a1, a3), a5)) in v.get_mut(row(5)..row(5) + count).ok_or(bad)?.iter_mut().zip(a1.iter().zip(a3).zip(a5)) {
+        *v = bt6_first(*a1, *a3, *a5);
     }
     Ok(())
 }
@@ -636,14 +738,14 @@ fn transform_rows<const A: usize, const H: usize>(d: &[[f32; H]; A], s: &mut [[f
 }
 
 /// `A^T M A` of one channel block's products `m` (by transformed position,
-/// 16 or 36 of them), then bias, activation and store: for tile rows
-/// `ty = ty0 + j`, `j < k`, whose tiles are lanes `j * n..j * n + n`, rows
-/// `2 * ty + r` of output slice `oz` inside the slice and `rows`
-/// (`oz * oh + oy`), columns from `2 * tx0`.
+/// 16 or 36 of them) for `S x S` output tiles, then bias, activation and
+/// store: for tile rows `ty = ty0 + j`, `j < k`, whose tiles are lanes
+/// `j * n..j * n + n`, rows `S * ty + r` of output slice `oz` inside the
+/// slice and `rows` (`oz * oh + oy`), columns from `S * tx0`.
 /// The sums go in a fixed order, over the rows `i` of each column `j`
 /// first, `A^T M`, then along the row.
 #[inline(always)]
-fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
+fn store_tiles<O: Element, R: Rows<O>, const ISA: u8, const S: usize>(
     p: &Conv,
     m: &[[[f32; TILE]; OC_BLOCK]],
     b: Option<&[f32]>,
@@ -654,30 +756,41 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "winograd" };
     let oh = p.output[1];
-    let x0 = 2 * tx0;
-    let cols = (2 * n).min(p.output[2].saturating_sub(x0));
-    // Output rows 2 * ty and 2 * ty + 1, before the activation.
-    let mut lines = [[0f32; TILE]; 2];
-    let mut acted = [0f32; TILE];
+    let x0 = S * tx0;
+    let cols = (S * n).min(p.output[2].saturating_sub(x0));
+    // Output rows S * ty..S * ty + S, before the activation.
+    let mut lines = [[0f32; LINE]; S];
+    let mut acted = [0f32; LINE];
+    // The columns of a line that hold outputs: tile row j's start at S * j * n.
+    let used = (S * (k - 1) * n + cols).min(LINE);
     for o in 0..nb.min(OC_BLOCK) {
         let bias = b.and_then(|b| b.get(ob + o)).copied().unwrap_or(0.0);
-        if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS]>::try_from(m) {
-            output_4x4(m, o, bias, &mut lines);
+        let two = <&mut [[f32; LINE]; 2]>::try_from(&mut lines[..]);
+        if let (Ok(m), Ok(two)) = (<&[[[f32; TILE]; OC_BLOCK]; POSITIONS]>::try_from(m), two) {
+            output_4x4(m, o, bias, two);
         } else if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5]>::try_from(m) {
-            output_6x6(m, o, bias, &mut lines);
+            if let Ok(four) = <&mut [[f32; LINE]; 4]>::try_from(&mut lines[..]) {
+                output_6x6_4(m, o, bias, four);
+            } else if let Ok(two) = <&mut [[f32; LINE]; 2]>::try_from(&mut lines[..]) {
+                output_6x6(m, o, bias, two);
+            }
         } else {
             return Err(bad);
         }
         for (r, line) in lines.iter().enumerate() {
-            // Tile row j's columns start at 2 * j * n.
-            p.act.apply_all(line, &mut acted, (2 * (k - 1) * n + cols).min(TILE));
+            let halves = line.as_chunks::<TILE>().0.iter().zip(acted.as_chunks_mut::<TILE>().0);
+            for (h, (src, dst)) in halves.enumerate() {
+                if used > h * TILE {
+                    p.act.apply_all(src, dst, (used - h * TILE).min(TILE));
+                }
+            }
             for j in 0..k {
-                let oy = 2 * (ty0 + j) + r;
+                let oy = S * (ty0 + j) + r;
                 if oy >= oh || !rows.contains(&(oz * oh + oy)) {
                     continue;
                 }
                 let dst = y.row_mut(ob + o, oz * oh + oy).ok_or(bad)?.get_mut(x0..x0 + cols).ok_or(bad)?;
-                store::<O, ISA>(acted.get(2 * j * n..2 * j * n + cols).ok_or(bad)?, dst);
+                store::<O, ISA>(acted.get(S * j * n..S * j * n + cols).ok_or(bad)?, dst);
             }
         }
     }
@@ -689,7 +802,7 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8>(
 /// of fixed length that vectorises; only the chunk's columns are stored).
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // `o` indexes the second dimension of `m`
-fn output_4x4(m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS], o: usize, bias: f32, lines: &mut [[f32; TILE]; 2]) {
+fn output_4x4(m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS], o: usize, bias: f32, lines: &mut [[f32; LINE]; 2]) {
     let o = o.min(OC_BLOCK - 1);
     let [l0, l1] = lines;
     let pairs = l0.as_chunks_mut::<2>().0.iter_mut().zip(l1.as_chunks_mut::<2>().0.iter_mut());
@@ -709,7 +822,7 @@ fn output_4x4(m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS], o: usize, bias: f32, lin
 /// `1 1 1 1 1 0` and `0 1 -1 2 -2 1`.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // `o` indexes the second dimension of `m`
-fn output_6x6(m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5], o: usize, bias: f32, lines: &mut [[f32; TILE]; 2]) {
+fn output_6x6(m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5], o: usize, bias: f32, lines: &mut [[f32; LINE]; 2]) {
     let o = o.min(OC_BLOCK - 1);
     let at0 = |v: [f32; 6]| v[0] + v[1] + v[2] + v[3] + v[4];
     let at1 = |v: [f32; 6]| (v[1] - v[2]) + 2.0 * (v[3] - v[4]) + v[5];
@@ -727,6 +840,38 @@ fn output_6x6(m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5], o: usize, bias: f32,
         // Then `A`: columns 2t and 2t + 1 of tile t, side by side.
         *q0 = [at0(a) + bias, at1(a) + bias];
         *q1 = [at0(b) + bias, at1(b) + bias];
+    }
+}
+
+/// The four output rows of output channel `o` of a block (plus `bias`) from
+/// the 36 products of F(4x4, 3x3): `A^T` has rows `1 1 1 1 1 0`,
+/// `0 1 -1 2 -2 0`, `0 1 1 4 4 0` and `0 1 -1 8 -8 1`, each applied to the
+/// sums `v1 + v2`, `v3 + v4` and differences `v1 - v2`, `v3 - v4` it shares.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // `o` indexes the second dimension of `m`
+fn output_6x6_4(m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5], o: usize, bias: f32, lines: &mut [[f32; LINE]; 4]) {
+    let o = o.min(OC_BLOCK - 1);
+    let at = |v: [f32; 6]| {
+        let (s12, d12, s34, d34) = (v[1] + v[2], v[1] - v[2], v[3] + v[4], v[3] - v[4]);
+        [v[0] + s12 + s34, d12 + 2.0 * d34, s12 + 4.0 * s34, (d12 + 8.0 * d34) + v[5]]
+    };
+    let [l0, l1, l2, l3] = lines;
+    let quads = l0.as_chunks_mut::<4>().0.iter_mut().zip(l1.as_chunks_mut::<4>().0.iter_mut());
+    let quads = quads.zip(l2.as_chunks_mut::<4>().0.iter_mut().zip(l3.as_chunks_mut::<4>().0.iter_mut()));
+    for (t, ((q0, q1), (q2, q3))) in quads.enumerate().take(TILES) {
+        let v = |e: usize| m[e][o][t];
+        // `A^T M`: the four rows of transformed column `j`, written out.
+        let col = |j: usize| {
+            let (s12, d12) = (v(6 + j) + v(12 + j), v(6 + j) - v(12 + j));
+            let (s34, d34) = (v(18 + j) + v(24 + j), v(18 + j) - v(24 + j));
+            [v(j) + s12 + s34, d12 + 2.0 * d34, s12 + 4.0 * s34, (d12 + 8.0 * d34) + v(30 + j)]
+        };
+        let c = [col(0), col(1), col(2), col(3), col(4), col(5)];
+        // Then `A`: columns 4t..4t + 4 of tile t, side by side.
+        for (r, q) in [q0, q1, q2, q3].into_iter().enumerate() {
+            let row = at([c[0][r], c[1][r], c[2][r], c[3][r], c[4][r], c[5][r]]);
+            *q = [row[0] + bias, row[1] + bias, row[2] + bias, row[3] + bias];
+        }
     }
 }
 

@@ -34,23 +34,47 @@ const BT5: [[f64; 6]; 6] = [
 /// `A` of F(2x2, 5x5).
 const A5: [[f64; 2]; 6] = [[1.0, 0.0], [1.0, 1.0], [1.0, -1.0], [1.0, 2.0], [1.0, -2.0], [0.0, 1.0]];
 
+/// `G` of F(4x4, 3x3) (the points of F(2x2, 5x5)).
+const G4: [[f64; 3]; 6] = [
+    [0.25, 0.0, 0.0],
+    [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+    [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+    [1.0 / 24.0, 2.0 / 24.0, 4.0 / 24.0],
+    [1.0 / 24.0, -2.0 / 24.0, 4.0 / 24.0],
+    [0.0, 0.0, 1.0],
+];
+/// `A` of F(4x4, 3x3) (its `B^T` is [`BT5`]).
+const A4: [[f64; 4]; 6] = [
+    [1.0, 0.0, 0.0, 0.0],
+    [1.0, 1.0, 1.0, 1.0],
+    [1.0, -1.0, 1.0, -1.0],
+    [1.0, 2.0, 4.0, 8.0],
+    [1.0, -2.0, 4.0, -8.0],
+    [0.0, 0.0, 0.0, 1.0],
+];
+
 /// A matrix as its rows.
 type Matrix = Vec<Vec<f64>>;
 
-/// The matrices of the transform for kernel size `r` (3 or 5): `G`, `B^T`
-/// and `A`.
-fn matrices(r: usize) -> (Matrix, Matrix, Vec<[f64; 2]>) {
-    if r == 5 {
-        (G5.iter().map(|g| g.to_vec()).collect(), BT5.iter().map(|b| b.to_vec()).collect(), A5.to_vec())
-    } else {
-        (G.iter().map(|g| g.to_vec()).collect(), BT.iter().map(|b| b.to_vec()).collect(), A.to_vec())
+fn rows<const N: usize>(m: &[[f64; N]]) -> Matrix {
+    m.iter().map(|r| r.to_vec()).collect()
+}
+
+/// The matrices of F(s x s, r x r) (r 3 or 5, s 2 or 4 for r = 3): `G`,
+/// `B^T` and `A`.
+fn matrices(r: usize, s: usize) -> (Matrix, Matrix, Matrix) {
+    match (r, s) {
+        (5, _) => (rows(&G5), rows(&BT5), rows(&A5)),
+        (_, 4) => (rows(&G4), rows(&BT5), rows(&A4)),
+        _ => (rows(&G), rows(&BT), rows(&A)),
     }
 }
 
-/// `G g G^T` of one `r x r` kernel, position `a * i + j` (`a = r + 1`).
-fn transform_kernel(g: &[f64], r: usize) -> Vec<f64> {
-    let (gm, _, _) = matrices(r);
-    let a = r + 1;
+/// `G g G^T` of one `r x r` kernel for output tiles of side `s`, position
+/// `a * i + j` (`a = r + s - 1`).
+fn transform_kernel(g: &[f64], r: usize, s: usize) -> Vec<f64> {
+    let (gm, _, _) = matrices(r, s);
+    let a = r + s - 1;
     let mut u = vec![0.0; a * a];
     for i in 0..a {
         for j in 0..a {
@@ -68,14 +92,14 @@ fn transform_kernel(g: &[f64], r: usize) -> Vec<f64> {
 /// the kernel reads them (this test's own copy of the layout: blocks of up to
 /// 8 output channels, each `[P][kd][c_in][nb]` for `P` positions), and the
 /// unrounded transforms, `[c_out][c_in][kd]`.
-fn to_winograd(w: &[f64], c_in: usize, c_out: usize, kd: usize, r: usize) -> (Vec<f16>, Vec<Vec<f64>>) {
-    let (taps, positions) = (kd * c_in, (r + 1) * (r + 1));
+fn to_winograd(w: &[f64], c_in: usize, c_out: usize, kd: usize, r: usize, s: usize) -> (Vec<f16>, Vec<Vec<f64>>) {
+    let (taps, positions) = (kd * c_in, (r + s - 1) * (r + s - 1));
     let mut out = vec![f16::ZERO; positions * taps * c_out];
     let mut exact = Vec::new();
     for oc in 0..c_out {
         for ci in 0..c_in {
             for kz in 0..kd {
-                let u = transform_kernel(&w[((oc * c_in + ci) * kd + kz) * r * r..][..r * r], r);
+                let u = transform_kernel(&w[((oc * c_in + ci) * kd + kz) * r * r..][..r * r], r, s);
                 let (ob, nb) = (oc / 8 * 8, 8.min(c_out - oc / 8 * 8));
                 for (e, v) in u.iter().enumerate() {
                     out[ob * positions * taps + (e * taps + kz * c_in + ci) * nb + oc % 8] = f16::from_f64(*v);
@@ -88,17 +112,17 @@ fn to_winograd(w: &[f64], c_in: usize, c_out: usize, kd: usize, r: usize) -> (Ve
 }
 
 /// For each output: the direct f64 result (bias included), the f64 result of
-/// F(2x2, r x r) with the fp16 transformed weights the kernel reads, and the
+/// F(s x s, r x r) with the fp16 transformed weights the kernel reads, and the
 /// bound of the kernel's error from the latter: its f32 transforms and sums
 /// (a few 2^-24 of the sum of `|A^T U A|.|V|` terms per step) and the
 /// rounding of the output to fp16 (2^-11 of the result). The last element is
 /// that sum of terms, which also bounds the difference between the two
 /// results (each transformed weight is within 2^-11 of its exact value).
 #[allow(clippy::needless_range_loop)] // indices as in the formulas
-fn reference(p: &Conv, x: &[f64], w: &[f64], exact_u: &[Vec<f64>], b: Option<&[f64]>) -> Vec<[f64; 4]> {
+fn reference(p: &Conv, s: usize, x: &[f64], w: &[f64], exact_u: &[Vec<f64>], b: Option<&[f64]>) -> Vec<[f64; 4]> {
     let ([id, ih, iw], [od, oh, ow], kd, r) = (p.input, p.output, p.kernel[0], p.kernel[1]);
-    let (_, bt, a) = matrices(r);
-    let n = r + 1;
+    let (_, bt, a) = matrices(r, s);
+    let n = r + s - 1;
     let (pz, py, px) = (p.pad[0] as isize, p.pad[1] as isize, p.pad[2] as isize);
     let at = |ci: usize, z: isize, y: isize, xx: isize| {
         if z < 0 || y < 0 || xx < 0 || z >= id as isize || y >= ih as isize || xx >= iw as isize {
@@ -114,7 +138,7 @@ fn reference(p: &Conv, x: &[f64], w: &[f64], exact_u: &[Vec<f64>], b: Option<&[f
                 for ox in 0..ow {
                     let bias = b.map_or(0.0, |b| b[oc]);
                     let (mut direct, mut wino, mut terms) = (bias, bias, 0.0);
-                    let (ty, tx, rr, c) = (oy / 2, ox / 2, oy % 2, ox % 2);
+                    let (ty, tx, rr, c) = (oy / s, ox / s, oy % s, ox % s);
                     for ci in 0..p.c_in {
                         for kz in 0..kd {
                             let iz = (oz + kz) as isize - pz;
@@ -132,7 +156,7 @@ fn reference(p: &Conv, x: &[f64], w: &[f64], exact_u: &[Vec<f64>], b: Option<&[f
                                     let (mut v, mut vabs) = (0.0, 0.0);
                                     for k in 0..n {
                                         for l in 0..n {
-                                            let (y, xx) = ((2 * ty + k) as isize - py, (2 * tx + l) as isize - px);
+                                            let (y, xx) = ((s * ty + k) as isize - py, (s * tx + l) as isize - px);
                                             let d = at(ci, iz, y, xx);
                                             v += bt[i][k] * d * bt[j][l];
                                             vabs += (bt[i][k] * d * bt[j][l]).abs();
@@ -199,16 +223,21 @@ fn bits(v: &[f16]) -> Vec<u16> {
     v.iter().map(|h| h.to_bits()).collect()
 }
 
+/// [`case_tiled`] with output tiles of side 2.
+fn case(seed: u64, p: Conv, bias: bool) {
+    case_tiled(seed, p, bias, 2);
+}
+
 /// Against the direct definition within the fp16 bound; the portable path's
 /// bits on whatever SIMD path ran; the same bits for any split into bands.
-fn case(seed: u64, p: Conv, bias: bool) {
-    let k = Winograd { conv: p, bands: 3 };
+fn case_tiled(seed: u64, p: Conv, bias: bool, tile: usize) {
+    let k = Winograd { conv: p, bands: 3, tile };
     let x = to_f16(&values(seed, p.x_len()));
     let kd = p.kernel[0];
     let r = p.kernel[1];
     let w = to_f16(&values(seed + 1, r * r * kd * p.c_in * p.c_out));
     let (xf, wf) = (f16_to_f64(&x), f16_to_f64(&w));
-    let (wt, exact_u) = to_winograd(&wf, p.c_in, p.c_out, kd, r);
+    let (wt, exact_u) = to_winograd(&wf, p.c_in, p.c_out, kd, r, tile);
     let b: Vec<f32> = values(seed + 2, p.c_out);
     let bias_ref: Vec<f64> = b.iter().map(|v| *v as f64).collect();
     let bb = bias.then_some(&b[..]);
@@ -217,7 +246,7 @@ fn case(seed: u64, p: Conv, bias: bool) {
     winograd_par(&crate::Sequential, &k, &x, &wt, bb, &mut y, &mut work).unwrap();
     let act = |v: f64| if p.act == Activation::Relu { v.max(0.0) } else { v };
     for (i, (g, [direct, wino, tol, terms])) in
-        y.iter().zip(reference(&p, &xf, &wf, &exact_u, bias.then_some(&bias_ref[..]))).enumerate()
+        y.iter().zip(reference(&p, tile, &xf, &wf, &exact_u, bias.then_some(&bias_ref[..]))).enumerate()
     {
         let (g, want) = (g.to_f64(), act(wino));
         assert!((g - want).abs() <= tol, "{p:?}\n[{i}]: got {g}, want {want} (tol {tol})");
@@ -228,24 +257,19 @@ fn case(seed: u64, p: Conv, bias: bool) {
     let rows = p.output[0] * p.output[1];
     let mut out = Planes::new(&mut portable, 0, rows, p.output[2]);
     let mine = &mut work[..k.band_work_len()];
+    let (x, w, out) = (&x[..], &wt[..], &mut out);
     if r == 5 {
-        tiles::<f16, f16, f16, _, PORTABLE, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(
-            &p,
-            &x,
-            &wt,
-            bb,
-            &mut out,
-            0..rows,
-            mine,
-        )
+        tiles::<f16, f16, f16, _, PORTABLE, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(&p, x, w, bb, out, 0..rows, mine)
+    } else if tile == 4 {
+        tiles::<f16, f16, f16, _, PORTABLE, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(&p, x, w, bb, out, 0..rows, mine)
     } else {
-        tiles::<f16, f16, f16, _, PORTABLE, 4, POSITIONS, HALF, COLS>(&p, &x, &wt, bb, &mut out, 0..rows, mine)
+        tiles::<f16, f16, f16, _, PORTABLE, 2, 4, POSITIONS, HALF, COLS>(&p, x, w, bb, out, 0..rows, mine)
     }
     .unwrap();
     assert_eq!(bits(&y), bits(&portable), "SIMD path differs from the portable path");
     for tasks in [2, 3, 7] {
         let mut split = vec![f16::ZERO; p.y_len()];
-        winograd_par(&Backwards(tasks), &k, &x, &wt, bb, &mut split, &mut work).unwrap();
+        winograd_par(&Backwards(tasks), &k, x, w, bb, &mut split, &mut work).unwrap();
         assert_eq!(bits(&split), bits(&y), "split over {tasks} tasks");
     }
 }
@@ -299,6 +323,25 @@ fn five_by_five_kernels_by_six_by_six_tiles() {
 }
 
 #[test]
+fn four_by_four_tiles_of_three_by_three_kernels() {
+    // Whole and partial blocks; outputs not a multiple of 4 in either axis.
+    case_tiled(19, params(16, 16, [8, 12], [1, 1], [1, 1], Activation::None), true, 4);
+    case_tiled(20, params(5, 11, [7, 9], [1, 1], [1, 1], Activation::Relu), true, 4);
+    // Every padding from 0 to 2, several tile rows per chunk.
+    case_tiled(21, params(8, 9, [9, 13], [0, 2], [2, 0], Activation::None), false, 4);
+    case_tiled(22, params(4, 16, [3, 11], [2, 1], [0, 2], Activation::Relu), true, 4);
+    // Wide rows: 150 columns, 38 tiles in two chunks; 140 input channels.
+    case_tiled(23, params(140, 12, [4, 150], [1, 1], [1, 1], Activation::None), true, 4);
+    // 130 columns: 33 tiles, chunks of 24 and 9 (96 output columns, past one
+    // activation line of 64).
+    case_tiled(24, params(6, 8, [6, 130], [1, 1], [1, 1], Activation::Relu), true, 4);
+    // The hourglass's 3x3x3, with the depth taps of F(2x2, 3x3).
+    case_tiled(25, params3d(16, 16, [4, 6, 10], 3, [1, 1]), true, 4);
+    case_tiled(26, params3d(45, 9, [3, 5, 7], 3, [1, 1]), false, 4);
+    case_tiled(27, params3d(5, 4, [2, 4, 4], 2, [1, 2]), true, 4);
+}
+
+#[test]
 fn tile_rows_are_cut_into_even_chunks() {
     assert_eq!(chunk_tiles(40).get(), 24);
     assert_eq!(chunk_tiles(32).get(), 32);
@@ -324,14 +367,17 @@ fn only_what_it_computes_is_accepted() {
     assert!(Winograd::applies(&p5));
     assert!(!Winograd::applies(&Conv { kernel: [3, 5, 5], ..p5 }));
     assert!(!Winograd::applies(&Conv { pad: [0, 5, 2], ..p5 }));
-    assert_eq!(Winograd { conv: p5, bands: 1 }.w_len(), 36 * 4 * 4);
+    assert_eq!(Winograd { conv: p5, bands: 1, tile: 2 }.w_len(), 36 * 4 * 4);
+    assert!(!Winograd { conv: p5, bands: 1, tile: 4 }.tile_fits());
+    assert!(!Winograd { conv: p, bands: 1, tile: 3 }.tile_fits());
+    assert_eq!(Winograd { conv: p, bands: 1, tile: 4 }.w_len(), 36 * 4 * 4);
     assert!(!Winograd::applies(&Conv { layout: WeightLayout::Onnx, ..p }));
     let q = params3d(4, 4, [3, 6, 6], 3, [1, 1]);
     assert!(Winograd::applies(&q));
     assert!(!Winograd::applies(&Conv { stride: [2, 1, 1], ..q }));
     assert!(!Winograd::applies(&Conv { dilation: [2, 1, 1], ..q }));
     assert!(!Winograd::applies(&Conv { pad: [3, 1, 1], ..q }));
-    let k = Winograd { conv: p, bands: 2 };
+    let k = Winograd { conv: p, bands: 2, tile: 2 };
     let (x, w) = (vec![f16::ZERO; p.x_len()], vec![f16::ZERO; k.w_len()]);
     let mut y = vec![f16::ZERO; p.y_len()];
     let mut work = vec![0f32; k.work_len()];
