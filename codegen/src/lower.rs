@@ -504,21 +504,28 @@ impl Ctx<'_> {
     }
 
     /// Transposed convolution `node` computed by `split`: the ordinary
-    /// convolution to the phase channels, into a work buffer, then the copy
-    /// that interleaves them into the output.
+    /// convolution to the phase channels (with Winograd on, by F(2x2, 2x2)
+    /// where [`by_winograd`]), into a work buffer, then the copy that
+    /// interleaves them into the output.
     fn by_phases(&mut self, node: &Node, split: &PhaseSplit) -> std::result::Result<Vec<Step>, Diagnostic> {
         let t = self.constant_weight(node, 1)?;
         let p = &split.conv;
-        let b = ConvBlocking {
-            groups: 1,
-            cin_g: p.c_in,
-            cout_g: p.c_out,
-            ksize: p.kernel.iter().product(),
-            transposed: false,
-            winograd: false,
-            phases: true,
+        let wino = (self.winograd && by_winograd(p)).then_some(Winograd { conv: *p, bands: self.bands, tile: 2 });
+        let w = match &wino {
+            Some(k) => self.weights.phases_winograd(self.g, t, self.weight_format, k, |onnx| split.weights(onnx)),
+            None => {
+                let b = ConvBlocking {
+                    groups: 1,
+                    cin_g: p.c_in,
+                    cout_g: p.c_out,
+                    ksize: p.kernel.iter().product(),
+                    transposed: false,
+                    winograd: false,
+                    phases: true,
+                };
+                self.weights.conv_relaid(self.g, t, self.weight_format, b, |onnx| split.weights(onnx))
+            }
         };
-        let w = self.weights.conv_relaid(self.g, t, self.weight_format, b, |onnx| split.weights(onnx));
         let mut inputs = vec![self.runtime(node, 0)?, Operand::Weight(w)];
         if node.input(2).is_some() {
             let bias = self.constant_weight(node, 2)?;
@@ -526,8 +533,19 @@ impl Ctx<'_> {
         }
         let storage = self.fused_storage(node, &[])?;
         let phases = self.scratch(node, "phases", p.y_len(), storage);
-        let mut conv = self.step(node, Kernel::Conv(*p), inputs);
-        conv.outputs = vec![phases];
+        let mut conv = match wino {
+            Some(k) => {
+                let work = self.scratch(node, "winograd_work", k.work_len(), Storage::F32);
+                let mut s = self.step(node, Kernel::Winograd(k), inputs);
+                s.outputs = vec![phases, work];
+                s
+            }
+            None => {
+                let mut s = self.step(node, Kernel::Conv(*p), inputs);
+                s.outputs = vec![phases];
+                s
+            }
+        };
         conv.macs = split.transposed.macs(true) as u64;
         let interleave = self.step(node, Kernel::Strided(split.interleave()), vec![Operand::Tensor(phases)]);
         Ok(vec![conv, interleave])

@@ -119,7 +119,7 @@ pub struct ConvBlocking {
     pub ksize: usize,
     /// ONNX ConvTranspose layout (`[c_in, c_out / groups, k..]`).
     pub transposed: bool,
-    /// Transformed for F(2x2, 3x3) or F(2x2, 5x5) ([`Weights::conv_winograd`]).
+    /// Transformed for Winograd's minimal filtering ([`Weights::conv_winograd`]).
     pub winograd: bool,
     /// A transposed convolution's weights re-laid out for the ordinary
     /// convolution to its phases ([`Weights::conv_relaid`]).
@@ -217,6 +217,33 @@ impl Weights {
     /// position major (`[P][kd][c_in][nb]` per block of `nb` output
     /// channels).
     pub fn conv_winograd(&mut self, g: &Graph, t: TensorId, format: Format, k: &rt::conv::winograd::Winograd) -> usize {
+        self.winograd_relaid(g, t, format, k, false, <[f64]>::to_vec)
+    }
+
+    /// [`Self::conv_winograd`] of the 2x2 (`[kd, 2, 2]`) convolution `k` to
+    /// the phases of transposed convolution `t`, whose ONNX-ordered weights
+    /// `relayout` makes of `t`'s (see [`Self::conv_relaid`]): F(2x2, 2x2),
+    /// `P` = 9.
+    pub fn phases_winograd(
+        &mut self,
+        g: &Graph,
+        t: TensorId,
+        format: Format,
+        k: &rt::conv::winograd::Winograd,
+        relayout: impl FnOnce(&[f64]) -> Vec<f64>,
+    ) -> usize {
+        self.winograd_relaid(g, t, format, k, true, relayout)
+    }
+
+    fn winograd_relaid(
+        &mut self,
+        g: &Graph,
+        t: TensorId,
+        format: Format,
+        k: &rt::conv::winograd::Winograd,
+        phases: bool,
+        relayout: impl FnOnce(&[f64]) -> Vec<f64>,
+    ) -> usize {
         let (c_in, c_out, kd, taps) = (k.conv.c_in, k.conv.c_out, k.conv.kernel[0], k.taps());
         let b = ConvBlocking {
             groups: 1,
@@ -225,7 +252,7 @@ impl Weights {
             ksize: k.positions(),
             transposed: false,
             winograd: true,
-            phases: false,
+            phases,
         };
         if let Some(i) = self.index.get(&(t, format, Arrangement::Conv(b))) {
             return *i;
@@ -251,12 +278,17 @@ impl Weights {
             &[1.0 / 24.0, -2.0 / 24.0, 4.0 / 24.0],
             &[0.0, 0.0, 1.0],
         ];
+        /// `G` of F(2x2, 2x2): the points 0, 1 and infinity.
+        const G2: [&[f64]; 3] = [&[1.0, 0.0], &[1.0, 1.0], &[0.0, 1.0]];
         let (gm, r): (&[&[f64]], usize) = match (k.conv.kernel[1], k.tile) {
+            (2, _) => (&G2, 2),
             (5, _) => (&G5, 5),
             (_, 4) => (&G4, 3),
             _ => (&G, 3),
         };
-        let onnx = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
+        let given = g.value(t).map(|v| v.as_f64()).unwrap_or_default();
+        let params = given.len();
+        let onnx = relayout(&given);
         let mut values = vec![0.0; k.w_len()];
         for oc in 0..c_out {
             let (start, nb) = rt::conv::blocked_start(0, oc, taps, c_out, k.positions());
@@ -274,7 +306,7 @@ impl Weights {
                 }
             }
         }
-        self.add(g, (t, format, Arrangement::Conv(b)), values, onnx.len())
+        self.add(g, (t, format, Arrangement::Conv(b)), values, params)
     }
 
     /// A new entry for the values of tensor `t` (in the layout `key` names),

@@ -266,20 +266,22 @@ fn random_graphs_agree_with_tract() {
 
 /// Transposed convolutions of stride 2, kernel 4 and padding 1 where the
 /// phases pay off in the speed build (3D to 1 and to 3 channels, 2D to 2 and
-/// from 128 channels to 9, 1D to 4, with and without bias and activation) are
-/// computed by the phase convolution and its interleaving copy, and agree
-/// with tract like every other graph.
+/// from 128 channels to 9 and 16, 1D to 4, with and without bias and
+/// activation) are computed by the phase convolution and its interleaving
+/// copy, and agree with tract like every other graph. The phases of the 3D
+/// ones and of the 2D one to 64 phase channels run by F(2x2, 2x2).
 #[test]
 fn transposed_convolutions_by_phases_agree_with_tract() {
-    let cases: [(&[usize], usize, bool); 6] = [
-        (&[1, 3, 3, 4, 5], 1, true),
-        (&[1, 3, 5, 6], 2, false),
-        (&[1, 2, 7], 4, true),
-        (&[1, 4, 2, 3, 2], 1, false),
-        (&[1, 5, 3, 4, 6], 3, true),
-        (&[1, 128, 5, 7], 9, true),
+    let cases: [(&[usize], usize, bool, bool); 7] = [
+        (&[1, 3, 3, 4, 5], 1, true, true),
+        (&[1, 3, 5, 6], 2, false, false),
+        (&[1, 2, 7], 4, true, false),
+        (&[1, 4, 2, 3, 2], 1, false, true),
+        (&[1, 5, 3, 4, 6], 3, true, true),
+        (&[1, 128, 5, 7], 9, true, false),
+        (&[1, 128, 5, 7], 16, false, true),
     ];
-    for (seed, (x_shape, c_out, bias)) in cases.into_iter().enumerate() {
+    for (seed, (x_shape, c_out, bias, by_winograd)) in cases.into_iter().enumerate() {
         let n = x_shape.len() - 2;
         let c_in = x_shape[1] as i64;
         let mut r = Rng(seed as u64 + 11);
@@ -317,6 +319,7 @@ fn transposed_convolutions_by_phases_agree_with_tract() {
             kernels.contains(&"strided") && !kernels.contains(&"conv_transpose"),
             "{x_shape:?} to {c_out}: not computed by phases ({kernels:?})"
         );
+        assert_eq!(kernels.contains(&"winograd"), by_winograd, "{x_shape:?} to {c_out}: {kernels:?}");
         // The blob holds the weights and the bias once each (re-laid out, repeated per phase).
         let stored = |name: &str| compiled.program.weights.entries.iter().filter(|e| e.name == name).count();
         assert_eq!((stored("w"), stored("b")), (1, usize::from(bias)), "{x_shape:?}: blob entries");

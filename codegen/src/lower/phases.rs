@@ -12,7 +12,9 @@
 //! input stretch once for all of them. Every tap is one of the transposed
 //! kernel's (no zeros); the extra output row, column and slice cost
 //! `prod (len + 1) / len` times the multiply-adds. `totals:` still counts the
-//! transposed convolution's.
+//! transposed convolution's. With Winograd on, the phase convolution (kernel
+//! 2 on each split axis) runs by F(2x2, 2x2) where that pays off
+//! (`Winograd::pays_off`).
 //!
 //! Until stop 44 the phases were 3-tap convolutions with zero taps (output as
 //! long as the input, `(3/2)^n` times the multiply-adds), used only where the

@@ -6,7 +6,9 @@
 //! F(4x4, 3x3) and F(2x2, 5x5) evaluate at 0, 1, -1, 2, -2 and infinity and
 //! share `B^T`; F(4x4, 3x3) serves the larger planes ([`Winograd::best_tile`]),
 //! F(2x2, 5x5) the CGF blocks' 5x5 convolutions ([`crate::cgf`]) where it
-//! pays off.
+//! pays off. F(2x2, 2x2), 3x3 input tiles at the points 0, 1 and infinity
+//! (9 products for 4 outputs, direct 16), computes 2x2 convolutions: the
+//! phases of the network's transposed convolutions.
 //! A 3D convolution of kernel `[kd, 3, 3]` (the hourglass's 3x3x3) is the sum
 //! over its `kd` depth taps of such 2D ones: each output slice's products take
 //! the transformed patches of the `kd` input slices it reads as further taps
@@ -69,11 +71,15 @@ const _: () = assert!(2 * TILES <= TILE);
 pub const POSITIONS: usize = 16;
 /// Positions of the transformed 6x6 tile of F(2x2, 5x5).
 pub const POSITIONS_5X5: usize = 36;
+/// Positions of the transformed 3x3 tile of F(2x2, 2x2).
+pub const POSITIONS_2X2: usize = 9;
 /// Output channels (four blocks) from which [`Winograd::pays_off`] for a 2D
 /// convolution.
 pub const MIN_CHANNELS: usize = 32;
 /// Output channels (two blocks) from which it pays off for a 3D one.
 pub const MIN_CHANNELS_3D: usize = 16;
+/// Output channels from which F(2x2, 2x2) pays off for a 2D convolution.
+pub const MIN_CHANNELS_2X2: usize = 64;
 /// Output pixels of a slice (16 tiles) from which F(2x2, 5x5) pays off.
 pub const MIN_PIXELS_5X5: usize = 64;
 /// Output pixels of a slice (32 tiles of 4x4, one chunk's lanes) from which
@@ -111,14 +117,15 @@ pub struct Winograd {
 }
 
 impl Winograd {
-    /// Whether the kernel computes `c`: 2D 3x3 or 5x5, or 3D `[kd, 3, 3]` or
-    /// `[1, 5, 5]`, stride and dilation 1, one group, padding less than the
+    /// Whether the kernel computes `c`: 2D 2x2, 3x3 or 5x5, or 3D `[kd, 2,
+    /// 2]`, `[kd, 3, 3]` or `[1, 5, 5]` (2x2: the phases of a transposed
+    /// convolution, see the generator's lowering), stride and dilation 1, one group, padding less than the
     /// kernel on each side of a row or column and less than `kd` before the
     /// first slice, blocked weights.
     pub const fn applies(c: &Conv) -> bool {
         let k = c.kernel[1];
         c.kernel[0] >= 1
-            && (k == 3 || (k == 5 && c.kernel[0] == 1))
+            && (k == 2 || k == 3 || (k == 5 && c.kernel[0] == 1))
             && c.kernel[2] == k
             && c.stride[0] == 1
             && c.stride[1] == 1
@@ -159,7 +166,22 @@ impl Winograd {
     /// at 16x32 1.35x and at 24x78 1.21x; 48 -> 48 at 8x16 1.63x and at
     /// 12x39 1.45x; but 32 -> 32 at 4x8 1.01x and 48 -> 48 at 2x4 0.47x,
     /// where most of each 6x6 tile lies in the padding.
+    ///
+    /// F(2x2, 2x2) (9 products for 16) computes the phases of the network's
+    /// transposed convolutions (see the generator's lowering). It pays off
+    /// for a 3D one from one channel block, for a 2D one from
+    /// [`MIN_CHANNELS_2X2`]. Stop 45 timed the phase convolutions of the
+    /// network's transposed ones at 256x512 on one AVX2 core (minima of 9
+    /// runs, 5 for the larger, one sitting), against the direct form of the
+    /// same phases: 3D 32 -> 16 (128 phase channels) 7.80 -> 6.60 ms, 48 ->
+    /// 32 (256) 3.76 -> 2.39, 16 -> 1 (8) 3.77 -> 2.95; 2D 192 -> 32 (128)
+    /// 2.10 -> 1.57, 160 -> 96 (384) 1.59 -> 0.97, 32 -> 32 (128) 4.83 ->
+    /// 3.52, 64 -> 24 (96) 1.98 -> 1.41; but 64 -> 9 (36, the superpixel
+    /// head) 12.61 -> 20.74, and 128 -> 9 40.5 -> 56.0.
     pub const fn pays_off(c: &Conv) -> bool {
+        if c.kernel[1] == 2 {
+            return c.c_out >= if c.kernel[0] > 1 { OC_BLOCK } else { MIN_CHANNELS_2X2 };
+        }
         if c.kernel[1] == 5 {
             return c.c_out >= MIN_CHANNELS && c.output[1] * c.output[2] >= MIN_PIXELS_5X5;
         }
@@ -201,9 +223,12 @@ impl Winograd {
     }
 
     /// Transformed positions: [`POSITIONS`] for F(2x2, 3x3),
-    /// [`POSITIONS_5X5`] (6x6 input tiles) for F(2x2, 5x5) and F(4x4, 3x3).
+    /// [`POSITIONS_5X5`] (6x6 input tiles) for F(2x2, 5x5) and F(4x4, 3x3),
+    /// [`POSITIONS_2X2`] for F(2x2, 2x2).
     pub const fn positions(&self) -> usize {
-        if self.conv.kernel[1] == 5 || self.tile == 4 {
+        if self.conv.kernel[1] == 2 {
+            POSITIONS_2X2
+        } else if self.conv.kernel[1] == 5 || self.tile == 4 {
             POSITIONS_5X5
         } else {
             POSITIONS
@@ -294,8 +319,8 @@ pub fn winograd_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     Ok(())
 }
 
-/// Output rows `rows` of one image, by F(2x2, 3x3), F(4x4, 3x3) or F(2x2,
-/// 5x5) as the kernel's size and the tile side say.
+/// Output rows `rows` of one image, by F(2x2, 2x2), F(2x2, 3x3), F(4x4,
+/// 3x3) or F(2x2, 5x5) as the kernel's size and the tile side say.
 fn band<I: Element, W: Element, O: Element, R: Rows<O>>(
     k: &Winograd,
     x: &[I],
@@ -308,6 +333,8 @@ fn band<I: Element, W: Element, O: Element, R: Rows<O>>(
     let p = &k.conv;
     if p.kernel[1] == 5 {
         band_on::<I, W, O, R, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(p, x, w, b, y, rows, work)
+    } else if p.kernel[1] == 2 {
+        band_on::<I, W, O, R, 2, 3, POSITIONS_2X2, HALF, COLS>(p, x, w, b, y, rows, work)
     } else if k.tile == 4 {
         band_on::<I, W, O, R, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(p, x, w, b, y, rows, work)
     } else {
@@ -621,6 +648,13 @@ fn transform_input<I: Element, const ISA: u8, const S: usize, const A: usize, co
             }
             let (e, o) = (residue(0), residue(1));
             let (e0, e1, o0, o1) = (&e[..count], &e[1..], &o[..count], &o[1..]);
+            if A == 3 {
+                // Columns 2t..2t + 3: a0 = e0, a1 = o0, a2 = e1.
+                v.get_mut(span(0)).ok_or(bad)?.iter_mut().zip(e0.iter().zip(o0)).for_each(|(v, (a0, a1))| *v = a0 - a1);
+                v.get_mut(span(1)).ok_or(bad)?.iter_mut().zip(o0).for_each(|(v, a1)| *v = *a1);
+                v.get_mut(span(2)).ok_or(bad)?.iter_mut().zip(e1.iter().zip(o0)).for_each(|(v, (a2, a1))| *v = a2 - a1);
+                continue;
+            }
             if A == 4 {
                 v.get_mut(span(0)).ok_or(bad)?.iter_mut().zip(e0.iter().zip(e1)).for_each(|(v, (a0, a2))| *v = a0 - a2);
                 v.get_mut(span(1)).ok_or(bad)?.iter_mut().zip(o0.iter().zip(e1)).for_each(|(v, (a1, a2))| *v = a1 + a2);
@@ -711,12 +745,20 @@ fn bt6_inner([a1, a2, a3, a4]: [f32; 4]) -> [f32; 4] {
     [p + q, p - q, r + s, r - s]
 }
 
-/// `B^T d` of the `A` rows `d`, column by column. For a 4x4 tile: rows
-/// d0 - d2, d1 + d2, d2 - d1, d1 - d3; for a 6x6 one, [`bt6_first`] and
-/// [`bt6_inner`].
+/// `B^T d` of the `A` rows `d`, column by column. For a 3x3 tile: rows
+/// d0 - d1, d1, d2 - d1; for a 4x4 one: d0 - d2, d1 + d2, d2 - d1, d1 - d3;
+/// for a 6x6 one, [`bt6_first`] and [`bt6_inner`].
 #[inline(always)]
 fn transform_rows<const A: usize, const H: usize>(d: &[[f32; H]; A], s: &mut [[f32; H]; A]) {
     match (d.as_slice(), s.as_mut_slice()) {
+        ([d0, d1, d2], [s0, s1, s2]) => {
+            let outs = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut());
+            for (((a, b), c), ((x0, x1), x2)) in outs.zip(d0.iter().zip(d1).zip(d2)) {
+                *a = x0 - x1;
+                *b = *x1;
+                *c = x2 - x1;
+            }
+        }
         ([d0, d1, d2, d3], [s0, s1, s2, s3]) => {
             let outs = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
             for ((((a, b), c), e), (((x0, x1), x2), x3)) in outs.zip(d0.iter().zip(d1).zip(d2).zip(d3)) {
@@ -768,6 +810,10 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8, const S: usize>(
         let two = <&mut [[f32; LINE]; 2]>::try_from(&mut lines[..]);
         if let (Ok(m), Ok(two)) = (<&[[[f32; TILE]; OC_BLOCK]; POSITIONS]>::try_from(m), two) {
             output_4x4(m, o, bias, two);
+        } else if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_2X2]>::try_from(m) {
+            if let Ok(two) = <&mut [[f32; LINE]; 2]>::try_from(&mut lines[..]) {
+                output_3x3(m, o, bias, two);
+            }
         } else if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5]>::try_from(m) {
             if let Ok(four) = <&mut [[f32; LINE]; 4]>::try_from(&mut lines[..]) {
                 output_6x6_4(m, o, bias, four);
@@ -795,6 +841,23 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8, const S: usize>(
         }
     }
     Ok(())
+}
+
+/// The two output rows of output channel `o` of a block (plus `bias`) from
+/// the 9 products of F(2x2, 2x2): `A^T` has rows `1 1 0` and `0 1 1`.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // `o` indexes the second dimension of `m`
+fn output_3x3(m: &[[[f32; TILE]; OC_BLOCK]; POSITIONS_2X2], o: usize, bias: f32, lines: &mut [[f32; LINE]; 2]) {
+    let o = o.min(OC_BLOCK - 1);
+    let [l0, l1] = lines;
+    let pairs = l0.as_chunks_mut::<2>().0.iter_mut().zip(l1.as_chunks_mut::<2>().0.iter_mut());
+    for (t, (q0, q1)) in pairs.enumerate().take(TILES) {
+        let v = |e: usize| m[e][o][t];
+        let (r0, r1) = (|j: usize| v(j) + v(3 + j), |j: usize| v(3 + j) + v(6 + j));
+        let (a, b) = ([r0(0), r0(1), r0(2)], [r1(0), r1(1), r1(2)]);
+        *q0 = [a[0] + a[1] + bias, a[1] + a[2] + bias];
+        *q1 = [b[0] + b[1] + bias, b[1] + b[2] + bias];
+    }
 }
 
 /// The two output rows of output channel `o` of a block (plus `bias`) from

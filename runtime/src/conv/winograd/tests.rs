@@ -53,6 +53,13 @@ const A4: [[f64; 4]; 6] = [
     [0.0, 0.0, 0.0, 1.0],
 ];
 
+/// `G` of F(2x2, 2x2) (points 0, 1 and infinity).
+const G2: [[f64; 2]; 3] = [[1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+/// `B^T` of F(2x2, 2x2).
+const BT2: [[f64; 3]; 3] = [[1.0, -1.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 1.0]];
+/// `A` of F(2x2, 2x2).
+const A2: [[f64; 2]; 3] = [[1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+
 /// A matrix as its rows.
 type Matrix = Vec<Vec<f64>>;
 
@@ -60,10 +67,11 @@ fn rows<const N: usize>(m: &[[f64; N]]) -> Matrix {
     m.iter().map(|r| r.to_vec()).collect()
 }
 
-/// The matrices of F(s x s, r x r) (r 3 or 5, s 2 or 4 for r = 3): `G`,
+/// The matrices of F(s x s, r x r) (r 2, 3 or 5, s 2 or 4 for r = 3): `G`,
 /// `B^T` and `A`.
 fn matrices(r: usize, s: usize) -> (Matrix, Matrix, Matrix) {
     match (r, s) {
+        (2, _) => (rows(&G2), rows(&BT2), rows(&A2)),
         (5, _) => (rows(&G5), rows(&BT5), rows(&A5)),
         (_, 4) => (rows(&G4), rows(&BT5), rows(&A4)),
         _ => (rows(&G), rows(&BT), rows(&A)),
@@ -219,6 +227,20 @@ fn params5(c_in: usize, c_out: usize, hw: [usize; 2], pad_b: [usize; 2], pad_e: 
     }
 }
 
+/// A 2x2 convolution over `d` slices (kernel `[kd, 2, 2]`), padded 1 on
+/// every side of the axes it spans, as a transposed convolution's phases
+/// are.
+fn params2(c_in: usize, c_out: usize, [d, h, w]: [usize; 3], kd: usize) -> Conv {
+    let pd = usize::from(kd == 2);
+    Conv {
+        input: [d, h, w],
+        output: [d + 2 * pd + 1 - kd, h + 1, w + 1],
+        kernel: [kd, 2, 2],
+        pad: [pd, 1, 1],
+        ..params(c_in, c_out, [h, w], [1, 1], [1, 1], Activation::Relu)
+    }
+}
+
 fn bits(v: &[f16]) -> Vec<u16> {
     v.iter().map(|h| h.to_bits()).collect()
 }
@@ -260,6 +282,8 @@ fn case_tiled(seed: u64, p: Conv, bias: bool, tile: usize) {
     let (x, w, out) = (&x[..], &wt[..], &mut out);
     if r == 5 {
         tiles::<f16, f16, f16, _, PORTABLE, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(&p, x, w, bb, out, 0..rows, mine)
+    } else if r == 2 {
+        tiles::<f16, f16, f16, _, PORTABLE, 2, 3, POSITIONS_2X2, HALF, COLS>(&p, x, w, bb, out, 0..rows, mine)
     } else if tile == 4 {
         tiles::<f16, f16, f16, _, PORTABLE, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(&p, x, w, bb, out, 0..rows, mine)
     } else {
@@ -339,6 +363,20 @@ fn four_by_four_tiles_of_three_by_three_kernels() {
     case_tiled(25, params3d(16, 16, [4, 6, 10], 3, [1, 1]), true, 4);
     case_tiled(26, params3d(45, 9, [3, 5, 7], 3, [1, 1]), false, 4);
     case_tiled(27, params3d(5, 4, [2, 4, 4], 2, [1, 2]), true, 4);
+}
+
+#[test]
+fn two_by_two_kernels_of_transposed_phases() {
+    // 2D phases (odd outputs: one more than the input), whole and partial
+    // blocks, more input channels than a panel holds, a wide row.
+    case(28, params2(16, 36, [1, 8, 12], 1), true);
+    case(29, params2(5, 11, [1, 7, 9], 1), false);
+    case(30, params2(140, 12, [1, 4, 150], 1), true);
+    // The other paddings.
+    case(31, Conv { output: [1, 6, 10], pad: [0, 0, 1], ..params2(4, 9, [1, 6, 9], 1) }, true);
+    // 3D phases: kernel [2, 2, 2], one more slice than the input.
+    case(32, params2(16, 16, [4, 6, 10], 2), true);
+    case(33, params2(9, 5, [3, 5, 7], 2), false);
 }
 
 #[test]
