@@ -75,10 +75,11 @@ pub struct Options {
     /// 5x5 convolutions of 32 or more output channels and 64 or more output
     /// pixels, those of the CGF blocks included, by F(2x2, 5x5): 36/100 of
     /// the multiply-adds, weights 36/25 the size. Transposed convolutions
-    /// split into phases more widely (see `PhaseSplit` in the lowering).
-    /// Default off: at 256x512 the weights grow from 5,844,864 to
-    /// 10,210,432 bytes and the arena (4 threads) from 6,727,424 to
-    /// 9,585,664, 19.8 MB together (stop 45).
+    /// split into phases more widely (see `PhaseSplit` in the lowering), the
+    /// phases by F(2x2, 2x2) where it pays off (9/16 of the multiply-adds,
+    /// weights 9/4 the size). Default off: at 256x512 the weights grow from
+    /// 5,844,864 to 11,400,832 bytes and the arena (4 threads) from
+    /// 6,727,424 to 9,585,664, 21.0 MB together (stop 45).
     pub winograd: bool,
 }
 
