@@ -503,6 +503,15 @@ impl Ctx<'_> {
         })
     }
 
+    /// The step computing `node` by Winograd kernel `k` into tensor `out`,
+    /// with its f32 work buffer.
+    fn winograd_step(&mut self, node: &Node, k: Winograd, inputs: Vec<Operand>, out: TensorId) -> Step {
+        let work = self.scratch(node, "winograd_work", k.work_len(), Storage::F32);
+        let mut s = self.step(node, Kernel::Winograd(k), inputs);
+        s.outputs = vec![out, work];
+        s
+    }
+
     /// Transposed convolution `node` computed by `split`: the ordinary
     /// convolution to the phase channels (with Winograd on, by F(2x2, 2x2)
     /// where [`by_winograd`]), into a work buffer, then the copy that
@@ -534,12 +543,7 @@ impl Ctx<'_> {
         let storage = self.fused_storage(node, &[])?;
         let phases = self.scratch(node, "phases", p.y_len(), storage);
         let mut conv = match wino {
-            Some(k) => {
-                let work = self.scratch(node, "winograd_work", k.work_len(), Storage::F32);
-                let mut s = self.step(node, Kernel::Winograd(k), inputs);
-                s.outputs = vec![phases, work];
-                s
-            }
+            Some(k) => self.winograd_step(node, k, inputs, phases),
             None => {
                 let mut s = self.step(node, Kernel::Conv(*p), inputs);
                 s.outputs = vec![phases];
@@ -623,10 +627,7 @@ impl Ctx<'_> {
                     Some(k) => {
                         let out =
                             node.outputs.first().map(|o| self.roots[*o]).ok_or_else(|| Self::err(node, "no output"))?;
-                        let work = self.scratch(node, "winograd_work", k.work_len(), Storage::F32);
-                        let mut s = self.step(node, Kernel::Winograd(k), inputs);
-                        s.outputs = vec![out, work];
-                        vec![s]
+                        vec![self.winograd_step(node, k, inputs, out)]
                     }
                     None => {
                         let k = if transposed { Kernel::ConvTranspose(p) } else { Kernel::Conv(p) };

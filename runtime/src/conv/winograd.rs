@@ -119,9 +119,9 @@ pub struct Winograd {
 impl Winograd {
     /// Whether the kernel computes `c`: 2D 2x2, 3x3 or 5x5, or 3D `[kd, 2,
     /// 2]`, `[kd, 3, 3]` or `[1, 5, 5]` (2x2: the phases of a transposed
-    /// convolution, see the generator's lowering), stride and dilation 1, one group, padding less than the
-    /// kernel on each side of a row or column and less than `kd` before the
-    /// first slice, blocked weights.
+    /// convolution, see the generator's lowering), stride and dilation 1,
+    /// one group, padding less than the kernel on each side of a row or
+    /// column and less than `kd` before the first slice, blocked weights.
     pub const fn applies(c: &Conv) -> bool {
         let k = c.kernel[1];
         c.kernel[0] >= 1
@@ -807,20 +807,26 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8, const S: usize>(
     let used = (S * (k - 1) * n + cols).min(LINE);
     for o in 0..nb.min(OC_BLOCK) {
         let bias = b.and_then(|b| b.get(ob + o)).copied().unwrap_or(0.0);
-        let two = <&mut [[f32; LINE]; 2]>::try_from(&mut lines[..]);
-        if let (Ok(m), Ok(two)) = (<&[[[f32; TILE]; OC_BLOCK]; POSITIONS]>::try_from(m), two) {
-            output_4x4(m, o, bias, two);
-        } else if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_2X2]>::try_from(m) {
-            if let Ok(two) = <&mut [[f32; LINE]; 2]>::try_from(&mut lines[..]) {
+        // The output sums for the tile's positions (16, 9 or 36) and side.
+        let written = if let Ok(two) = <&mut [[f32; LINE]; 2]>::try_from(&mut lines[..]) {
+            if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS]>::try_from(m) {
+                output_4x4(m, o, bias, two);
+            } else if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_2X2]>::try_from(m) {
                 output_3x3(m, o, bias, two);
-            }
-        } else if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5]>::try_from(m) {
-            if let Ok(four) = <&mut [[f32; LINE]; 4]>::try_from(&mut lines[..]) {
-                output_6x6_4(m, o, bias, four);
-            } else if let Ok(two) = <&mut [[f32; LINE]; 2]>::try_from(&mut lines[..]) {
+            } else if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5]>::try_from(m) {
                 output_6x6(m, o, bias, two);
             }
+            matches!(m.len(), POSITIONS | POSITIONS_2X2 | POSITIONS_5X5)
+        } else if let (Ok(four), Ok(m)) = (
+            <&mut [[f32; LINE]; 4]>::try_from(&mut lines[..]),
+            <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5]>::try_from(m),
+        ) {
+            output_6x6_4(m, o, bias, four);
+            true
         } else {
+            false
+        };
+        if !written {
             return Err(bad);
         }
         for (r, line) in lines.iter().enumerate() {
