@@ -7,7 +7,11 @@
 //! (`tract_ms` and `speedup` are `-` without `--vs-tract`), followed by
 //! `peak_gmacs=` (one core's fused multiply-add rate, measured in the same
 //! run with a register-only FMA loop at the widest SIMD the CPU has) and
-//! `peak_pct=` (the achieved rate as a fraction of it, per thread).
+//! `peak_pct=` (the achieved rate as a fraction of it, per thread), then
+//! `ours_min_ms=` and, with `--vs-tract`, `tract_min_ms=` and `speedup_min=`
+//! (the fastest runs, which a busy shared machine slows least). With
+//! `--vs-tract` the two engines' timed runs alternate (ours, tract, tract,
+//! ours, ...), so that a slow spell falls on both.
 
 use std::time::Instant;
 
@@ -30,21 +34,55 @@ pub struct BenchOpts {
     pub stages: usize,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+/// The median and the fastest of a set of timed runs, in milliseconds.
+#[derive(Clone, Copy)]
+struct Timing {
+    median: f64,
+    min: f64,
 }
 
-/// Times `f` once to warm up, then `iters` times; the median in milliseconds.
-fn time_ms(iters: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
-    f()?;
-    let mut times = Vec::with_capacity(iters);
-    for _ in 0..iters.max(1) {
-        let t = Instant::now();
-        f()?;
-        times.push(t.elapsed().as_secs_f64() * 1e3);
+impl Timing {
+    fn of(mut v: Vec<f64>) -> Timing {
+        v.sort_by(f64::total_cmp);
+        let median = v.get(v.len() / 2).copied().unwrap_or(f64::NAN);
+        Timing { median, min: v.first().copied().unwrap_or(f64::NAN) }
     }
-    Ok(median(times))
+}
+
+/// Milliseconds of one call of `f`.
+fn once(f: &mut impl FnMut() -> Result<()>) -> Result<f64> {
+    let t = Instant::now();
+    f()?;
+    Ok(t.elapsed().as_secs_f64() * 1e3)
+}
+
+/// Times `f` once to warm up, then `iters` times.
+fn time_ms(iters: usize, mut f: impl FnMut() -> Result<()>) -> Result<Timing> {
+    f()?;
+    let times = (0..iters.max(1)).map(|_| once(&mut f)).collect::<Result<Vec<_>>>()?;
+    Ok(Timing::of(times))
+}
+
+/// Times `f` and `g` once each to warm up, then `iters` times each,
+/// alternating which goes first (f g, g f, ...).
+fn time_alternating(
+    iters: usize,
+    mut f: impl FnMut() -> Result<()>,
+    mut g: impl FnMut() -> Result<()>,
+) -> Result<(Timing, Timing)> {
+    f()?;
+    g()?;
+    let (mut a, mut b) = (Vec::with_capacity(iters), Vec::with_capacity(iters));
+    for i in 0..iters.max(1) {
+        if i % 2 == 0 {
+            a.push(once(&mut f)?);
+            b.push(once(&mut g)?);
+        } else {
+            b.push(once(&mut g)?);
+            a.push(once(&mut f)?);
+        }
+    }
+    Ok((Timing::of(a), Timing::of(b)))
 }
 
 /// Records the time between consecutive probe calls: each is the time of the
@@ -73,16 +111,17 @@ pub fn run(arena: &mut model::Arena, fitted: &fit::Fitted, model_path: &std::pat
     let mut out = vec![0f32; model::OUTPUT_LEN];
     let out: &mut [f32; model::OUTPUT_LEN] = out.as_mut_slice().try_into()?;
     let par = rt::parallel::Threads::new(o.threads);
-    let ours = time_ms(o.iters, || {
-        model::infer_parallel(arena, rt::image::Images::Rgb8 { left: l, right: r }, out, &par)
+    let infer = || {
+        model::infer_parallel(arena, rt::image::Images::Rgb8 { left: l, right: r }, &mut *out, &par)
             .map_err(|e| anyhow::anyhow!("inference: {e}"))
-    })?;
-    let tract = if o.vs_tract {
+    };
+    let (ours, tract) = if o.vs_tract {
         let reference = Reference::new(model_path, h, w, &[])?;
         let (lf, rf) = (fit::normalised_planar(&fitted.left, h, w), fit::normalised_planar(&fitted.right, h, w));
-        Some(time_ms(o.iters, || reference.run(&lf, &rf).map(drop))?)
+        let (ours, tract) = time_alternating(o.iters, infer, || reference.run(&lf, &rf).map(drop))?;
+        (ours, Some(tract))
     } else {
-        None
+        (time_ms(o.iters, infer)?, None)
     };
     if o.stages > 0 {
         let mut timer = StageTimer { last: Instant::now(), stages: Vec::new() };
@@ -95,16 +134,22 @@ pub fn run(arena: &mut model::Arena, fitted: &fit::Fitted, model_path: &std::pat
             println!("  {ms:9.2} ms {:5.1} %  {name} {shape:?}", 100.0 * ms / total);
         }
     }
-    let gmacs = model::MACS as f64 / (ours * 1e6);
+    let gmacs = model::MACS as f64 / (ours.median * 1e6);
     let peak = peak_gmacs();
-    let (tract_ms, speedup) = match tract {
-        Some(t) => (format!("{t:.1}"), format!("{:.2}", t / ours)),
-        None => ("-".into(), "-".into()),
+    let (tract_ms, speedup, mins) = match tract {
+        Some(t) => (
+            format!("{:.1}", t.median),
+            format!("{:.2}", t.median / ours.median),
+            format!(" tract_min_ms={:.1} speedup_min={:.2}", t.min, t.min / ours.min),
+        ),
+        None => ("-".into(), "-".into(), String::new()),
     };
     println!(
-        "bench: resolution={h}x{w} threads={} ours_ms={ours:.1} tract_ms={tract_ms} speedup={speedup} gmacs={gmacs:.2} peak_gmacs={peak:.1} peak_pct={:.1}",
+        "bench: resolution={h}x{w} threads={} ours_ms={:.1} tract_ms={tract_ms} speedup={speedup} gmacs={gmacs:.2} peak_gmacs={peak:.1} peak_pct={:.1} ours_min_ms={:.1}{mins}",
         o.threads,
-        100.0 * gmacs / (peak * o.threads as f64)
+        ours.median,
+        100.0 * gmacs / (peak * o.threads as f64),
+        ours.min,
     );
     Ok(())
 }
