@@ -811,12 +811,16 @@ fn store_tiles<O: Element, R: Rows<O>, const ISA: u8, const S: usize>(
         let written = if let Ok(two) = <&mut [[f32; LINE]; 2]>::try_from(&mut lines[..]) {
             if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS]>::try_from(m) {
                 output_4x4(m, o, bias, two);
+                true
             } else if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_2X2]>::try_from(m) {
                 output_3x3(m, o, bias, two);
+                true
             } else if let Ok(m) = <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5]>::try_from(m) {
                 output_6x6(m, o, bias, two);
+                true
+            } else {
+                false
             }
-            matches!(m.len(), POSITIONS | POSITIONS_2X2 | POSITIONS_5X5)
         } else if let (Ok(four), Ok(m)) = (
             <&mut [[f32; LINE]; 4]>::try_from(&mut lines[..]),
             <&[[[f32; TILE]; OC_BLOCK]; POSITIONS_5X5]>::try_from(m),
