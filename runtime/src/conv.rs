@@ -841,6 +841,13 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
         }
     }
     let lay = Layout { layout: p.layout, transposed, cin_g, cout_g, ksize };
+    // Planar rows of large inputs: the next tile's stretch of each row asked
+    // for while this one converts (see [`prefetch::lines`]). On one AVX2
+    // core (minima of 10, alternating runs) 3->32 s2 at 384x1248 went 5.6
+    // -> 5.1 ms and 24->144 1x1 at 96x312 5.8 -> 5.3 ms; the 3D volumes
+    // (16->32 s2 at 24x48x156: 12.4 -> 13.2 ms) lost, so they go without.
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    let prefetch_next = kd == 1 && prefetch::worth(x);
     // A transposed convolution of stride s computes its output columns in s
     // phases: columns `r, r + s, ..` receive exactly the taps `kx` with
     // `(r + pad - kx * dilation) % s == 0`, from contiguous input columns.
@@ -1039,6 +1046,15 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                         // One converted stretch per phase serves every horizontal tap.
                                         if !panel.fits_rows(ph.len(), kw) {
                                             flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                                        }
+                                        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+                                        if prefetch_next {
+                                            if let Some(&(from, extra)) = phase_from.first() {
+                                                let next = from + (TILE * sx.get()) as isize;
+                                                if let Ok(next) = usize::try_from(next) {
+                                                    prefetch::lines(row, next, (n + extra) * sx.get());
+                                                }
+                                            }
                                         }
                                         if let (Some(spacing), [(from, extra), ..]) = (spacing, phase_from) {
                                             let slot = panel.row()?;

@@ -6,6 +6,19 @@
 /// Bytes in a cache line.
 const LINE_BYTES: usize = 64;
 
+/// Inputs of more bytes than this (past the L2 cache, 512 KiB per core on
+/// the Zen 3 EPYC) are worth prefetching in the loops that read a few lines
+/// of many planes per tile; smaller ones are in cache, where the calls only
+/// cost time.
+const WORTH_FROM_BYTES: usize = 1 << 20;
+
+/// Whether a loop reading tiles of `x`'s planes should prefetch the next
+/// tile's lines ([`WORTH_FROM_BYTES`]).
+#[inline(always)]
+pub(crate) fn worth<E>(x: &[E]) -> bool {
+    core::mem::size_of_val(x) > WORTH_FROM_BYTES
+}
+
 /// Ask the cache for the lines holding `s[from..from + len]` (those inside
 /// `s`; none for an empty stretch, such as a right stretch wholly left of
 /// the image).

@@ -69,6 +69,14 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
         *o = i * TILE;
     }
     let mut ws = [[0f32; OC_BLOCK]; CHUNK];
+    // Each tile reads 128 B from each of up to 32 channel planes, more
+    // streams than the hardware prefetchers follow: on large inputs the
+    // widening loads waited on memory. Asking for the next tile's lines
+    // took, on one AVX2 core (minima of 8), 32->16 at 24x48x156 from 8.2 to
+    // 5.9 ms and 144->24 at 96x312 from 5.6 to 4.0 ms; an input in L2
+    // (960->160 at 12x39) gained nothing, hence [`crate::prefetch::worth`].
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    let prefetch = crate::prefetch::worth(x);
     let mut acc = [[[0f32; TILE]; OC_BLOCK]; SUPER];
     let (first, last) = (part.rows.start * ow.get(), part.rows.end * ow.get());
     for sb in part.channels.clone().step_by(OC_BLOCK * SUPER) {
@@ -85,6 +93,10 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                 for (i, row) in panel.iter_mut().enumerate().take(k) {
                     let at = (c0 + i) * plane + q0;
                     let src = x.get(at..at + n).ok_or(bad)?;
+                    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+                    if prefetch {
+                        crate::prefetch::lines(x, at + TILE, TILE);
+                    }
                     load::<I, ISA>(src, row.get_mut(..n).unwrap_or_default());
                 }
                 let reads = Reads::new(panel.as_flattened(), offsets.get(..k).unwrap_or_default());
