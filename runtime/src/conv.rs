@@ -843,9 +843,11 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
     let lay = Layout { layout: p.layout, transposed, cin_g, cout_g, ksize };
     // Planar rows of large inputs: the next tile's stretch of each row asked
     // for while this one converts (see [`prefetch::lines`]). On one AVX2
-    // core (minima of 10, alternating runs) 3->32 s2 at 384x1248 went 5.6
-    // -> 5.1 ms and 24->144 1x1 at 96x312 5.8 -> 5.3 ms; the 3D volumes
-    // (16->32 s2 at 24x48x156: 12.4 -> 13.2 ms) lost, so they go without.
+    // core, alternating builds, 3->32 s2 at 384x1248 and the 1x1 expansion
+    // 24->144 at 96x312 were faster with it in all seven rounds (best-of
+    // minima 5.6 -> 5.0 and 5.7 -> 5.3 ms); a 3D volume (16->32 s2 at
+    // 24x48x156) was slower in four of five, so kernels deeper than one
+    // slice go without (README, stop 47).
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     let prefetch_next = kd == 1 && prefetch::worth(x);
     // A transposed convolution of stride s computes its output columns in s

@@ -6,10 +6,10 @@
 /// Bytes in a cache line.
 const LINE_BYTES: usize = 64;
 
-/// Inputs of more bytes than this (past the L2 cache, 512 KiB per core on
-/// the Zen 3 EPYC) are worth prefetching in the loops that read a few lines
-/// of many planes per tile; smaller ones are in cache, where the calls only
-/// cost time.
+/// Inputs of more bytes than this (twice the 512 KiB L2 of a Zen 3 core)
+/// are worth prefetching in the loops that read a few lines of many planes
+/// per tile; smaller ones stay in cache, where the calls only cost time (a
+/// 0.9 MB pointwise input, 960->160 at 12x39, gained nothing).
 const WORTH_FROM_BYTES: usize = 1 << 20;
 
 /// Whether a loop reading tiles of `x`'s planes should prefetch the next
