@@ -392,10 +392,13 @@ const LANES: usize = 16;
 /// weights `W` have at most 24 significant bits together (e.g. both f16) the
 /// product is exact and a plain multiply and add is that; otherwise
 /// [`crate::fma::mul_add`] (on targets without a vector FMA in `core`, a
-/// scalar instruction per step, so f16 models keep the plain form).
+/// scalar instruction per step, so f16 models keep the plain form). Inside
+/// the AVX2 and AVX-512 variants, whose targets have FMA, an exact product
+/// takes the fused instruction too: one instruction instead of two, and the
+/// same bits, since the product rounds to itself.
 #[inline(always)]
-fn fma_row<I: Element, W: Element>(acc: &mut [f32; TILE], buf: &[f32; TILE], w: f32, n: usize) {
-    let exact = I::SIGNIFICAND_BITS + W::SIGNIFICAND_BITS <= 24;
+fn fma_row<I: Element, W: Element, const ISA: u8>(acc: &mut [f32; TILE], buf: &[f32; TILE], w: f32, n: usize) {
+    let exact = I::SIGNIFICAND_BITS + W::SIGNIFICAND_BITS <= 24 && !has_fma(ISA);
     let step = |a: &mut f32, v: f32| *a = if exact { *a + w * v } else { mul_add(w, v, *a) };
     if n == TILE {
         for (a, v) in acc.iter_mut().zip(buf.iter()) {
@@ -409,6 +412,17 @@ fn fma_row<I: Element, W: Element>(acc: &mut [f32; TILE], buf: &[f32; TILE], w: 
             step(a, *v);
         }
     }
+}
+
+/// Whether `ISA`'s variant is compiled with FMA, so that [`mul_add`] is one
+/// vector instruction there.
+const fn has_fma(isa: u8) -> bool {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if isa == AVX2 || isa == AVX512 {
+        return true;
+    }
+    let _ = isa;
+    false
 }
 
 /// Initialise a channel block with its biases.
@@ -558,6 +572,28 @@ pub fn conv_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
 ) -> Result<(), Error> {
     ensure(p.check(x.len(), w.len(), b.map_or(0, <[f32]>::len), y.len()), "conv")?;
     run(par, p, x, w, b, y, false)
+}
+
+/// Output rows `rows` (`oz * oh + oy`) of every channel of the one-image
+/// convolution `p` on one task, written through `y`, which maps each
+/// (channel, row) of the whole output to its destination: the streamed pair
+/// ([`crate::pair`]) computes `a`'s rows straight into its window and `b`'s
+/// into the output, without copying either. Each element is computed by the
+/// same loop as by [`conv`], so it has the same bits.
+pub(crate) fn conv_rows<I: Element, W: Element, O: Element, R: Rows<O>>(
+    p: &Conv,
+    x: &[I],
+    w: &[W],
+    b: Option<&[f32]>,
+    y: &mut R,
+    rows: Range<usize>,
+) -> Result<(), Error> {
+    let ok = p.batch == 1
+        && p.check(x.len(), w.len(), b.map_or(0, <[f32]>::len), p.y_len())
+        && rows.start <= rows.end
+        && rows.end <= p.output[0] * p.output[1];
+    ensure(ok, "conv")?;
+    run_image(p, x, w, b, y, false, Part { channels: 0..p.c_out, rows })
 }
 
 /// Transposed convolution `y = act(conv_transpose(x, w) + b)`.
@@ -1685,7 +1721,7 @@ fn apply_taps<I: Element, W: Element, const ISA: u8>(
                     continue;
                 };
                 for (a, &wv) in acc.iter_mut().zip(w).take(nb) {
-                    fma_row::<I, W>(a, v, wv, n);
+                    fma_row::<I, W, ISA>(a, v, wv, n);
                 }
             }
         }

@@ -24,7 +24,7 @@
 use core::num::NonZeroUsize;
 use core::ops::Range;
 
-use crate::conv::{conv_par, conv_transpose_par, Conv};
+use crate::conv::{conv_par, conv_rows, conv_transpose_par, Conv};
 use crate::error::ensure;
 use crate::parallel::{bands, run_each, Parallel, Planes, Rows, Sequential, MAX_TASKS};
 use crate::{Element, Error};
@@ -436,6 +436,23 @@ fn stream<Q: Parallel + ?Sized, E: Element, W: Element>(
                 }
             }
         }
+        if par.tasks() <= 1 {
+            // One task: a's rows straight into the window, b's into `y`.
+            let rows_a = a.output[1] as isize;
+            let lo = (top + kept as isize).clamp(0, rows_a);
+            let hi = (top + need as isize).clamp(lo, rows_a);
+            let (lo_j, hi_j) = ((lo - top) as usize, (hi - top) as usize);
+            zero_rows(bwin, chan, aw, kept..lo_j);
+            zero_rows(bwin, chan, aw, hi_j..need);
+            if hi > lo {
+                let mut view = WindowRows { data: &mut *bwin, chan, width: aw, top, rows: need };
+                conv_rows(a, x, a_wb.0, Some(a_wb.1), &mut view, lo as usize..hi as usize)?;
+            }
+            let c = row_window(b, win, n);
+            conv_rows(&c, bwin, b_wb.0, Some(b_wb.1), &mut Shifted { inner: &mut *y, at: yo }, 0..n)?;
+            yo += n;
+            continue;
+        }
         let mut j = kept;
         while j < need {
             let r = top + j as isize;
@@ -484,6 +501,40 @@ fn stream<Q: Parallel + ?Sized, E: Element, W: Element>(
         yo += n;
     }
     Ok(())
+}
+
+/// Rows `top..top + rows` of `a`'s output (`top` may be negative) as the rows
+/// of the compact window `data` (`[c, rows, width]`, channels of `chan`
+/// elements), so that [`conv_rows`] computes them in place.
+struct WindowRows<'a, E> {
+    data: &'a mut [E],
+    chan: NonZeroUsize,
+    width: NonZeroUsize,
+    top: isize,
+    rows: usize,
+}
+
+impl<E> Rows<E> for WindowRows<'_, E> {
+    fn row_mut(&mut self, plane: usize, row: usize) -> Option<&mut [E]> {
+        let t = usize::try_from(isize::try_from(row).ok()?.checked_sub(self.top)?).ok()?;
+        if t >= self.rows {
+            return None;
+        }
+        let start = plane.checked_mul(self.chan.get())?.checked_add(t * self.width.get())?;
+        self.data.get_mut(start..start.checked_add(self.width.get())?)
+    }
+}
+
+/// Rows `at..` of `inner`: row `t` of one step is output row `at + t`.
+struct Shifted<'a, R> {
+    inner: &'a mut R,
+    at: usize,
+}
+
+impl<E, R: Rows<E>> Rows<E> for Shifted<'_, R> {
+    fn row_mut(&mut self, plane: usize, row: usize) -> Option<&mut [E]> {
+        self.inner.row_mut(plane, self.at.checked_add(row)?)
+    }
 }
 
 /// Zero rows `rows` of every channel of the window `win` (channels of

@@ -25,6 +25,19 @@ const WIDE_TAPS: usize = if super::X86_HOST { 32 } else { 0 };
 /// Widened input rows kept for the next output row: a 3-tall kernel's rows.
 const RING: usize = 3;
 
+/// Tiles of [`TILE`] outputs that one row segment computes together. On the
+/// x86_64 hosts 4: the work per output row and tap (input coordinates, the
+/// ring's lookup, the tap's offset and weight) then serves 256 outputs
+/// instead of 64, which at the network's widths (78 to 624 columns) was more
+/// than the multiply-adds (callgrind on the 144-channel 3x3 layer at 96x312:
+/// 15 of 63 M instructions were the multiply-adds). The firmware targets keep
+/// 1, whose rows are narrow and whose stacks are small.
+const SUB: usize = if super::X86_HOST { 4 } else { 1 };
+/// Outputs of one row segment.
+const WIDE: usize = SUB * TILE;
+/// Widened columns a segment's taps read (even or odd ones at stride 2).
+const WROW: usize = WIDE + HALO;
+
 /// Whether [`run`] computes `p`: a (non-transposed) convolution with one
 /// input and one output channel per group.
 pub(super) const fn applies(p: &Conv, transposed: bool) -> bool {
@@ -55,10 +68,10 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     let phases = !reuse && sx.get() == 2 && kw > 0 && (kw - 1) * dx <= HALO;
     let mut span = Span::new();
     let mut buf = [0f32; ROW];
-    let mut wide = [0f32; 2 * ROW];
-    // Widened rows (stride 2: even columns, then odd ones from `ROW`).
-    let mut ring = [[0f32; 2 * ROW]; RING];
-    let (mut acc, mut out) = ([0f32; TILE], [0f32; TILE]);
+    let mut wide = [0f32; 2 * WROW];
+    // Widened rows (stride 2: even columns, then odd ones from `WROW`).
+    let mut ring = [[0f32; 2 * WROW]; RING];
+    let (mut acc, mut out) = ([[0f32; TILE]; SUB], [0f32; TILE]);
     for c in part.channels.clone() {
         let bias = b.and_then(|b| b.get(c)).copied().unwrap_or(0.0);
         // With one channel per group both weight layouts are `[c, kd, kh,
@@ -76,17 +89,20 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                 taps.get(tap).map_or(0.0, |v| v.to_f32())
             }
         };
-        // Tiles outside rows: the rows a tile's taps read were widened for
-        // the row before (kept in `ring`, keyed by their offset in the
-        // input), so each input row is widened once per tile, not once per
+        // Segments outside rows: the rows a segment's taps read were widened
+        // for the row before (kept in `ring`, keyed by their offset in the
+        // input), so each input row is widened once per segment, not once per
         // vertical tap, and a tap reads values stored long before.
-        for t0 in (0..ow).step_by(TILE) {
-            let n = TILE.min(ow - t0);
+        for t0 in (0..ow).step_by(WIDE) {
+            let nw = WIDE.min(ow - t0);
+            let subs = nw.div_ceil(TILE);
+            // Outputs of the segment's tile `s`.
+            let tile_len = |s: usize| TILE.min(nw - s * TILE);
             let mut tags = [usize::MAX; RING];
             let mut oldest = 0;
             for zy in part.rows.clone() {
                 let (oz, oy) = (zy / oh_nz, zy % oh_nz);
-                acc.fill(bias);
+                acc.iter_mut().take(subs).for_each(|a| a.fill(bias));
                 for kz in 0..kd {
                     let Some(iz) = in_coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else { continue };
                     for ky in 0..kh {
@@ -104,24 +120,18 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                         return Err(bad);
                                     };
                                     *tag = start;
-                                    let (first, second) = line.split_at_mut(ROW);
+                                    let (first, second) = line.split_at_mut(WROW);
                                     if reuse {
                                         // One converted row serves every horizontal tap.
                                         let from = t0 as isize - p.pad[2] as isize;
-                                        gather::<I, ISA>(row, start, first, from, 1, n + (kw - 1) * dx, &mut span);
+                                        gather::<I, ISA>(row, start, first, from, 1, nw + (kw - 1) * dx, &mut span);
                                     } else {
                                         // Stride 2: one converted stretch, split into its
                                         // even and odd columns.
                                         let from = (t0 * 2) as isize - p.pad[2] as isize;
-                                        let len = 2 * (n - 1) + (kw - 1) * dx + 1;
+                                        let len = 2 * (nw - 1) + (kw - 1) * dx + 1;
                                         gather::<I, ISA>(row, start, &mut wide, from, 1, len, &mut span);
-                                        for ((e, o), pair) in
-                                            first.iter_mut().zip(second.iter_mut()).zip(wide.chunks_exact(2))
-                                        {
-                                            if let [a, b] = *pair {
-                                                (*e, *o) = (a, b);
-                                            }
-                                        }
+                                        split_parity::<ISA>(&wide, first, second, len.div_ceil(2));
                                     }
                                     s
                                 }
@@ -130,25 +140,90 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                             for kx in 0..kw {
                                 // Tap `kx` reads from column `kx * dx` of the row, or, at
                                 // stride 2, of its even or odd columns from `kx * dx / 2`.
-                                let at = if reuse { kx * dx } else { kx * dx / 2 + ROW * (kx * dx % 2) };
-                                let v = line.get(at..at + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
-                                fma_row::<I, W>(&mut acc, v.ok_or(bad)?, weight(tap0 + kx), n);
+                                let at = if reuse { kx * dx } else { kx * dx / 2 + WROW * (kx * dx % 2) };
+                                let wt = weight(tap0 + kx);
+                                for (s, a) in acc.iter_mut().enumerate().take(subs) {
+                                    let at = at + s * TILE;
+                                    let v = line.get(at..at + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok());
+                                    fma_row::<I, W, ISA>(a, v.ok_or(bad)?, wt, tile_len(s));
+                                }
                             }
                         } else {
                             for kx in 0..kw {
-                                let from = (t0 * sx.get() + kx * dx) as isize - p.pad[2] as isize;
-                                let v = buf.first_chunk_mut::<TILE>().ok_or(bad)?;
-                                gather::<I, ISA>(row, start, v, from, sx.get(), n, &mut span);
-                                fma_row::<I, W>(&mut acc, v, weight(tap0 + kx), n);
+                                let wt = weight(tap0 + kx);
+                                for (s, a) in acc.iter_mut().enumerate().take(subs) {
+                                    let from = ((t0 + s * TILE) * sx.get() + kx * dx) as isize - p.pad[2] as isize;
+                                    let v = buf.first_chunk_mut::<TILE>().ok_or(bad)?;
+                                    gather::<I, ISA>(row, start, v, from, sx.get(), tile_len(s), &mut span);
+                                    fma_row::<I, W, ISA>(a, v, wt, tile_len(s));
+                                }
                             }
                         }
                     }
                 }
-                p.act.apply_all(&acc, &mut out, n);
-                let dst = y.row_mut(c, zy).and_then(|line| line.get_mut(t0..t0 + n)).ok_or(bad)?;
-                store::<O, ISA>(&out, dst);
+                let line = y.row_mut(c, zy).ok_or(bad)?;
+                for (s, a) in acc.iter().enumerate().take(subs) {
+                    let (o0, n) = (t0 + s * TILE, tile_len(s));
+                    p.act.apply_all(a, &mut out, n);
+                    store::<O, ISA>(&out, line.get_mut(o0..o0 + n).ok_or(bad)?);
+                }
             }
         }
     }
     Ok(())
+}
+
+/// Columns `2t` and `2t + 1` of `wide` to `even[t]` and `odd[t]` for the
+/// first `pairs` pairs (as many as all three hold). The taps of a stride-2
+/// row read only those: lanes past a tile's `n` outputs are never stored.
+/// On the x86_64 hosts 8 pairs at a time with AVX2 shuffles; the same
+/// values either way.
+#[inline(always)]
+#[allow(unsafe_code)]
+fn split_parity<const ISA: u8>(wide: &[f32], even: &mut [f32], odd: &mut [f32], pairs: usize) {
+    let pairs = pairs.min(wide.len() / 2).min(even.len()).min(odd.len());
+    #[allow(unused_mut)]
+    let mut done = 0;
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if (ISA == super::AVX2 || ISA == super::AVX512) && std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU reports AVX2, the feature the function enables.
+        done = unsafe { split_parity_avx2(wide, even, odd, pairs) };
+    }
+    let (wide, even, odd) = (wide.get(2 * done..).unwrap_or_default(), even.get_mut(done..), odd.get_mut(done..));
+    let (Some(even), Some(odd)) = (even, odd) else { return };
+    for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(wide.chunks_exact(2)).take(pairs - done) {
+        if let [a, b] = *pair {
+            (*e, *o) = (a, b);
+        }
+    }
+}
+
+/// [`split_parity`]'s whole vectors of 8 pairs; returns the pairs done.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2")]
+#[allow(unsafe_code)]
+fn split_parity_avx2(wide: &[f32], even: &mut [f32], odd: &mut [f32], pairs: usize) -> usize {
+    use core::arch::x86_64::*;
+    let blocks = pairs / 8;
+    let (Some(wide), Some(even), Some(odd)) =
+        (wide.get(..16 * blocks), even.get_mut(..8 * blocks), odd.get_mut(..8 * blocks))
+    else {
+        return 0;
+    };
+    for ((w, e), o) in wide.chunks_exact(16).zip(even.chunks_exact_mut(8)).zip(odd.chunks_exact_mut(8)) {
+        // SAFETY: `w` holds 16 values and `e`, `o` 8 each (exact chunks);
+        // the loads and stores are unaligned.
+        unsafe {
+            let (lo, hi) = (_mm256_loadu_ps(w.as_ptr()), _mm256_loadu_ps(w.as_ptr().add(8)));
+            // Within each 128-bit half: [lo0 lo2 hi0 hi2 | lo4 lo6 hi4 hi6], then the
+            // middle 64-bit quarters swapped into column order.
+            let ev =
+                _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(_mm256_shuffle_ps::<0x88>(lo, hi))));
+            let od =
+                _mm256_castpd_ps(_mm256_permute4x64_pd::<0xD8>(_mm256_castps_pd(_mm256_shuffle_ps::<0xDD>(lo, hi))));
+            _mm256_storeu_ps(e.as_mut_ptr(), ev);
+            _mm256_storeu_ps(o.as_mut_ptr(), od);
+        }
+    }
+    8 * blocks
 }

@@ -301,11 +301,15 @@ fn f32_values_give_the_portable_bits_on_every_path() {
 }
 
 /// The depthwise kernel gives the general loop's bits (f16 and f32 values,
-/// stride 1, 2 and 3, rows wider than a tile, dilation, 5x5, 3D, activation).
+/// stride 1, 2 and 3, rows wider than a tile and than a row segment of the
+/// x86_64 hosts (256 outputs), dilation, 5x5, 3D, activation).
 #[test]
 fn depthwise_kernel_gives_the_general_loops_bits() {
     #[allow(clippy::type_complexity)]
-    let cases: [(usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3], [usize; 3]); 8] = [
+    let cases: [(usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3], [usize; 3]); 11] = [
+        (2, [1, 4, 600], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1]),
+        (2, [1, 5, 641], [1, 3, 3], [1, 2, 2], [1, 1, 1], [0, 1, 1]),
+        (2, [1, 7, 800], [1, 3, 3], [1, 3, 3], [1, 1, 1], [0, 1, 1]),
         (6, [1, 5, 150], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1]),
         (5, [1, 9, 70], [1, 3, 3], [1, 2, 2], [1, 1, 1], [0, 1, 1]),
         (3, [1, 6, 161], [1, 3, 3], [1, 2, 2], [1, 1, 1], [0, 1, 1]),
