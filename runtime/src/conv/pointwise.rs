@@ -20,16 +20,29 @@ use crate::{Element, Error};
 /// Input channels widened into one panel (8 KiB of f32).
 const CHUNK: usize = 32;
 
+/// Weights (input channel, block) of one super-block widened once per call
+/// on the x86_64 hosts (64 KiB of stack), where an fp16 value is widened by
+/// a vector conversion per 8 and each tile would otherwise widen them again;
+/// the firmware targets widen per tile, as before.
+const WEIGHT_CACHE: usize = if super::X86_HOST { 2048 } else { 0 };
+
 /// Whether [`run`] computes `p`: a (non-transposed) convolution with a
 /// 1x1x1 kernel, unit stride, no padding and one group, that has at most as
-/// many output channels as input channels or rows narrower than a tile.
-/// The general loop stays faster for the expansions of wide rows (one
-/// AVX-512 core, best of 30: 24->144 at 64x128 0.99 against 1.28 ms, 16->96
-/// at 128x256 2.8 against 5.4 ms; 32->192 at 32x64 0.38 against 0.44),
-/// where this kernel wins on narrow rows (160->960 at 8x16 0.53 against 0.94,
-/// 96->576 at 16x32 0.82 against 1.22) and on the projections (32->16 at
-/// 128x256 0.55-0.67 against 0.79, 576->96 at 16x32 0.66-0.72 against 0.83,
-/// 960->160 at 8x16 0.48 against 0.92).
+/// many output channels as input channels, rows narrower than a tile, or
+/// (on the x86_64 hosts) the weights of a super-block within
+/// [`WEIGHT_CACHE`]. Without that cache the general loop was faster for the
+/// expansions of wide rows (one AVX-512 core, best of 30: 24->144 at 64x128
+/// 0.99 against 1.28 ms, 16->96 at 128x256 2.8 against 5.4 ms; 32->192 at
+/// 32x64 0.38 against 0.44), where this kernel won on narrow rows (160->960
+/// at 8x16 0.53 against 0.94, 96->576 at 16x32 0.82 against 1.22) and on the
+/// projections (32->16 at 128x256 0.55-0.67 against 0.79, 576->96 at 16x32
+/// 0.66-0.72 against 0.83, 960->160 at 8x16 0.48 against 0.92). With it
+/// (stop 48, one AVX2 core, best of 20 in three alternating rounds, general
+/// loop against this kernel), the expansions of the 384x1248 network: 16->96
+/// at 192x624 12.3-13.6 against 11.0-12.3 ms, 24->144 at 96x312 5.8-6.0
+/// against 5.0-5.1, 32->192 at 48x156 2.1-2.4 against 1.6-1.7, 64->384 at
+/// 24x78 2.1-2.3 against 1.5-1.6; callgrind: 127.2 against 113.7, 64.4
+/// against 54.1, 26.0 against 20.9 and 25.6 against 18.6 M instructions.
 pub(super) const fn applies(p: &Conv, transposed: bool) -> bool {
     !transposed
         && p.groups == 1
@@ -45,7 +58,14 @@ pub(super) const fn applies(p: &Conv, transposed: bool) -> bool {
         && p.input[0] == p.output[0]
         && p.input[1] == p.output[1]
         && p.input[2] == p.output[2]
-        && (p.c_in >= p.c_out || p.output[2] < TILE)
+        && (p.c_in >= p.c_out || p.output[2] < TILE || cache_fits(p))
+}
+
+/// Whether the weights of every super-block of `p` fit [`WEIGHT_CACHE`].
+const fn cache_fits(p: &Conv) -> bool {
+    let blocks = p.c_out.div_ceil(OC_BLOCK);
+    let per_super = if blocks < SUPER { blocks } else { SUPER };
+    per_super * p.c_in <= WEIGHT_CACHE
 }
 
 /// The output channels and rows of `part`, as a product of the weights with
@@ -69,6 +89,8 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
         *o = i * TILE;
     }
     let mut ws = [[0f32; OC_BLOCK]; CHUNK];
+    // The weights of a super-block, widened once for all its tiles where they fit.
+    let mut cache = [[0f32; OC_BLOCK]; WEIGHT_CACHE];
     // Each tile reads 128 B from each of up to 32 channel planes, more
     // streams than the hardware prefetchers follow: on large inputs the
     // widening loads waited on memory. Asking for the next tile's lines
@@ -82,6 +104,14 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     for sb in part.channels.clone().step_by(OC_BLOCK * SUPER) {
         let sb_end = part.channels.end.min(sb + OC_BLOCK * SUPER);
         let blocks = (sb_end - sb).div_ceil(OC_BLOCK);
+        let cached = blocks * p.c_in <= WEIGHT_CACHE;
+        if cached {
+            let all = [Run { first: 0, len: p.c_in, linear: 0 }];
+            for (j, ws) in cache.chunks_exact_mut(p.c_in.max(1)).enumerate().take(blocks) {
+                let oc0 = sb + j * OC_BLOCK;
+                lay.widen_taps::<W, ISA>(w, (0, oc0, OC_BLOCK.min(sb_end - oc0)), &all, ws);
+            }
+        }
         for q0 in (first..last).step_by(TILE) {
             let n = TILE.min(last - q0);
             for (j, a) in acc.iter_mut().enumerate().take(blocks) {
@@ -104,8 +134,14 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                 for (j, a) in acc.iter_mut().enumerate().take(blocks) {
                     let oc0 = sb + j * OC_BLOCK;
                     let nb = OC_BLOCK.min(sb_end - oc0);
-                    let ws = ws.get_mut(..k).unwrap_or_default();
-                    lay.widen_taps::<W, ISA>(w, (0, oc0, nb), &taps, ws);
+                    let ws = if cached {
+                        let at = j * p.c_in + c0;
+                        cache.get(at..at + k).unwrap_or_default()
+                    } else {
+                        let ws = ws.get_mut(..k).unwrap_or_default();
+                        lay.widen_taps::<W, ISA>(w, (0, oc0, nb), &taps, ws);
+                        ws
+                    };
                     apply_taps::<I, W, ISA>(a, &reads, ws, nb, n);
                 }
             }

@@ -562,10 +562,11 @@ fn mismatched_lengths_are_errors() {
 /// The pointwise kernel gives the general loop's bits (f16 and f32 values;
 /// more input channels than a panel chunk; partial channel blocks, one
 /// channel, more channels than a superblock; tiles across row ends; 3D; an
-/// activation), whole and split over tasks by rows or channels.
+/// activation; on the x86_64 hosts expansions of wide rows), whole and split
+/// over tasks by rows or channels.
 #[test]
 fn pointwise_kernel_gives_the_general_loops_bits() {
-    let cases: [(usize, usize, [usize; 3]); 7] = [
+    let mut cases = vec![
         (40, 20, [1, 9, 10]),
         (70, 70, [1, 3, 150]),
         (100, 1, [1, 5, 33]),
@@ -574,6 +575,11 @@ fn pointwise_kernel_gives_the_general_loops_bits() {
         (33, 9, [1, 1, 200]),
         (8, 200, [1, 4, 8]),
     ];
+    if super::X86_HOST {
+        // Expansions of wide rows, whose weights the hosts widen once: several
+        // super-blocks and a partial block.
+        cases.extend([(24, 144, [1, 3, 130]), (20, 100, [1, 2, 90]), (3, 5, [2, 3, 70])]);
+    }
     for (seed, (c_in, c_out, dims)) in cases.into_iter().enumerate() {
         let p = Conv {
             batch: 1,
