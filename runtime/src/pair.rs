@@ -439,8 +439,9 @@ fn stream<Q: Parallel + ?Sized, E: Element, W: Element>(
         if par.tasks() <= 1 {
             // One task: a's rows straight into the window, b's into `y`.
             let rows_a = a.output[1] as isize;
-            let lo = (top + kept as isize).clamp(0, rows_a);
-            let hi = (top + need as isize).clamp(lo, rows_a);
+            // max/min, not clamp, whose assertion of its bounds is a panic path.
+            let lo = (top + kept as isize).max(0).min(rows_a);
+            let hi = (top + need as isize).min(rows_a).max(lo);
             let (lo_j, hi_j) = ((lo - top) as usize, (hi - top) as usize);
             zero_rows(bwin, chan, aw, kept..lo_j);
             zero_rows(bwin, chan, aw, hi_j..need);
