@@ -95,9 +95,11 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
         // vertical tap, and a tap reads values stored long before.
         for t0 in (0..ow).step_by(WIDE) {
             let nw = WIDE.min(ow - t0);
-            let subs = nw.div_ceil(TILE);
+            // With one tile per segment (the firmware) both are known, so the
+            // loops over a segment's tiles fold away.
+            let subs = if SUB == 1 { 1 } else { nw.div_ceil(TILE) };
             // Outputs of the segment's tile `s`.
-            let tile_len = |s: usize| TILE.min(nw - s * TILE);
+            let tile_len = |s: usize| if SUB == 1 { nw } else { TILE.min(nw - s * TILE) };
             let mut tags = [usize::MAX; RING];
             let mut oldest = 0;
             for zy in part.rows.clone() {
