@@ -52,7 +52,9 @@
 use core::num::NonZeroUsize;
 use core::ops::Range;
 
-use super::{apply_taps, load, store, Conv, Layout, Reads, Run, WeightLayout, BASE_ISA, OC_BLOCK, PANEL_TAPS, TILE};
+use super::{
+    apply_taps, load, store, Conv, Layout, Part, Reads, Run, WeightLayout, BASE_ISA, OC_BLOCK, PANEL_TAPS, TILE,
+};
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 use super::{AVX2, AVX512};
 use crate::parallel::{bands, run_each, Parallel, Planes, Rows, MAX_TASKS};
@@ -252,6 +254,26 @@ impl Winograd {
         self.band_work_len() * if self.bands > 1 { self.bands } else { 1 }
     }
 
+    /// Whether [`winograd_par`] splits the output over `tasks` tasks by
+    /// channel blocks rather than by rows: where the chunks of tiles (see
+    /// [`rows_per_chunk`]) number fewer than two per task and there is a
+    /// channel block for every task. Each task of a row split computes every
+    /// chunk its rows touch, whole, so a plane of one or two chunks (the
+    /// 192 -> 192 3x3 at 16x32, whose four tile rows are one chunk, or the
+    /// phases of the 160 -> 96 transposed convolution at 9x17 output, two
+    /// chunks of three and two tile rows) was computed about twice on two
+    /// threads, and ran slower than on one (stop 49: 2.41 -> 3.48 ms). By
+    /// channels, each task transforms the whole input, multiplies it with
+    /// its own blocks' weights and stores their planes.
+    pub const fn split_by_channels(&self, tasks: usize) -> bool {
+        let (c, s) = (&self.conv, if self.tile > 0 { self.tile } else { 1 });
+        let tiles_x = c.output[2].div_ceil(s);
+        let per_chunk = rows_per_chunk(tiles_x).get();
+        let per_row = if per_chunk > 1 { 1 } else { tiles_x.div_ceil(chunk_tiles(tiles_x).get()) };
+        let chunks = c.output[0] * c.output[1].div_ceil(s).div_ceil(per_chunk) * per_row;
+        tasks > 1 && chunks < 2 * tasks && c.c_out.div_ceil(OC_BLOCK) >= tasks
+    }
+
     /// Multiply-accumulates of the direct form (the figure `totals:` and the
     /// benchmarks count; the kernel performs 4/9 of them).
     pub const fn macs(&self) -> usize {
@@ -289,17 +311,47 @@ pub fn winograd_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     let (rows, width) = (c.output[0] * c.output[1], c.output[2]);
     let band_len = p.band_work_len();
     let tile_rows = c.output[0] * c.output[1].div_ceil(p.tile.max(1));
-    let tasks = par.tasks().clamp(1, MAX_TASKS).min(p.bands.max(1)).min(tile_rows);
+    let tasks = par.tasks().clamp(1, MAX_TASKS).min(p.bands.max(1));
+    let by_channels = p.split_by_channels(tasks);
+    let tasks = if by_channels { tasks } else { tasks.min(tile_rows) };
+    let blocks = c.c_out.div_ceil(OC_BLOCK);
     for n in 0..c.batch {
         let xs = x.get(n * xn..(n + 1) * xn).ok_or(bad)?;
         let ys = y.get_mut(n * yn..(n + 1) * yn).ok_or(bad)?;
         if tasks <= 1 {
             let mine = work.get_mut(..band_len).ok_or(bad)?;
-            band(p, xs, w, b, &mut Planes::new(ys, 0, rows, width), 0..rows, mine)?;
+            band(
+                p,
+                xs,
+                w,
+                b,
+                &mut Planes::new(ys, 0, rows, width),
+                Part { channels: 0..c.c_out, rows: 0..rows },
+                mine,
+            )?;
             continue;
         }
         let mut results = [Ok(()); MAX_TASKS];
-        {
+        if by_channels {
+            // Whole channel blocks per task, each task's planes one slice.
+            let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
+            let (mut rest, mut work) = (ys, &mut work[..]);
+            for (t, result) in results.iter_mut().enumerate().take(tasks) {
+                let first = |t: usize| (t * blocks / tasks * OC_BLOCK).min(c.c_out);
+                let channels = first(t)..if t + 1 == tasks { c.c_out } else { first(t + 1) };
+                let (planes, tail) = rest.split_at_mut_checked(channels.len() * rows * width).ok_or(bad)?;
+                let (mine, more) = work.split_at_mut_checked(band_len).ok_or(bad)?;
+                (rest, work) = (tail, more);
+                let job = move || {
+                    let mut out = Planes::new(planes, channels.start, rows, width);
+                    *result = band(p, xs, w, b, &mut out, Part { channels: channels.clone(), rows: 0..rows }, mine);
+                };
+                if jobs.push(job).is_err() {
+                    return Err(bad);
+                }
+            }
+            run_each(par, &mut jobs);
+        } else {
             let mut parts = bands(ys, c.c_out, rows, width, tasks).ok_or(bad)?;
             let mut jobs: heapless::Vec<_, MAX_TASKS> = heapless::Vec::new();
             let mut rest = &mut work[..];
@@ -307,7 +359,8 @@ pub fn winograd_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
                 let (mine, tail) = rest.split_at_mut_checked(band_len).ok_or(bad)?;
                 rest = tail;
                 let range = part.range();
-                let job = move || *result = band(p, xs, w, b, part, range.clone(), mine);
+                let job =
+                    move || *result = band(p, xs, w, b, part, Part { channels: 0..c.c_out, rows: range.clone() }, mine);
                 if jobs.push(job).is_err() {
                     return Err(bad);
                 }
@@ -319,26 +372,27 @@ pub fn winograd_par<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     Ok(())
 }
 
-/// Output rows `rows` of one image, by F(2x2, 2x2), F(2x2, 3x3), F(4x4,
-/// 3x3) or F(2x2, 5x5) as the kernel's size and the tile side say.
+/// The output channels and rows of `part` (channels from a multiple of
+/// [`OC_BLOCK`]) of one image, by F(2x2, 2x2), F(2x2, 3x3), F(4x4, 3x3) or
+/// F(2x2, 5x5) as the kernel's size and the tile side say.
 fn band<I: Element, W: Element, O: Element, R: Rows<O>>(
     k: &Winograd,
     x: &[I],
     w: &[W],
     b: Option<&[f32]>,
     y: &mut R,
-    rows: Range<usize>,
+    part: Part,
     work: &mut [f32],
 ) -> Result<(), Error> {
     let p = &k.conv;
     if p.kernel[1] == 5 {
-        band_on::<I, W, O, R, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(p, x, w, b, y, rows, work)
+        band_on::<I, W, O, R, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(p, x, w, b, y, part, work)
     } else if p.kernel[1] == 2 {
-        band_on::<I, W, O, R, 2, 3, POSITIONS_2X2, HALF, COLS>(p, x, w, b, y, rows, work)
+        band_on::<I, W, O, R, 2, 3, POSITIONS_2X2, HALF, COLS>(p, x, w, b, y, part, work)
     } else if k.tile == 4 {
-        band_on::<I, W, O, R, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(p, x, w, b, y, rows, work)
+        band_on::<I, W, O, R, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(p, x, w, b, y, part, work)
     } else {
-        band_on::<I, W, O, R, 2, 4, POSITIONS, HALF, COLS>(p, x, w, b, y, rows, work)
+        band_on::<I, W, O, R, 2, 4, POSITIONS, HALF, COLS>(p, x, w, b, y, part, work)
     }
 }
 
@@ -368,7 +422,7 @@ fn band_on<
     w: &[W],
     b: Option<&[f32]>,
     y: &mut R,
-    rows: Range<usize>,
+    part: Part,
     work: &mut [f32],
 ) -> Result<(), Error> {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
@@ -376,14 +430,14 @@ fn band_on<
         let f16c = std::is_x86_feature_detected!("f16c");
         if f16c && std::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU reports AVX-512F and F16C, the features the function enables.
-            return unsafe { band_avx512::<I, W, O, R, S, A, P, H, C>(p, x, w, b, y, rows, work) };
+            return unsafe { band_avx512::<I, W, O, R, S, A, P, H, C>(p, x, w, b, y, part, work) };
         }
         if f16c && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU reports AVX2, FMA and F16C, the features the function enables.
-            return unsafe { band_avx2::<I, W, O, R, S, A, P, H, C>(p, x, w, b, y, rows, work) };
+            return unsafe { band_avx2::<I, W, O, R, S, A, P, H, C>(p, x, w, b, y, part, work) };
         }
     }
-    tiles::<I, W, O, R, BASE_ISA, S, A, P, H, C>(p, x, w, b, y, rows, work)
+    tiles::<I, W, O, R, BASE_ISA, S, A, P, H, C>(p, x, w, b, y, part, work)
 }
 
 /// [`tiles`] compiled for AVX-512F.
@@ -405,10 +459,10 @@ fn band_avx512<
     w: &[W],
     b: Option<&[f32]>,
     y: &mut R,
-    rows: Range<usize>,
+    part: Part,
     work: &mut [f32],
 ) -> Result<(), Error> {
-    tiles::<I, W, O, R, AVX512, S, A, P, H, C>(p, x, w, b, y, rows, work)
+    tiles::<I, W, O, R, AVX512, S, A, P, H, C>(p, x, w, b, y, part, work)
 }
 
 /// [`tiles`] compiled for AVX2.
@@ -430,19 +484,19 @@ fn band_avx2<
     w: &[W],
     b: Option<&[f32]>,
     y: &mut R,
-    rows: Range<usize>,
+    part: Part,
     work: &mut [f32],
 ) -> Result<(), Error> {
-    tiles::<I, W, O, R, AVX2, S, A, P, H, C>(p, x, w, b, y, rows, work)
+    tiles::<I, W, O, R, AVX2, S, A, P, H, C>(p, x, w, b, y, part, work)
 }
 
-/// The tile rows that cover output rows `rows` (`oz * oh + oy`), in chunks of
+/// The tile rows that cover `part`'s output rows (`oz * oh + oy`), in chunks of
 /// up to [`TILES`] tiles (part of a tile row, or whole tile rows where they
 /// are narrow, see [`rows_per_chunk`]), each chunk through the output slices
 /// that hold any of its rows, in order:
 /// transform the input slices the slice's depth taps read that the previous
-/// slice did not, then per block of output channels multiply, gather the
-/// outputs and store the rows inside `rows`.
+/// slice did not, then per block of `part`'s output channels multiply, gather
+/// the outputs and store the rows inside `part`.
 ///
 /// Tiles of `S x S` output pixels and `A x A` input pixels (`S, A` = 2, 4
 /// for F(2x2, 3x3), 4, 6 for F(4x4, 3x3), 2, 6 for F(2x2, 5x5)), `P = A * A`
@@ -467,10 +521,11 @@ pub(super) fn tiles<
     w: &[W],
     b: Option<&[f32]>,
     y: &mut R,
-    rows: Range<usize>,
+    part: Part,
     work: &mut [f32],
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "winograd" };
+    let Part { channels, rows } = part;
     let [id, _, _] = p.input;
     let [od, oh, ow] = p.output;
     let kd = p.kernel[0];
@@ -531,8 +586,8 @@ pub(super) fn tiles<
                 let base = (oz + kd - p.pad[0] % depth) % depth;
                 let (shift, wrap) = (base * p.c_in, (kd - base) * p.c_in);
                 let used = k0 * p.c_in..k1 * p.c_in;
-                for ob in (0..p.c_out).step_by(OC_BLOCK) {
-                    let nb = OC_BLOCK.min(p.c_out - ob);
+                for ob in channels.clone().step_by(OC_BLOCK) {
+                    let nb = OC_BLOCK.min(channels.end - ob);
                     for acc in products.iter_mut() {
                         for a in acc.iter_mut().take(nb) {
                             a.iter_mut().take(TILES).for_each(|v| *v = 0.0);

@@ -280,14 +280,31 @@ fn case_tiled(seed: u64, p: Conv, bias: bool, tile: usize) {
     let mut out = Planes::new(&mut portable, 0, rows, p.output[2]);
     let mine = &mut work[..k.band_work_len()];
     let (x, w, out) = (&x[..], &wt[..], &mut out);
+    let all = Part { channels: 0..p.c_out, rows: 0..rows };
     if r == 5 {
-        tiles::<f16, f16, f16, _, PORTABLE, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(&p, x, w, bb, out, 0..rows, mine)
+        tiles::<f16, f16, f16, _, PORTABLE, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(
+            &p,
+            x,
+            w,
+            bb,
+            out,
+            all.clone(),
+            mine,
+        )
     } else if r == 2 {
-        tiles::<f16, f16, f16, _, PORTABLE, 2, 3, POSITIONS_2X2, HALF, COLS>(&p, x, w, bb, out, 0..rows, mine)
+        tiles::<f16, f16, f16, _, PORTABLE, 2, 3, POSITIONS_2X2, HALF, COLS>(&p, x, w, bb, out, all.clone(), mine)
     } else if tile == 4 {
-        tiles::<f16, f16, f16, _, PORTABLE, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(&p, x, w, bb, out, 0..rows, mine)
+        tiles::<f16, f16, f16, _, PORTABLE, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(
+            &p,
+            x,
+            w,
+            bb,
+            out,
+            all.clone(),
+            mine,
+        )
     } else {
-        tiles::<f16, f16, f16, _, PORTABLE, 2, 4, POSITIONS, HALF, COLS>(&p, x, w, bb, out, 0..rows, mine)
+        tiles::<f16, f16, f16, _, PORTABLE, 2, 4, POSITIONS, HALF, COLS>(&p, x, w, bb, out, all.clone(), mine)
     }
     .unwrap();
     assert_eq!(bits(&y), bits(&portable), "SIMD path differs from the portable path");
@@ -303,6 +320,28 @@ fn same_padding_full_and_partial_channel_blocks() {
     case(1, params(16, 16, [8, 12], [1, 1], [1, 1], Activation::None), true);
     case(2, params(5, 11, [7, 9], [1, 1], [1, 1], Activation::Relu), true);
     case(3, params(3, 1, [6, 6], [1, 1], [1, 1], Activation::None), false);
+}
+
+#[test]
+fn planes_of_few_chunks_split_by_channel_blocks() {
+    // One chunk of tiles per plane: two and three tasks take channel blocks
+    // (five blocks, the last partial, split 1 + 2 + 2 over three tasks);
+    // seven tasks (three with `bands` 3) split these five blocks too.
+    let p = params(12, 37, [8, 12], [1, 1], [1, 1], Activation::Relu);
+    let k = Winograd { conv: p, bands: 3, tile: 2 };
+    assert!(k.split_by_channels(2) && k.split_by_channels(3) && !k.split_by_channels(1));
+    case(21, p, true);
+    // Many chunks (tile rows of 75 tiles in three chunks each): rows.
+    let wide = Winograd { conv: params(8, 37, [8, 150], [1, 1], [1, 1], Activation::Relu), bands: 3, tile: 2 };
+    assert!(!wide.split_by_channels(2));
+    // Fewer channel blocks than tasks: rows.
+    let narrow = Winograd { conv: params(8, 8, [8, 12], [1, 1], [1, 1], Activation::Relu), bands: 3, tile: 2 };
+    assert!(!narrow.split_by_channels(2));
+    // The network's 192 -> 192 at 16x32 (256x512, F(4x4, 3x3): one chunk)
+    // and the 160 -> 96 transposed convolution's phases at 9x17 (two).
+    let deep = Winograd { conv: params(192, 192, [16, 32], [1, 1], [1, 1], Activation::Relu), bands: 4, tile: 4 };
+    let phases = Winograd { conv: params2(160, 384, [1, 8, 16], 1), bands: 4, tile: 2 };
+    assert!(deep.split_by_channels(2) && phases.split_by_channels(2));
 }
 
 #[test]
