@@ -645,8 +645,13 @@ fn run<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
 /// equally: a task of a row split reads only its rows of the input, once for
 /// up to `SUPER` channel blocks, where a task of a channel split reads all of
 /// it (at 384x1248 the hourglass's 16- and 32-channel 3D convolutions, whose
-/// inputs outgrow the caches, ran slower on two threads split by channels). A per-row call of a streamed kernel splits by channels. Every
-/// output element is computed by the same loop either way.
+/// inputs outgrow the caches, ran slower on two threads split by channels).
+/// A depthwise convolution splits by channels on a tie: each channel reads
+/// only its own input plane, so a task of a channel split reads no more input
+/// than one of a row split, and it widens no halo rows twice (the 384-channel
+/// 3x3 at 16x32 on two threads: 0.249-0.269 ms by rows, 0.235-0.241 by
+/// channels, stop 49). A per-row call of a streamed kernel splits by
+/// channels. Every output element is computed by the same loop either way.
 fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     par: &Q,
     p: &Conv,
@@ -665,7 +670,12 @@ fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     let tasks = par.tasks().clamp(1, MAX_TASKS);
     // Balance of a split of `units` over the tasks: units / (tasks * largest share).
     let largest = |units: usize| units.div_ceil(tasks);
-    let by_rows = rows * largest(blocks) >= blocks * largest(rows);
+    let (by_rows_balance, by_blocks_balance) = (rows * largest(blocks), blocks * largest(rows));
+    let by_rows = if depthwise::applies(p, transposed) {
+        by_rows_balance > by_blocks_balance
+    } else {
+        by_rows_balance >= by_blocks_balance
+    };
     let tasks = tasks.min(if by_rows { rows } else { blocks });
     if tasks <= 1 {
         let all = Part { channels: 0..p.c_out, rows: 0..rows };
