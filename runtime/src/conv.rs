@@ -649,9 +649,10 @@ fn run<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
 /// A depthwise convolution splits by channels on a tie: each channel reads
 /// only its own input plane, so a task of a channel split reads no more input
 /// than one of a row split, and it widens no halo rows twice (the 384-channel
-/// 3x3 at 16x32 on two threads: 0.249-0.269 ms by rows, 0.235-0.241 by
-/// channels, stop 49). A per-row call of a streamed kernel splits by
-/// channels. Every output element is computed by the same loop either way.
+/// 3x3 at 16x32 on two tasks: 211 K fewer instructions under callgrind, stop
+/// 49; its two-thread timings moved with the machine's load more than with the
+/// split). A per-row call of a streamed kernel splits by channels. Every
+/// output element is computed by the same loop either way.
 fn run_split<Q: Parallel + ?Sized, I: Element, W: Element, O: Element>(
     par: &Q,
     p: &Conv,
