@@ -269,7 +269,7 @@ impl Winograd {
         let (c, s) = (&self.conv, if self.tile > 0 { self.tile } else { 1 });
         let tiles_x = c.output[2].div_ceil(s);
         let per_chunk = rows_per_chunk(tiles_x).get();
-        let per_row = if per_chunk > 1 { 1 } else { tiles_x.div_ceil(chunk_tiles(tiles_x).get()) };
+        let per_row = tiles_x.div_ceil(chunk_width(tiles_x).get());
         let chunks = c.output[0] * c.output[1].div_ceil(s).div_ceil(per_chunk) * per_row;
         tasks > 1 && chunks < 2 * tasks && c.c_out.div_ceil(OC_BLOCK) >= tasks
     }
@@ -537,7 +537,7 @@ pub(super) fn tiles<
     // each weight widened serves up to TILES tiles (and the register kernels
     // keep their widest chunk of lanes).
     let per_chunk = rows_per_chunk(tiles_x);
-    let chunk = if per_chunk.get() > 1 { NonZeroUsize::new(tiles_x).ok_or(bad)? } else { chunk_tiles(tiles_x) };
+    let chunk = chunk_width(tiles_x);
     let lay = Layout { layout: WeightLayout::Blocked, transposed: false, cin_g: taps, cout_g: p.c_out, ksize: P };
     let mut ws = [[0f32; OC_BLOCK]; PANEL_TAPS];
     // Where each tap of a panel reads its transformed input, from the first
@@ -612,6 +612,15 @@ pub(super) fn tiles<
         }
     }
     Ok(())
+}
+
+/// Tiles of one tile row of `tiles_x` in a chunk: the whole row where a chunk
+/// holds several ([`rows_per_chunk`]), else [`chunk_tiles`].
+const fn chunk_width(tiles_x: usize) -> NonZeroUsize {
+    match NonZeroUsize::new(tiles_x) {
+        Some(row) if rows_per_chunk(tiles_x).get() > 1 => row,
+        _ => chunk_tiles(tiles_x),
+    }
 }
 
 /// Whole tile rows of `tiles_x` tiles per chunk: as many as [`TILES`] holds

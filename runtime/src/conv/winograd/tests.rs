@@ -282,29 +282,13 @@ fn case_tiled(seed: u64, p: Conv, bias: bool, tile: usize) {
     let (x, w, out) = (&x[..], &wt[..], &mut out);
     let all = Part { channels: 0..p.c_out, rows: 0..rows };
     if r == 5 {
-        tiles::<f16, f16, f16, _, PORTABLE, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(
-            &p,
-            x,
-            w,
-            bb,
-            out,
-            all.clone(),
-            mine,
-        )
+        tiles::<f16, f16, f16, _, PORTABLE, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(&p, x, w, bb, out, all, mine)
     } else if r == 2 {
-        tiles::<f16, f16, f16, _, PORTABLE, 2, 3, POSITIONS_2X2, HALF, COLS>(&p, x, w, bb, out, all.clone(), mine)
+        tiles::<f16, f16, f16, _, PORTABLE, 2, 3, POSITIONS_2X2, HALF, COLS>(&p, x, w, bb, out, all, mine)
     } else if tile == 4 {
-        tiles::<f16, f16, f16, _, PORTABLE, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(
-            &p,
-            x,
-            w,
-            bb,
-            out,
-            all.clone(),
-            mine,
-        )
+        tiles::<f16, f16, f16, _, PORTABLE, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(&p, x, w, bb, out, all, mine)
     } else {
-        tiles::<f16, f16, f16, _, PORTABLE, 2, 4, POSITIONS, HALF, COLS>(&p, x, w, bb, out, all.clone(), mine)
+        tiles::<f16, f16, f16, _, PORTABLE, 2, 4, POSITIONS, HALF, COLS>(&p, x, w, bb, out, all, mine)
     }
     .unwrap();
     assert_eq!(bits(&y), bits(&portable), "SIMD path differs from the portable path");
