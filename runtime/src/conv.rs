@@ -55,9 +55,9 @@ impl Activation {
     pub fn apply_all(self, src: &[f32; TILE], dst: &mut [f32; TILE], n: usize) {
         match self {
             Activation::None => map_into(src, dst, n, |v| v),
-            Activation::Relu => map_into(src, dst, n, |v| v.max(0.0)),
+            Activation::Relu => map_into(src, dst, n, |v| at_least(v, 0.0)),
             Activation::LeakyRelu(a) => map_into(src, dst, n, |v| if v < 0.0 { v * a } else { v }),
-            Activation::Clip(lo, hi) => map_into(src, dst, n, |v| v.max(lo).min(hi)),
+            Activation::Clip(lo, hi) => map_into(src, dst, n, |v| at_most(at_least(v, lo), hi)),
             Activation::Sigmoid => map_into(src, dst, n, |v| 1.0 / (1.0 + crate::exp::expf(-v))),
         }
     }
@@ -67,7 +67,7 @@ impl Activation {
     pub fn apply(self, v: f32) -> f32 {
         match self {
             Activation::None => v,
-            Activation::Relu => v.max(0.0),
+            Activation::Relu => at_least(v, 0.0),
             Activation::LeakyRelu(a) => {
                 if v < 0.0 {
                     v * a
@@ -75,9 +75,45 @@ impl Activation {
                     v
                 }
             }
-            Activation::Clip(lo, hi) => v.max(lo).min(hi),
+            Activation::Clip(lo, hi) => at_most(at_least(v, lo), hi),
             Activation::Sigmoid => 1.0 / (1.0 + crate::exp::expf(-v)),
         }
+    }
+}
+
+/// `max(v, lo)`, `lo` for a NaN `v` (the bounds are not NaN). On x86_64 a
+/// compare and select, which is one `vmaxps` per vector: `f32::max`'s NaN
+/// rule takes a compare and a blend more there, and in the 16 -> 96
+/// expansion at 192x624 (ReLU6) the two bounds were 9.3 M of its 113.6 M
+/// instructions (callgrind; 108.0 M after). Elsewhere `f32::max`, which is
+/// one instruction (`fmaxnm`, `vmaxnm`): the select raised the Cortex-A53
+/// image's count by 1.28 M. Both forms give the same value for every `v`
+/// (with a bound of -0.0, up to the sign of a zero result).
+#[inline(always)]
+fn at_least(v: f32, lo: f32) -> f32 {
+    if cfg!(target_arch = "x86_64") {
+        if v > lo {
+            v
+        } else {
+            lo
+        }
+    } else {
+        v.max(lo)
+    }
+}
+
+/// `min(v, hi)` for a `v` that is not NaN (after [`at_least`]), in the
+/// same form as [`at_least`] on each architecture.
+#[inline(always)]
+fn at_most(v: f32, hi: f32) -> f32 {
+    if cfg!(target_arch = "x86_64") {
+        if v < hi {
+            v
+        } else {
+            hi
+        }
+    } else {
+        v.min(hi)
     }
 }
 

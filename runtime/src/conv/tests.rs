@@ -620,3 +620,28 @@ fn pointwise_kernel_gives_the_general_loops_bits() {
         }
     }
 }
+
+#[test]
+fn activation_bounds_match_f32_max_and_min() {
+    let specials =
+        [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.0, 6.0, 6.000001, 5.999999, -1e-30, 1e-30, -3.5, 7.25];
+    for (act, lo, hi) in [
+        (Activation::Relu, 0.0, f32::INFINITY),
+        (Activation::Clip(0.0, 6.0), 0.0, 6.0),
+        (Activation::Clip(-1.5, 2.5), -1.5, 2.5),
+    ] {
+        let mut src = [0f32; TILE];
+        for (s, v) in src.iter_mut().zip(specials.iter().cycle()) {
+            *s = *v;
+        }
+        let mut dst = [f32::NAN; TILE];
+        act.apply_all(&src, &mut dst, TILE);
+        for (v, d) in src.iter().zip(dst) {
+            // The reference: IEEE maxNum / minNum, which ignore a NaN operand.
+            let want = v.max(lo).min(hi);
+            let one = act.apply(*v);
+            // Zeros compare equal whatever their sign, so compare them as values.
+            assert!(d == want && one == want, "{act:?} of {v}: apply_all {d}, apply {one}, want {want}");
+        }
+    }
+}
