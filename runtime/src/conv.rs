@@ -434,8 +434,7 @@ const LANES: usize = 16;
 /// same bits, since the product rounds to itself.
 #[inline(always)]
 fn fma_row<I: Element, W: Element, const ISA: u8>(acc: &mut [f32; TILE], buf: &[f32; TILE], w: f32, n: usize) {
-    let exact = I::SIGNIFICAND_BITS + W::SIGNIFICAND_BITS <= 24 && !has_fma(ISA);
-    let step = |a: &mut f32, v: f32| *a = if exact { *a + w * v } else { mul_add(w, v, *a) };
+    let step = |a: &mut f32, v: f32| fma_step::<I, W, ISA>(a, v, w);
     if n == TILE {
         for (a, v) in acc.iter_mut().zip(buf.iter()) {
             step(a, *v);
@@ -448,6 +447,15 @@ fn fma_row<I: Element, W: Element, const ISA: u8>(acc: &mut [f32; TILE], buf: &[
             step(a, *v);
         }
     }
+}
+
+/// `a = w * v + a` rounded once, as [`fma_row`] computes each lane: a plain
+/// multiply and add where the product of an `I` and a `W` is exact and the
+/// variant has no FMA, else [`mul_add`].
+#[inline(always)]
+fn fma_step<I: Element, W: Element, const ISA: u8>(a: &mut f32, v: f32, w: f32) {
+    let exact = I::SIGNIFICAND_BITS + W::SIGNIFICAND_BITS <= 24 && !has_fma(ISA);
+    *a = if exact { *a + w * v } else { mul_add(w, v, *a) };
 }
 
 /// Whether `ISA`'s variant is compiled with FMA, so that [`mul_add`] is one

@@ -10,7 +10,7 @@
 
 use core::num::NonZeroUsize;
 
-use super::{fma_row, gather, in_coord, load, store, Conv, Part, Span, HALO, ROW, TILE};
+use super::{fma_row, fma_step, gather, in_coord, load, store, Conv, Part, Span, HALO, ROW, TILE};
 use crate::parallel::Rows;
 use crate::{Element, Error};
 
@@ -37,6 +37,17 @@ const SUB: usize = if super::X86_HOST { 4 } else { 1 };
 const WIDE: usize = SUB * TILE;
 /// Widened columns a segment's taps read (even or odd ones at stride 2).
 const WROW: usize = WIDE + HALO;
+
+/// Whether an output row's taps are applied to each tile with its
+/// accumulators in registers ([`taps_in_registers`]) where the ring holds
+/// all the rows they read: on the x86_64 hosts.
+const IN_REGISTERS: bool = super::X86_HOST;
+/// Taps of one output row held in a list for [`taps_in_registers`]: the ring's
+/// rows times the widest kernel the ring serves (none where
+/// [`IN_REGISTERS`] is off, so the firmware's loop keeps no list).
+const ROW_TAPS: usize = if IN_REGISTERS { RING * (HALO + 1) } else { 0 };
+/// Lanes of a part tile computed together by [`taps_in_registers`].
+const PART_LANES: usize = 16;
 
 /// Whether [`run`] computes `p`: a (non-transposed) convolution with one
 /// input and one output channel per group.
@@ -66,6 +77,12 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     let ksize = kd * kh * kw;
     // Stride 2 with a kernel extent inside the halo: columns split by parity.
     let phases = !reuse && sx.get() == 2 && kw > 0 && (kw - 1) * dx <= HALO;
+    // Tap `kx` reads from column `kx * dx` of a ring row, or, at stride 2, of
+    // its even or odd columns from `kx * dx / 2`.
+    let tap_at = |kx: usize| if reuse { kx * dx } else { kx * dx / 2 + WROW * (kx * dx % 2) };
+    // The ring holds every row an output row's taps read: they are listed
+    // as the rows are widened and applied after.
+    let listed = IN_REGISTERS && (reuse || phases) && kd * kh <= RING && kh * kw <= ROW_TAPS;
     let mut span = Span::new();
     let mut buf = [0f32; ROW];
     let mut wide = [0f32; 2 * WROW];
@@ -105,6 +122,8 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
             for zy in part.rows.clone() {
                 let (oz, oy) = (zy / oh_nz, zy % oh_nz);
                 acc.iter_mut().take(subs).for_each(|a| a.fill(bias));
+                // With `listed`, the row's taps: offsets in the flattened ring and weights.
+                let (mut offs, mut wts, mut n_taps) = ([0usize; ROW_TAPS], [0f32; ROW_TAPS], 0);
                 for kz in 0..kd {
                     let Some(iz) = in_coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else { continue };
                     for ky in 0..kh {
@@ -138,11 +157,19 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                     s
                                 }
                             };
+                            if listed {
+                                for kx in 0..kw {
+                                    let (Some(o), Some(w)) = (offs.get_mut(n_taps), wts.get_mut(n_taps)) else {
+                                        return Err(bad);
+                                    };
+                                    (*o, *w) = (slot * 2 * WROW + tap_at(kx), weight(tap0 + kx));
+                                    n_taps += 1;
+                                }
+                                continue;
+                            }
                             let line = ring.get(slot).ok_or(bad)?;
                             for kx in 0..kw {
-                                // Tap `kx` reads from column `kx * dx` of the row, or, at
-                                // stride 2, of its even or odd columns from `kx * dx / 2`.
-                                let at = if reuse { kx * dx } else { kx * dx / 2 + WROW * (kx * dx % 2) };
+                                let at = tap_at(kx);
                                 let wt = weight(tap0 + kx);
                                 for (s, a) in acc.iter_mut().enumerate().take(subs) {
                                     let at = at + s * TILE;
@@ -163,6 +190,12 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                         }
                     }
                 }
+                if listed {
+                    let taps = (offs.get(..n_taps).unwrap_or_default(), wts.get(..n_taps).unwrap_or_default());
+                    for (s, a) in acc.iter_mut().enumerate().take(subs) {
+                        taps_in_registers::<I, W, ISA>(a, ring.as_flattened(), taps, s * TILE, tile_len(s))?;
+                    }
+                }
                 let line = y.row_mut(c, zy).ok_or(bad)?;
                 for (s, a) in acc.iter().enumerate().take(subs) {
                     let (o0, n) = (t0 + s * TILE, tile_len(s));
@@ -171,6 +204,50 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                 }
             }
         }
+    }
+    Ok(())
+}
+
+/// The taps `(offs, wts)` (offsets in the flattened ring, weights; in tap
+/// order) on lanes `..n` of the tile `acc`, whose lanes start at `base`
+/// after each offset. A whole tile's accumulators stay in registers over all
+/// taps (eight AVX2 vectors), a part tile's [`PART_LANES`] at a time, where
+/// [`fma_row`] loads and stores them once per tap. Each lane takes the taps in
+/// the same order with the same rounding ([`fma_step`]), so the bits are
+/// those of [`fma_row`] tap by tap.
+#[inline(always)]
+fn taps_in_registers<I: Element, W: Element, const ISA: u8>(
+    acc: &mut [f32; TILE],
+    ring: &[f32],
+    (offs, wts): (&[usize], &[f32]),
+    base: usize,
+    n: usize,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "conv" };
+    if n == TILE {
+        let mut r = *acc;
+        for (&o, &w) in offs.iter().zip(wts) {
+            let v = ring.get(o + base..o + base + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok()).ok_or(bad)?;
+            for (r, v) in r.iter_mut().zip(v) {
+                fma_step::<I, W, ISA>(r, *v, w);
+            }
+        }
+        *acc = r;
+        return Ok(());
+    }
+    for (i, a) in acc.as_chunks_mut::<PART_LANES>().0.iter_mut().enumerate().take(n.div_ceil(PART_LANES)) {
+        let mut r = *a;
+        let at = base + i * PART_LANES;
+        for (&o, &w) in offs.iter().zip(wts) {
+            let v = ring
+                .get(o + at..o + at + PART_LANES)
+                .and_then(|v| <&[f32; PART_LANES]>::try_from(v).ok())
+                .ok_or(bad)?;
+            for (r, v) in r.iter_mut().zip(v) {
+                fma_step::<I, W, ISA>(r, *v, w);
+            }
+        }
+        *a = r;
     }
     Ok(())
 }
