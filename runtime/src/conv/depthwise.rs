@@ -40,7 +40,14 @@ const WROW: usize = WIDE + HALO;
 
 /// Whether an output row's taps are applied to each tile with its
 /// accumulators in registers ([`taps_in_registers`]) where the ring holds
-/// all the rows they read: on the x86_64 hosts.
+/// all the rows they read: on the x86_64 hosts. The 3x3 layers of the
+/// 384x1248 network (ReLU6, one AVX2 core, minima of 30 in three alternating
+/// rounds): 144 channels at 96x312 4.77-4.85 -> 4.07-4.18 ms, 192 at 48x156
+/// 1.58-1.65 -> 1.41-1.45, 384 at 24x78 1.03-1.08 -> 0.95-1.19, the stride-2
+/// 96 to 96x312 5.13-5.41 -> 4.93-5.19; callgrind of the four, 133.1 -> 121.8
+/// M instructions. Off (and not measured on) the firmware targets, whose
+/// stacks are small; even off, the restructured loop raised the Cortex-A53
+/// image's count by 0.04 % (360,832,333 -> 360,992,997).
 const IN_REGISTERS: bool = super::X86_HOST;
 /// Taps of one output row held in a list for [`taps_in_registers`]: the ring's
 /// rows times the widest kernel the ring serves (none where
