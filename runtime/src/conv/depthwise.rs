@@ -131,6 +131,8 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                 acc.iter_mut().take(subs).for_each(|a| a.fill(bias));
                 // With `listed`, the row's taps: offsets in the flattened ring and weights.
                 let (mut offs, mut wts, mut n_taps) = ([0usize; ROW_TAPS], [0f32; ROW_TAPS], 0);
+                // Ring slots listed for this output row, which a new row must not take.
+                let mut busy = [false; RING];
                 for kz in 0..kd {
                     let Some(iz) = in_coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else { continue };
                     for ky in 0..kh {
@@ -142,8 +144,17 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                             let slot = match tags.iter().position(|t| *t == start) {
                                 Some(s) => s,
                                 None => {
-                                    let s = oldest;
-                                    oldest = (oldest + 1) % RING;
+                                    // The oldest slot that holds none of this
+                                    // output row's listed rows (with `listed`
+                                    // at most `RING - 1` of them are).
+                                    let mut s = oldest;
+                                    for _ in 0..RING {
+                                        if busy.get(s) != Some(&true) {
+                                            break;
+                                        }
+                                        s = (s + 1) % RING;
+                                    }
+                                    oldest = (s + 1) % RING;
                                     let (Some(tag), Some(line)) = (tags.get_mut(s), ring.get_mut(s)) else {
                                         return Err(bad);
                                     };
@@ -165,6 +176,9 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                                 }
                             };
                             if listed {
+                                if let Some(b) = busy.get_mut(slot) {
+                                    *b = true;
+                                }
                                 for kx in 0..kw {
                                     let (Some(o), Some(w)) = (offs.get_mut(n_taps), wts.get_mut(n_taps)) else {
                                         return Err(bad);

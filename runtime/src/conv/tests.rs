@@ -306,8 +306,12 @@ fn f32_values_give_the_portable_bits_on_every_path() {
 #[test]
 fn depthwise_kernel_gives_the_general_loops_bits() {
     #[allow(clippy::type_complexity)]
-    let cases: [(usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3], [usize; 3]); 11] = [
+    let cases: [(usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3], [usize; 3]); 13] = [
         (2, [1, 4, 600], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1]),
+        // Rows two apart: a row found in the ring is its oldest entry when the
+        // next one is widened (the taps listed per output row must keep it).
+        (1, [1, 9, 70], [1, 2, 1], [1, 1, 1], [1, 2, 1], [0, 1, 0]),
+        (3, [1, 10, 90], [1, 3, 3], [1, 1, 1], [1, 2, 1], [0, 2, 1]),
         (2, [1, 5, 641], [1, 3, 3], [1, 2, 2], [1, 1, 1], [0, 1, 1]),
         (2, [1, 7, 800], [1, 3, 3], [1, 3, 3], [1, 1, 1], [0, 1, 1]),
         (6, [1, 5, 150], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1]),
