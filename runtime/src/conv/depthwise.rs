@@ -44,8 +44,9 @@ const WROW: usize = WIDE + HALO;
 /// 384x1248 network (ReLU6, one AVX2 core, minima of 30 in three alternating
 /// rounds): 144 channels at 96x312 4.77-4.85 -> 4.07-4.18 ms, 192 at 48x156
 /// 1.58-1.65 -> 1.41-1.45, 384 at 24x78 1.03-1.08 -> 0.95-1.19, the stride-2
-/// 96 to 96x312 5.13-5.41 -> 4.93-5.19; callgrind of the four, 133.1 -> 121.8
-/// M instructions. Off (and not measured on) the firmware targets, whose
+/// 96 to 96x312 5.13-5.41 -> 4.93-5.19 (timed before the ring fix in `run`);
+/// callgrind of the four, 133.1 -> 123.6 M instructions. Off (and not
+/// measured on) the firmware targets, whose
 /// stacks are small; even off, the restructured loop raised the Cortex-A53
 /// image's count by 0.04 % (360,832,333 -> 360,992,997).
 const IN_REGISTERS: bool = super::X86_HOST;
