@@ -46,9 +46,9 @@ const WROW: usize = WIDE + HALO;
 /// 1.58-1.65 -> 1.41-1.45, 384 at 24x78 1.03-1.08 -> 0.95-1.19, the stride-2
 /// 96 to 96x312 5.13-5.41 -> 4.93-5.19 (timed before the ring fix in `run`);
 /// callgrind of the four, 133.1 -> 123.6 M instructions. Off (and not
-/// measured on) the firmware targets, whose
-/// stacks are small; even off, the restructured loop raised the Cortex-A53
-/// image's count by 0.04 % (360,832,333 -> 360,992,997).
+/// measured on) the firmware targets, whose stacks are small; even off, the
+/// restructured loop raised the Cortex-A53 image's count by 0.04 %
+/// (360,832,333 -> 360,992,997).
 const IN_REGISTERS: bool = super::X86_HOST;
 /// Taps of one output row held in a list for [`taps_in_registers`]: the ring's
 /// rows times the widest kernel the ring serves (none where
@@ -89,8 +89,9 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     // its even or odd columns from `kx * dx / 2`.
     let tap_at = |kx: usize| if reuse { kx * dx } else { kx * dx / 2 + WROW * (kx * dx % 2) };
     // The ring holds every row an output row's taps read: they are listed
-    // as the rows are widened and applied after.
-    let listed = IN_REGISTERS && (reuse || phases) && kd * kh <= RING && kh * kw <= ROW_TAPS;
+    // as the rows are widened and applied after (all `ksize` of them fit the
+    // list, which a kernel inside the halo and the ring always does).
+    let listed = IN_REGISTERS && (reuse || phases) && kd * kh <= RING && ksize <= ROW_TAPS;
     let mut span = Span::new();
     let mut buf = [0f32; ROW];
     let mut wide = [0f32; 2 * WROW];
@@ -241,36 +242,36 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
 fn taps_in_registers<I: Element, W: Element, const ISA: u8>(
     acc: &mut [f32; TILE],
     ring: &[f32],
-    (offs, wts): (&[usize], &[f32]),
+    taps: (&[usize], &[f32]),
     base: usize,
     n: usize,
 ) -> Result<(), Error> {
-    let bad = Error::Shape { kernel: "conv" };
     if n == TILE {
-        let mut r = *acc;
-        for (&o, &w) in offs.iter().zip(wts) {
-            let v = ring.get(o + base..o + base + TILE).and_then(|v| <&[f32; TILE]>::try_from(v).ok()).ok_or(bad)?;
-            for (r, v) in r.iter_mut().zip(v) {
-                fma_step::<I, W, ISA>(r, *v, w);
-            }
-        }
-        *acc = r;
-        return Ok(());
+        return taps_on_lanes::<I, W, ISA, TILE>(acc, ring, taps, base);
     }
     for (i, a) in acc.as_chunks_mut::<PART_LANES>().0.iter_mut().enumerate().take(n.div_ceil(PART_LANES)) {
-        let mut r = *a;
-        let at = base + i * PART_LANES;
-        for (&o, &w) in offs.iter().zip(wts) {
-            let v = ring
-                .get(o + at..o + at + PART_LANES)
-                .and_then(|v| <&[f32; PART_LANES]>::try_from(v).ok())
-                .ok_or(bad)?;
-            for (r, v) in r.iter_mut().zip(v) {
-                fma_step::<I, W, ISA>(r, *v, w);
-            }
-        }
-        *a = r;
+        taps_on_lanes::<I, W, ISA, PART_LANES>(a, ring, taps, base + i * PART_LANES)?;
     }
+    Ok(())
+}
+
+/// The taps `(offs, wts)` on the `L` lanes `r`, which start at `at` after
+/// each offset, with `r` held in registers over all of them.
+#[inline(always)]
+fn taps_on_lanes<I: Element, W: Element, const ISA: u8, const L: usize>(
+    r: &mut [f32; L],
+    ring: &[f32],
+    (offs, wts): (&[usize], &[f32]),
+    at: usize,
+) -> Result<(), Error> {
+    let mut held = *r;
+    for (&o, &w) in offs.iter().zip(wts) {
+        let v = ring.get(o + at..o + at + L).and_then(|v| <&[f32; L]>::try_from(v).ok());
+        for (h, v) in held.iter_mut().zip(v.ok_or(Error::Shape { kernel: "conv" })?) {
+            fma_step::<I, W, ISA>(h, *v, w);
+        }
+    }
+    *r = held;
     Ok(())
 }
 
