@@ -53,31 +53,75 @@ impl Activation {
     /// activation so costs its lanes, not the whole tile's.
     #[inline(always)]
     pub fn apply_all(self, src: &[f32; TILE], dst: &mut [f32; TILE], n: usize) {
-        match self {
-            Activation::None => map_into(src, dst, n, |v| v),
-            Activation::Relu => map_into(src, dst, n, |v| at_least(v, 0.0)),
-            Activation::LeakyRelu(a) => map_into(src, dst, n, |v| if v < 0.0 { v * a } else { v }),
-            Activation::Clip(lo, hi) => map_into(src, dst, n, |v| at_most(at_least(v, lo), hi)),
-            Activation::Sigmoid => map_into(src, dst, n, |v| 1.0 / (1.0 + crate::exp::expf(-v))),
-        }
+        self.with(MapInto { src, dst, n });
     }
 
     /// Apply to one value.
     #[inline(always)]
     pub fn apply(self, v: f32) -> f32 {
+        self.with(One(v))
+    }
+
+    /// `k` run with this activation's function: the one match on the
+    /// activation, outside `k`'s loops.
+    #[inline(always)]
+    fn with<K: WithActivation>(self, k: K) -> K::Out {
         match self {
-            Activation::None => v,
-            Activation::Relu => at_least(v, 0.0),
-            Activation::LeakyRelu(a) => {
-                if v < 0.0 {
-                    v * a
-                } else {
-                    v
-                }
-            }
-            Activation::Clip(lo, hi) => at_most(at_least(v, lo), hi),
-            Activation::Sigmoid => 1.0 / (1.0 + crate::exp::expf(-v)),
+            Activation::None => k.run(|v| v),
+            Activation::Relu => k.run(|v| at_least(v, 0.0)),
+            Activation::LeakyRelu(a) => k.run(move |v| if v < 0.0 { v * a } else { v }),
+            Activation::Clip(lo, hi) => k.run(move |v| at_most(at_least(v, lo), hi)),
+            Activation::Sigmoid => k.run(|v| 1.0 / (1.0 + crate::exp::expf(-v))),
         }
+    }
+}
+
+/// Code generic over an activation's function, given it by
+/// [`Activation::with`].
+trait WithActivation {
+    /// What the code returns.
+    type Out;
+    /// The code, with the activation's function `f`.
+    fn run(self, f: impl Fn(f32) -> f32 + Copy) -> Self::Out;
+}
+
+/// [`Activation::apply`]: the function of one value.
+struct One(f32);
+
+impl WithActivation for One {
+    type Out = f32;
+    #[inline(always)]
+    fn run(self, f: impl Fn(f32) -> f32 + Copy) -> f32 {
+        f(self.0)
+    }
+}
+
+/// [`Activation::apply_all`]: [`map_into`] of lanes `..n`.
+struct MapInto<'a> {
+    src: &'a [f32; TILE],
+    dst: &'a mut [f32; TILE],
+    n: usize,
+}
+
+impl WithActivation for MapInto<'_> {
+    type Out = ();
+    #[inline(always)]
+    fn run(self, f: impl Fn(f32) -> f32 + Copy) {
+        map_into(self.src, self.dst, self.n, f);
+    }
+}
+
+/// [`store_activated`]: [`store_mapped`] of the activation's function.
+struct StoreActivated<'a, E, const ISA: u8> {
+    src: &'a [f32],
+    dst: &'a mut [E],
+}
+
+impl<E: Element, const ISA: u8> WithActivation for StoreActivated<'_, E, ISA> {
+    type Out = ();
+    #[inline(always)]
+    fn run(self, f: impl Fn(f32) -> f32 + Copy) {
+        store_mapped::<E, ISA>(self.src, self.dst, f);
     }
 }
 
@@ -289,6 +333,47 @@ fn store<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E]) {
         return crate::f16neon::narrow(src, bits);
     }
     E::store(src, dst)
+}
+
+/// `act` of `src`, narrowed into `dst`: [`Activation::apply_all`] and
+/// [`store`] in one pass over the values.
+#[inline(always)]
+fn store_activated<E: Element, const ISA: u8>(act: Activation, src: &[f32], dst: &mut [E]) {
+    act.with(StoreActivated::<E, ISA> { src, dst });
+}
+
+/// [`store`] of `f` of each value of `src`: with `ISA`'s conversion
+/// instructions, `f` is applied to each vector in registers before it is
+/// converted; otherwise through a buffer of [`ACT_CHUNK`] values. Only the
+/// depthwise kernel stores this way: in the general loop's and the pointwise
+/// kernel's stores it cost as much as it saved (callgrind, AVX2: four
+/// general-loop layers of the 256x512 network 26.17 -> 26.24 M
+/// instructions, the pointwise harness's twelve layers 542.7 -> 543.9 M),
+/// since the fused conversion is a call there, where `store`'s is inlined.
+#[inline(always)]
+#[allow(unsafe_code)]
+fn store_mapped<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E], f: impl Fn(f32) -> f32 + Copy) {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if let Some(bits) = E::f16_bits_mut(dst) {
+        match ISA {
+            // SAFETY: as in `load`.
+            AVX512 => return unsafe { crate::f16c::narrow_mapped_avx512(src, bits, f) },
+            // SAFETY: as in `load`.
+            AVX2 => return unsafe { crate::f16c::narrow_mapped_f16c(src, bits, f) },
+            _ => {}
+        }
+    }
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    if let (NEON, Some(bits)) = (ISA, E::f16_bits_mut(dst)) {
+        return crate::f16neon::narrow_mapped(src, bits, f);
+    }
+    let mut buf = [0f32; ACT_CHUNK];
+    for (s, d) in src.chunks(ACT_CHUNK).zip(dst.chunks_mut(ACT_CHUNK)) {
+        for (b, v) in buf.iter_mut().zip(s) {
+            *b = f(*v);
+        }
+        E::store(buf.get(..s.len()).unwrap_or_default(), d);
+    }
 }
 /// Fill `buf[..n]` with `row[start + t * step]` for `t < n`, zero where out
 /// of range; the lanes past `n` are not meant to be read (up to [`ZERO_RUN`]

@@ -30,12 +30,29 @@ pub fn narrow_avx512(src: &[f32], dst: &mut [u16]) {
     by_vectors(src, dst, |s, d| narrow16(s, d), |s, d| narrow_f16c(s, d));
 }
 
+/// [`narrow_avx512`] of `f` of each value, applied to each vector in
+/// registers before its conversion (an activation fused into the store).
+#[inline]
+#[target_feature(enable = "avx512f,f16c")]
+pub fn narrow_mapped_avx512(src: &[f32], dst: &mut [u16], f: impl Fn(f32) -> f32 + Copy) {
+    by_vectors(src, dst, |s, d| narrow16(&s.map(f), d), |s, d| narrow_mapped_f16c(s, d, f));
+}
+
 /// Narrow `src` into `dst` (the shorter's length), 8 at a time, with tails as
 /// in [`by_vectors`]; a slice shorter than 8 goes through a zeroed vector.
 #[inline]
 #[target_feature(enable = "avx2,f16c")]
 pub fn narrow_f16c(src: &[f32], dst: &mut [u16]) {
     by_vectors(src, dst, |s, d| narrow8(s, d), |s, d| through_buffer(s, d, |s, d| narrow8(s, d)));
+}
+
+/// [`narrow_f16c`] of `f` of each value, applied to each vector in registers
+/// before its conversion (an activation fused into the store).
+#[inline]
+#[target_feature(enable = "avx2,f16c")]
+pub fn narrow_mapped_f16c(src: &[f32], dst: &mut [u16], f: impl Fn(f32) -> f32 + Copy) {
+    let narrow = |s: &[f32; 8], d: &mut [u16; 8]| narrow8(&s.map(f), d);
+    by_vectors(src, dst, narrow, |s, d| through_buffer(s, d, narrow));
 }
 
 /// Apply `convert`, one vector of `N` values, over `src` and `dst` (the

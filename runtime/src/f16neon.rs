@@ -45,11 +45,19 @@ pub fn widen(src: &[u16], dst: &mut [f32]) {
 /// Narrow `src` into `dst` (the shorter's length), 8 at a time.
 #[inline]
 pub fn narrow(src: &[f32], dst: &mut [u16]) {
+    narrow_mapped(src, dst, |v| v);
+}
+
+/// [`narrow`] of `f` of each value, applied to each vector in registers
+/// before its conversion (an activation fused into the store).
+#[inline]
+pub fn narrow_mapped(src: &[f32], dst: &mut [u16], f: impl Fn(f32) -> f32 + Copy) {
     let n = src.len().min(dst.len());
     let (src, dst) = (&src[..n], &mut dst[..n]);
-    let (mut s, mut d) = (src.chunks_exact(8), dst.chunks_exact_mut(8));
-    for (s, d) in (&mut s).zip(&mut d) {
-        // SAFETY: both chunks hold 8 elements; the asm only converts registers.
+    let ((s, s_rest), (d, d_rest)) = (src.as_chunks::<8>(), dst.as_chunks_mut::<8>());
+    for (s, d) in s.iter().zip(d) {
+        let s = s.map(f);
+        // SAFETY: both arrays hold 8 elements; the asm only converts registers.
         // `h` is an `out` operand, so it never shares `b`'s register, which
         // the second instruction reads after the first wrote `h`.
         unsafe {
@@ -67,8 +75,8 @@ pub fn narrow(src: &[f32], dst: &mut [u16]) {
             vst1q_u16(d.as_mut_ptr(), h);
         }
     }
-    for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
-        *d = <f16 as Element>::from_f32(*s).to_bits();
+    for (d, s) in d_rest.iter_mut().zip(s_rest) {
+        *d = <f16 as Element>::from_f32(f(*s)).to_bits();
     }
 }
 

@@ -10,7 +10,7 @@
 
 use core::num::NonZeroUsize;
 
-use super::{fma_row, fma_step, gather, in_coord, load, store, Conv, Part, Span, HALO, ROW, TILE};
+use super::{fma_row, fma_step, gather, in_coord, load, store_activated, Conv, Part, Span, HALO, ROW, TILE};
 use crate::parallel::Rows;
 use crate::{Element, Error};
 
@@ -97,7 +97,7 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     let mut wide = [0f32; 2 * WROW];
     // Widened rows (stride 2: even columns, then odd ones from `WROW`).
     let mut ring = [[0f32; 2 * WROW]; RING];
-    let (mut acc, mut out) = ([[0f32; TILE]; SUB], [0f32; TILE]);
+    let mut acc = [[0f32; TILE]; SUB];
     for c in part.channels.clone() {
         let bias = b.and_then(|b| b.get(c)).copied().unwrap_or(0.0);
         // With one channel per group both weight layouts are `[c, kd, kh,
@@ -222,8 +222,7 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                 let line = y.row_mut(c, zy).ok_or(bad)?;
                 for (s, a) in acc.iter().enumerate().take(subs) {
                     let (o0, n) = (t0 + s * TILE, tile_len(s));
-                    p.act.apply_all(a, &mut out, n);
-                    store::<O, ISA>(&out, line.get_mut(o0..o0 + n).ok_or(bad)?);
+                    store_activated::<O, ISA>(p.act, a, line.get_mut(o0..o0 + n).ok_or(bad)?);
                 }
             }
         }

@@ -302,9 +302,17 @@ fn f32_values_give_the_portable_bits_on_every_path() {
 
 /// The depthwise kernel gives the general loop's bits (f16 and f32 values,
 /// stride 1, 2 and 3, rows wider than a tile and than a row segment of the
-/// x86_64 hosts (256 outputs), dilation, 5x5, 3D, activation).
+/// x86_64 hosts (256 outputs), dilation, 5x5, 3D, every activation, which
+/// the depthwise kernel applies in its fp16 store).
 #[test]
 fn depthwise_kernel_gives_the_general_loops_bits() {
+    let acts = [
+        Activation::LeakyRelu(0.1),
+        Activation::Clip(-0.25, 0.3),
+        Activation::Relu,
+        Activation::Sigmoid,
+        Activation::None,
+    ];
     #[allow(clippy::type_complexity)]
     let cases: [(usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3], [usize; 3]); 13] = [
         (2, [1, 4, 600], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1]),
@@ -336,7 +344,7 @@ fn depthwise_kernel_gives_the_general_loops_bits() {
             stride,
             dilation,
             pad,
-            act: Activation::LeakyRelu(0.1),
+            act: acts[seed % acts.len()],
             layout: WeightLayout::Onnx,
         };
         assert!(depthwise::applies(&p, false));
