@@ -13,7 +13,9 @@
 
 use core::num::NonZeroUsize;
 
-use super::{apply_taps, init_block, load, store, Conv, Layout, Part, Reads, Run, OC_BLOCK, SUPER, TILE};
+use super::{
+    apply_taps, init_block, load, store, store_activated, Conv, Layout, Part, Reads, Run, OC_BLOCK, SUPER, TILE,
+};
 use crate::parallel::Rows;
 use crate::{Element, Error};
 
@@ -171,6 +173,12 @@ fn store_tile<O: Element, R: Rows<O>, const ISA: u8>(
     let bad = Error::Shape { kernel: "conv" };
     let mut out = [0f32; TILE];
     for (o, a) in acc.iter().enumerate().take(nb) {
+        if col + n <= ow.get() {
+            // The tile is one row piece: the activation in the store.
+            let dst = y.row_mut(oc0 + o, row).ok_or(bad)?.get_mut(col..col + n).ok_or(bad)?;
+            store_activated::<O, ISA>(p.act, a, dst);
+            continue;
+        }
         p.act.apply_all(a, &mut out, n);
         let (mut lane, mut row, mut col) = (0, row, col);
         while lane < n {

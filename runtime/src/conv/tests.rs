@@ -573,11 +573,19 @@ fn mismatched_lengths_are_errors() {
 
 /// The pointwise kernel gives the general loop's bits (f16 and f32 values;
 /// more input channels than a panel chunk; partial channel blocks, one
-/// channel, more channels than a superblock; tiles across row ends; 3D; an
-/// activation; on the x86_64 hosts expansions of wide rows), whole and split
-/// over tasks by rows or channels.
+/// channel, more channels than a superblock; tiles across row ends and
+/// within a row, whose store applies the activation; 3D; every activation; on
+/// the x86_64 hosts expansions of wide rows), whole and split over tasks by
+/// rows or channels.
 #[test]
 fn pointwise_kernel_gives_the_general_loops_bits() {
+    let acts = [
+        Activation::Clip(-0.5, 0.75),
+        Activation::LeakyRelu(0.1),
+        Activation::Sigmoid,
+        Activation::Relu,
+        Activation::None,
+    ];
     let mut cases = vec![
         (40, 20, [1, 9, 10]),
         (70, 70, [1, 3, 150]),
@@ -604,7 +612,7 @@ fn pointwise_kernel_gives_the_general_loops_bits() {
             stride: [1; 3],
             dilation: [1; 3],
             pad: [0; 3],
-            act: Activation::Clip(-0.5, 0.75),
+            act: acts[seed % acts.len()],
             layout: WeightLayout::Onnx,
         };
         assert!(pointwise::applies(&p, false), "case {seed}");
