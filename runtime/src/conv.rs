@@ -344,12 +344,13 @@ fn store_activated<E: Element, const ISA: u8>(act: Activation, src: &[f32], dst:
 
 /// [`store`] of `f` of each value of `src`: with `ISA`'s conversion
 /// instructions, `f` is applied to each vector in registers before it is
-/// converted; otherwise through a buffer of [`ACT_CHUNK`] values. Only the
-/// depthwise kernel stores this way: in the general loop's and the pointwise
-/// kernel's stores it cost as much as it saved (callgrind, AVX2: four
-/// general-loop layers of the 256x512 network 26.17 -> 26.24 M
-/// instructions, the pointwise harness's twelve layers 542.7 -> 543.9 M),
-/// since the fused conversion is a call there, where `store`'s is inlined.
+/// converted; otherwise through a buffer of [`ACT_CHUNK`] values. The
+/// depthwise kernel stores this way, and the pointwise one where a tile is
+/// one row piece. On the x86_64 hosts the fused conversion is a call where
+/// [`store`]'s is inlined, so it did not pay in the general loop (callgrind,
+/// AVX2: four of its layers in the 256x512 network 26.17 -> 26.24 M
+/// instructions) nor for the pointwise tiles of several row pieces (twelve
+/// layers 542.7 -> 543.9 M with them, 541.8 M without).
 #[inline(always)]
 #[allow(unsafe_code)]
 fn store_mapped<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E], f: impl Fn(f32) -> f32 + Copy) {
