@@ -188,6 +188,33 @@ mod tests {
         }
     }
 
+    /// The mapped narrowing at every length up to three vectors: the bits of
+    /// the bit code of each mapped value, nothing written past the slice.
+    #[test]
+    fn mapped_narrowing_narrows_the_mapped_values() {
+        if !(std::is_x86_feature_detected!("f16c") && std::is_x86_feature_detected!("avx2")) {
+            return;
+        }
+        let avx512 = std::is_x86_feature_detected!("avx512f");
+        let f = |v: f32| if v < 0.0 { v * 0.25 } else { v.min(3.0) };
+        let src: Vec<f32> = (0..48).map(|i| i as f32 * 0.37 - 7.0).collect();
+        for n in 0..48 {
+            let want: Vec<u16> = src[..n].iter().map(|&v| f16::from_f32(f(v)).to_bits()).collect();
+            let mut got = std::vec![0xffffu16; n + 3];
+            // SAFETY: the CPU reports AVX2 and F16C.
+            unsafe { narrow_mapped_f16c(&src[..n], &mut got, f) };
+            assert_eq!(got[..n], want[..], "narrow_mapped_f16c, {n} elements");
+            assert_eq!(got[n..], [0xffff; 3], "narrow_mapped_f16c wrote past {n}");
+            if avx512 {
+                got.fill(0xffff);
+                // SAFETY: the CPU reports AVX-512F and F16C.
+                unsafe { narrow_mapped_avx512(&src[..n], &mut got, f) };
+                assert_eq!(got[..n], want[..], "narrow_mapped_avx512, {n} elements");
+                assert_eq!(got[n..], [0xffff; 3], "narrow_mapped_avx512 wrote past {n}");
+            }
+        }
+    }
+
     #[test]
     fn conversion_instructions_give_the_bits_of_the_bit_code() {
         if !(std::is_x86_feature_detected!("f16c") && std::is_x86_feature_detected!("avx2")) {

@@ -142,4 +142,18 @@ mod tests {
             assert!(back[n..].iter().all(|&b| b == 0xffff), "{n}");
         }
     }
+
+    #[test]
+    fn mapped_narrowing_narrows_the_mapped_values() {
+        let f = |v: f32| if v < 0.0 { v * 0.25 } else { v.min(3.0) };
+        let src: [f32; 40] = core::array::from_fn(|i| i as f32 * 0.37 - 7.0);
+        for n in 0..40 {
+            let mut got = [0xffffu16; 41];
+            narrow_mapped(&src[..n], &mut got[..n], f);
+            for (i, (&g, &v)) in got.iter().zip(&src).take(n).enumerate() {
+                assert_eq!(g, f16::from_f32(f(v)).to_bits(), "{n} values, value {i}");
+            }
+            assert!(got[n..].iter().all(|&b| b == 0xffff), "{n}");
+        }
+    }
 }
