@@ -113,7 +113,7 @@ impl WithActivation for MapInto<'_> {
 
 /// [`store_activated`]: [`store_mapped`] of the activation's function.
 struct StoreActivated<'a, E, const ISA: u8> {
-    src: &'a [f32],
+    src: &'a [f32; TILE],
     dst: &'a mut [E],
 }
 
@@ -338,13 +338,15 @@ fn store<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E]) {
 /// `act` of `src`, narrowed into `dst`: [`Activation::apply_all`] and
 /// [`store`] in one pass over the values.
 #[inline(always)]
-fn store_activated<E: Element, const ISA: u8>(act: Activation, src: &[f32], dst: &mut [E]) {
+fn store_activated<E: Element, const ISA: u8>(act: Activation, src: &[f32; TILE], dst: &mut [E]) {
     act.with(StoreActivated::<E, ISA> { src, dst });
 }
 
 /// [`store`] of `f` of each value of `src`: with `ISA`'s conversion
 /// instructions, `f` is applied to each vector in registers before it is
-/// converted; otherwise through a buffer of [`ACT_CHUNK`] values. The
+/// converted; otherwise as [`Activation::apply_all`] into a buffer, then
+/// `Element::store` of its first `dst.len()` values (which a Cortex-M7 image
+/// ran in 8.82 M instructions fewer than per [`ACT_CHUNK`] values). The
 /// depthwise kernel stores this way, and the pointwise one where a tile is
 /// one row piece. On the x86_64 hosts the fused conversion is a call where
 /// [`store`]'s is inlined, so it did not pay in the general loop (callgrind,
@@ -353,7 +355,7 @@ fn store_activated<E: Element, const ISA: u8>(act: Activation, src: &[f32], dst:
 /// layers 542.7 -> 543.9 M with them, 541.8 M without).
 #[inline(always)]
 #[allow(unsafe_code)]
-fn store_mapped<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E], f: impl Fn(f32) -> f32 + Copy) {
+fn store_mapped<E: Element, const ISA: u8>(src: &[f32; TILE], dst: &mut [E], f: impl Fn(f32) -> f32 + Copy) {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     if let Some(bits) = E::f16_bits_mut(dst) {
         match ISA {
@@ -368,13 +370,9 @@ fn store_mapped<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E], f: impl F
     if let (NEON, Some(bits)) = (ISA, E::f16_bits_mut(dst)) {
         return crate::f16neon::narrow_mapped(src, bits, f);
     }
-    let mut buf = [0f32; ACT_CHUNK];
-    for (s, d) in src.chunks(ACT_CHUNK).zip(dst.chunks_mut(ACT_CHUNK)) {
-        for (b, v) in buf.iter_mut().zip(s) {
-            *b = f(*v);
-        }
-        E::store(buf.get(..s.len()).unwrap_or_default(), d);
-    }
+    let mut buf = [0f32; TILE];
+    map_into(src, &mut buf, dst.len(), f);
+    E::store(&buf, dst);
 }
 /// Fill `buf[..n]` with `row[start + t * step]` for `t < n`, zero where out
 /// of range; the lanes past `n` are not meant to be read (up to [`ZERO_RUN`]
