@@ -316,23 +316,10 @@ pub(crate) fn load<E: Element, const ISA: u8>(src: &[E], dst: &mut [f32]) {
 /// Narrow `src` into `dst` like [`Element::store`], with `ISA`'s conversion
 /// instructions where the element is f16.
 #[inline(always)]
-#[allow(unsafe_code)]
 fn store<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E]) {
-    #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    if let Some(bits) = E::f16_bits_mut(dst) {
-        match ISA {
-            // SAFETY: as in `load`.
-            AVX512 => return unsafe { crate::f16c::narrow_avx512(src, bits) },
-            // SAFETY: as in `load`.
-            AVX2 => return unsafe { crate::f16c::narrow_f16c(src, bits) },
-            _ => {}
-        }
+    if !narrow_vectors::<E, ISA>(src, dst, |v| v) {
+        E::store(src, dst)
     }
-    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
-    if let (NEON, Some(bits)) = (ISA, E::f16_bits_mut(dst)) {
-        return crate::f16neon::narrow(src, bits);
-    }
-    E::store(src, dst)
 }
 
 /// `act` of `src`, narrowed into `dst`: [`Activation::apply_all`] and
@@ -354,26 +341,41 @@ fn store_activated<E: Element, const ISA: u8>(act: Activation, src: &[f32; TILE]
 /// instructions) nor for the pointwise tiles of several row pieces (twelve
 /// layers 542.7 -> 543.9 M with them, 541.8 M without).
 #[inline(always)]
-#[allow(unsafe_code)]
 fn store_mapped<E: Element, const ISA: u8>(src: &[f32; TILE], dst: &mut [E], f: impl Fn(f32) -> f32 + Copy) {
+    if !narrow_vectors::<E, ISA>(src, dst, f) {
+        let mut buf = [0f32; TILE];
+        map_into(src, &mut buf, dst.len(), f);
+        E::store(&buf, dst);
+    }
+}
+
+/// `f` of each value of `src` narrowed into `dst` by `ISA`'s conversion
+/// instructions (the shorter's length), `f` applied in registers; false,
+/// with nothing written, where the element is not f16 or `ISA` has none. The
+/// one choice of instructions behind [`store`] and [`store_mapped`]; `E` and
+/// `ISA` are constants, so the choice folds away where it is inlined.
+#[inline(always)]
+#[allow(unsafe_code)]
+fn narrow_vectors<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E], f: impl Fn(f32) -> f32 + Copy) -> bool {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     if let Some(bits) = E::f16_bits_mut(dst) {
         match ISA {
             // SAFETY: as in `load`.
-            AVX512 => return unsafe { crate::f16c::narrow_mapped_avx512(src, bits, f) },
+            AVX512 => unsafe { crate::f16c::narrow_mapped_avx512(src, bits, f) },
             // SAFETY: as in `load`.
-            AVX2 => return unsafe { crate::f16c::narrow_mapped_f16c(src, bits, f) },
-            _ => {}
+            AVX2 => unsafe { crate::f16c::narrow_mapped_f16c(src, bits, f) },
+            _ => return false,
         }
+        return true;
     }
     #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
     if let (NEON, Some(bits)) = (ISA, E::f16_bits_mut(dst)) {
-        return crate::f16neon::narrow_mapped(src, bits, f);
+        crate::f16neon::narrow_mapped(src, bits, f);
+        return true;
     }
-    let mut buf = [0f32; TILE];
-    map_into(src, &mut buf, dst.len(), f);
-    E::store(&buf, dst);
+    false
 }
+
 /// Fill `buf[..n]` with `row[start + t * step]` for `t < n`, zero where out
 /// of range; the lanes past `n` are not meant to be read (up to [`ZERO_RUN`]
 /// of them may be zeroed, the rest are left as they are). Strided rows are widened

@@ -22,32 +22,28 @@ pub fn widen_f16c(src: &[u16], dst: &mut [f32]) {
     by_vectors(src, dst, |s, d| widen8(s, d), |s, d| through_buffer(s, d, |s, d| widen8(s, d)));
 }
 
-/// Narrow `src` into `dst` (the shorter's length), 16 at a time, with tails
-/// as in [`by_vectors`]; a slice shorter than 16 goes to [`narrow_f16c`].
-#[inline]
-#[target_feature(enable = "avx512f,f16c")]
-pub fn narrow_avx512(src: &[f32], dst: &mut [u16]) {
-    by_vectors(src, dst, |s, d| narrow16(s, d), |s, d| narrow_f16c(s, d));
-}
-
-/// [`narrow_avx512`] of `f` of each value, applied to each vector in
-/// registers before its conversion (an activation fused into the store).
+/// Narrow `f` of each value of `src` into `dst` (the shorter's length), 16
+/// at a time, with tails as in [`by_vectors`]; `f` is applied to each vector
+/// in registers before its conversion (an activation fused into the store,
+/// or the identity). A slice shorter than 16 goes to [`narrow_mapped_f16c`].
 #[inline]
 #[target_feature(enable = "avx512f,f16c")]
 pub fn narrow_mapped_avx512(src: &[f32], dst: &mut [u16], f: impl Fn(f32) -> f32 + Copy) {
     by_vectors(src, dst, |s, d| narrow16(&s.map(f), d), |s, d| narrow_mapped_f16c(s, d, f));
 }
 
-/// Narrow `src` into `dst` (the shorter's length), 8 at a time, with tails as
-/// in [`by_vectors`]; a slice shorter than 8 goes through a zeroed vector.
+/// Narrow `src` into `dst` (the shorter's length): [`narrow_mapped_f16c`] of
+/// the identity.
 #[inline]
 #[target_feature(enable = "avx2,f16c")]
 pub fn narrow_f16c(src: &[f32], dst: &mut [u16]) {
-    by_vectors(src, dst, |s, d| narrow8(s, d), |s, d| through_buffer(s, d, |s, d| narrow8(s, d)));
+    narrow_mapped_f16c(src, dst, |v| v);
 }
 
-/// [`narrow_f16c`] of `f` of each value, applied to each vector in registers
-/// before its conversion (an activation fused into the store).
+/// Narrow `f` of each value of `src` into `dst` (the shorter's length), 8 at
+/// a time, with tails as in [`by_vectors`]; `f` is applied to each vector in
+/// registers before its conversion (an activation fused into the store, or
+/// the identity). A slice shorter than 8 goes through a zeroed vector.
 #[inline]
 #[target_feature(enable = "avx2,f16c")]
 pub fn narrow_mapped_f16c(src: &[f32], dst: &mut [u16], f: impl Fn(f32) -> f32 + Copy) {
@@ -181,9 +177,9 @@ mod tests {
                 assert_eq!(wide[..n], floats[..], "widen_avx512, {n} elements");
                 assert_eq!(wide[n..], [-1.0; 3], "widen_avx512 wrote past {n}");
                 // SAFETY: as above.
-                unsafe { narrow_avx512(&floats, &mut narrow) };
-                assert_eq!(narrow[..n], halves[..], "narrow_avx512, {n} elements");
-                assert_eq!(narrow[n..], [0xffff; 3], "narrow_avx512 wrote past {n}");
+                unsafe { narrow_mapped_avx512(&floats, &mut narrow, |v| v) };
+                assert_eq!(narrow[..n], halves[..], "narrow_mapped_avx512, {n} elements");
+                assert_eq!(narrow[n..], [0xffff; 3], "narrow_mapped_avx512 wrote past {n}");
             }
         }
     }
@@ -247,8 +243,8 @@ mod tests {
         assert!(got.iter().zip(&want).all(|(a, b)| same(*a, *b)), "narrow_f16c");
         if avx512 {
             // SAFETY: as above.
-            unsafe { narrow_avx512(&floats[1..], &mut got) };
-            assert!(got.iter().zip(&want[1..]).all(|(a, b)| same(*a, *b)), "narrow_avx512");
+            unsafe { narrow_mapped_avx512(&floats[1..], &mut got, |v| v) };
+            assert!(got.iter().zip(&want[1..]).all(|(a, b)| same(*a, *b)), "narrow_mapped_avx512");
         }
     }
 }

@@ -45,7 +45,8 @@ const WROW: usize = WIDE + HALO;
 /// rounds): 144 channels at 96x312 4.77-4.85 -> 4.07-4.18 ms, 192 at 48x156
 /// 1.58-1.65 -> 1.41-1.45, 384 at 24x78 1.03-1.08 -> 0.95-1.19, the stride-2
 /// 96 to 96x312 5.13-5.41 -> 4.93-5.19 (timed before the ring fix in `run`);
-/// callgrind of the four, 133.1 -> 123.6 M instructions. Off (and not
+/// callgrind of the four, 133.1 -> 123.6 M instructions (112.6 M since the
+/// activation moved into the fp16 store, [`store_activated`]). Off (and not
 /// measured on) the firmware targets, whose stacks are small; even off, the
 /// restructured loop raised the Cortex-A53 image's count by 0.04 %
 /// (360,832,333 -> 360,992,997).

@@ -171,14 +171,16 @@ fn store_tile<O: Element, R: Rows<O>, const ISA: u8>(
     ow: NonZeroUsize,
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "conv" };
-    let mut out = [0f32; TILE];
-    for (o, a) in acc.iter().enumerate().take(nb) {
-        if col + n <= ow.get() {
-            // The tile is one row piece: the activation in the store.
+    if col + n <= ow.get() {
+        // The tile is one row piece: the activation in the store.
+        for (o, a) in acc.iter().enumerate().take(nb) {
             let dst = y.row_mut(oc0 + o, row).ok_or(bad)?.get_mut(col..col + n).ok_or(bad)?;
             store_activated::<O, ISA>(p.act, a, dst);
-            continue;
         }
+        return Ok(());
+    }
+    let mut out = [0f32; TILE];
+    for (o, a) in acc.iter().enumerate().take(nb) {
         p.act.apply_all(a, &mut out, n);
         let (mut lane, mut row, mut col) = (0, row, col);
         while lane < n {
