@@ -53,7 +53,8 @@ use core::num::NonZeroUsize;
 use core::ops::Range;
 
 use super::{
-    apply_taps, load, store, Conv, Layout, Part, Reads, Run, WeightLayout, BASE_ISA, OC_BLOCK, PANEL_TAPS, TILE,
+    apply_taps, load, store, zero_pad, Conv, Layout, Part, Reads, Run, WeightLayout, BASE_ISA, OC_BLOCK, PANEL_TAPS,
+    TILE,
 };
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 use super::{AVX2, AVX512};
@@ -679,14 +680,20 @@ fn transform_input<I: Element, const ISA: u8, const S: usize, const A: usize, co
     let mut bt = [[[0f32; H]; A]; S];
     for ci in 0..p.c_in {
         for (k, row) in d.iter_mut().enumerate() {
-            row.iter_mut().take(cols).for_each(|v| *v = 0.0);
             let iy = (S * ty + k) as isize - p.pad[1] as isize;
             if iy < 0 || iy as usize >= ih || lo >= hi || iz >= id {
+                row.iter_mut().take(cols).for_each(|v| *v = 0.0);
                 continue;
             }
             let start = ((ci * id + iz) * ih + iy as usize) * iw;
             let src = x.get(start + lo..start + hi).ok_or(bad)?;
-            load::<I, ISA>(src, row.get_mut(at..at + (hi - lo)).ok_or(bad)?);
+            // Only the padding columns are zeroed (a row's `memset` was 2.4 %
+            // of the Cortex-A76 image's count); the head before the load,
+            // whose lanes its fixed-size store may reach, the tail after.
+            let end = at + (hi - lo);
+            zero_pad(row, 0, at);
+            load::<I, ISA>(src, row.get_mut(at..end).ok_or(bad)?);
+            zero_pad(row, end, cols.saturating_sub(end));
         }
         // Every column of the work arrays is computed, also those past the
         // chunk's (from stale input): the loops then have fixed lengths and
