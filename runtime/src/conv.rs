@@ -1665,9 +1665,13 @@ impl Taps {
     fn push_offsets(&mut self, offsets: &[usize], (ci, tap): (usize, usize)) {
         let (k, count) = (self.n_taps, offsets.len());
         let Some(dst) = self.offsets.get_mut(k..k + count) else { return };
-        dst.copy_from_slice(offsets);
+        // One loop that copies and takes the maximum: a few offsets, for
+        // which `copy_from_slice`'s call to memcpy cost more than the copy.
+        for (d, &o) in dst.iter_mut().zip(offsets) {
+            *d = o;
+            self.most = self.most.max(o);
+        }
         self.n_taps += count;
-        self.most = offsets.iter().fold(self.most, |m, &o| m.max(o));
         self.extend_runs(k, count, ci * self.ksize + tap);
     }
 
