@@ -373,6 +373,8 @@ fn narrow_vectors<E: Element, const ISA: u8>(src: &[f32], dst: &mut [E], f: impl
         crate::f16neon::narrow_mapped(src, bits, f);
         return true;
     }
+    // Builds with no vector conversions (no_std x86_64, other targets).
+    let _ = (src, dst, f);
     false
 }
 

@@ -27,6 +27,9 @@
 #![no_std]
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
+// The caches and tap lists that only the x86_64 hosts keep are sized 0 in
+// other builds, where comparisons against them are constant by design.
+#![cfg_attr(not(all(feature = "std", target_arch = "x86_64")), allow(clippy::absurd_extreme_comparisons))]
 
 #[cfg(feature = "std")]
 extern crate std;
