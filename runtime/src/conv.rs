@@ -1020,6 +1020,11 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
         }
     }
     let lay = Layout { layout: p.layout, transposed, cin_g, cout_g, ksize };
+    let group = fp16_group(p, transposed);
+    // Panel rows per input row that a tile may take: the phase rows of a
+    // strided row (at most the stride or the taps, whatever the padding), or
+    // one per horizontal tap.
+    let per_row = row_phases.as_ref().map_or(kw, |_| kw.min(sx.get()));
     // Planar rows of large inputs: the next tile's stretch of each row asked
     // for while this one converts (see [`prefetch::lines`]). On one AVX2
     // core, alternating builds, 3->32 s2 at 384x1248 and the 1x1 expansion
@@ -1101,7 +1106,12 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
             while zy < part.rows.end {
                 let (oz, oy) = (zy / oh_nz, zy % oh_nz);
                 // Output rows zy..zy + m, of one depth slice.
-                let m = rows_per.min(part.rows.end - zy).min(oh - oy);
+                let mut m = rows_per.min(part.rows.end - zy).min(oh - oy);
+                // A group of fp16 stretches fits one panel (m = 1 always does).
+                while group > 0 && m > 1 && group_rows(p, group, m, per_row) > PANEL_ROWS {
+                    m -= 1;
+                }
+                let stretch_rows = group_rows(p, group, m, per_row);
                 let sets = if transposed { inner } else { m };
                 for r0 in 0..outer.min(ow) {
                     let cols = (ow - r0).div_ceil(step.get());
@@ -1117,7 +1127,7 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                                 }
                             }
                         }
-                        let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, sets, n, cache };
+                        let sbk = SuperBlock { g, ob0, sb, sb_end, blocks, sets, n, cache, stretch: group * ksize };
                         // The taps of the tile's phases read contiguous input from
                         // columns a few apart, the same for every input row: one
                         // converted row serves all of them when their starts fit
@@ -1149,6 +1159,11 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
                             }
                         }
                         for ci in 0..cin_g {
+                            // A stretch of fp16 sums never spans two flushes
+                            // (see [`fp16_group`]).
+                            if group > 0 && ci % group == 0 && !panel.fits_rows(stretch_rows, group * ksize) {
+                                flush_super::<I, W, ISA>(&mut panel, &mut acc, &lay, w, &sbk);
+                            }
                             for kz in 0..kd {
                                 let Some(iz) = coord(oz, kz, sz, p.dilation[0], p.pad[0], id) else {
                                     continue;
@@ -1320,6 +1335,70 @@ fn run_general<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
 /// Channel blocks computed together over one converted panel.
 const SUPER: usize = 8;
 
+/// Input channels whose taps the general loop sums in one fp16 stretch (see
+/// `fp16_arith`): as many as one panel holds with a row per tap, so a
+/// function of the kernel's size alone. A layer computed in row or column
+/// windows (the streamed pair) has other input shapes, paddings, strides and
+/// dilations, and must get the same stretches. With 64 taps and 32 rows,
+/// a 1x1 kernel's group is the pointwise kernel's chunk, so either kernel
+/// gives a 1x1 layer the same bits. 0 (all in f32) where not built with fp16
+/// arithmetic, for transposed convolutions and for kernels of more taps than
+/// a panel's rows.
+const fn fp16_group(p: &Conv, transposed: bool) -> usize {
+    let ksize = p.kernel[0] * p.kernel[1] * p.kernel[2];
+    if !FP16_ARITH || transposed || ksize == 0 {
+        return 0;
+    }
+    let room = if PANEL_TAPS < PANEL_ROWS { PANEL_TAPS } else { PANEL_ROWS };
+    room / ksize
+}
+
+/// The most panel rows that a group of `group` input channels takes in a
+/// tile of `m` output rows: per channel and kernel depth, the input rows the
+/// output rows read (at most `kh` each), each as up to `per_row` panel rows.
+/// Flushing the panel before each group that does not fit in what is left of
+/// it keeps every stretch within one flush, so the stretches, and with them
+/// the bits, are the same however the rows and channels are split over tasks.
+fn group_rows(p: &Conv, group: usize, m: usize, per_row: usize) -> usize {
+    let [kd, kh, _] = p.kernel;
+    let (sy, dy) = (p.stride[1], p.dilation[1]);
+    let spanned = m.saturating_sub(1) * sy + kh.saturating_sub(1) * dy + 1;
+    group * kd * (m * kh).min(spanned) * per_row
+}
+
+/// Where the fp16 stretches of `list` end, written to `out` (tap indices,
+/// ascending, the last the list's length; how many is returned), for
+/// stretches of `stretch` taps in `(ci, tap)` order: a stretch ends before
+/// each tap whose `ci * ksize + tap` lies in another multiple of `stretch`
+/// than the tap before it. None where `stretch` is 0 (no fp16 arithmetic).
+#[inline(always)]
+fn stretch_ends(list: &Taps, stretch: usize, out: &mut [usize]) -> usize {
+    let Some(stretch) = NonZeroUsize::new(stretch) else { return 0 };
+    let mut count = 0;
+    let mut push = |tap: usize| {
+        if let Some(o) = out.get_mut(count) {
+            *o = tap;
+            count += 1;
+        }
+    };
+    let mut last = None;
+    for run in list.runs.get(..list.n_runs).unwrap_or_default() {
+        let Some(end) = (run.linear + run.len).checked_sub(1) else { continue };
+        if last.is_some_and(|g| g != run.linear / stretch) {
+            push(run.first);
+        }
+        // The run's own multiples of `stretch`.
+        let mut i = stretch.get() - run.linear % stretch;
+        while i < run.len {
+            push(run.first + i);
+            i += stretch.get();
+        }
+        last = Some(end / stretch);
+    }
+    push(list.n_taps);
+    count
+}
+
 /// A std build for x86_64: a host with stack and caches to spare, where the
 /// weight cache, the wider panels and the depthwise tap cache are used.
 const X86_HOST: bool = cfg!(all(feature = "std", target_arch = "x86_64"));
@@ -1354,6 +1433,9 @@ struct SuperBlock<'a> {
     /// The blocks' weights widened for all their taps (`cin_g * ksize` per
     /// block, in `(ci, tap)` order), where they are cached.
     cache: Option<&'a [[f32; OC_BLOCK]]>,
+    /// Taps (`ci * ksize + tap`) of one fp16 stretch ([`fp16_group`] input
+    /// channels), 0 where the layer is computed in f32.
+    stretch: usize,
 }
 
 /// Apply the panel's taps of each set to every block of that set, then
@@ -1369,16 +1451,36 @@ fn flush_super<I: Element, W: Element, const ISA: u8>(
     w: &[W],
     s: &SuperBlock,
 ) {
-    let Panel { rows, lists, weights, .. } = panel;
+    let Panel { rows, n_rows, lists, weights, half, ends, half_weights: ws16, .. } = panel;
     let flat = rows.as_flattened();
     let lists = lists.get(..s.sets).unwrap_or_default();
+    // A tap reads its row from a column of the halo on, the lanes of the tile.
+    let cols = s.n.div_ceil(8) * 8 + HALO;
+    let exact = I::SIGNIFICAND_BITS <= 11;
+    let half = half_rows(rows.get(..*n_rows).unwrap_or_default(), cols, exact, half);
+    let mut n_ends = [0; SETS];
+    for ((list, out), n) in lists.iter().zip(ends.iter_mut()).zip(n_ends.iter_mut()) {
+        *n = stretch_ends(list, s.stretch, out);
+    }
+    let ends = |q: usize| ends.get(q).and_then(|e| e.get(..n_ends.get(q).copied().unwrap_or(0))).unwrap_or_default();
     if let [first, rest @ ..] = lists {
         if !rest.is_empty() && rest.iter().all(|l| l.same_weights(first)) {
             for j in 0..s.blocks {
+                let ob = s.ob0 + j * OC_BLOCK;
+                if let Some(ws16) = half_weights(lay, w, (s.g, ob), first.run_list(), s.cache.is_some(), ws16) {
+                    let fits = |(q, list): (usize, &Taps)| Reads::of_list(flat, list).with_half(half, ends(q)).fp16();
+                    if lists.iter().enumerate().all(fits) {
+                        for (q, list) in lists.iter().enumerate() {
+                            let Some(a) = acc.get_mut(q * s.blocks + j) else { continue };
+                            apply_half(a, &Reads::of_list(flat, list).with_half(half, ends(q)), ws16, s.n);
+                        }
+                        continue;
+                    }
+                }
                 let (ws, nb) = block_weights::<W, ISA>(first, j, lay, w, s, weights);
                 for (q, list) in lists.iter().enumerate() {
                     let Some(a) = acc.get_mut(q * s.blocks + j) else { continue };
-                    apply_taps::<I, W, ISA>(a, &Reads::of_list(flat, list), ws, nb, s.n);
+                    apply_taps::<I, W, ISA>(a, &Reads::of_list(flat, list).with_half(half, ends(q)), ws, nb, s.n);
                 }
             }
             panel.clear();
@@ -1387,9 +1489,16 @@ fn flush_super<I: Element, W: Element, const ISA: u8>(
     }
     for (q, list) in lists.iter().enumerate() {
         // Checked once for all the blocks the list is applied to.
-        let reads = Reads::of_list(flat, list);
+        let reads = Reads::of_list(flat, list).with_half(half, ends(q));
         let accs = acc.get_mut(q * s.blocks..(q + 1) * s.blocks).unwrap_or_default();
         for (j, a) in accs.iter_mut().enumerate() {
+            if reads.fp16() {
+                let ob = s.ob0 + j * OC_BLOCK;
+                if let Some(ws16) = half_weights(lay, w, (s.g, ob), list.run_list(), s.cache.is_some(), ws16) {
+                    apply_half(a, &reads, ws16, s.n);
+                    continue;
+                }
+            }
             let (ws, nb) = block_weights::<W, ISA>(list, j, lay, w, s, weights);
             apply_taps::<I, W, ISA>(a, &reads, ws, nb, s.n);
         }
@@ -1440,6 +1549,56 @@ fn block_weights<'a, W: Element, const ISA: u8>(
         }
     }
     (&buf[..n_taps], nb)
+}
+
+/// The weights of the full channel block at channel `ob` of group `g` for
+/// each tap of `runs` (`n_taps` in all), as the fp16 bits they are stored as, copied into
+/// `buf`, for the fp16-arithmetic kernel: where it is built, the weights are
+/// fp16 in the blocked layout, the block is full and no cache holds them
+/// widened. `None` otherwise (then [`block_weights`] widens them for the f32
+/// kernels).
+#[inline(always)]
+fn half_weights<'a, W: Element>(
+    lay: &Layout,
+    w: &[W],
+    (g, ob): (usize, usize),
+    (runs, n_taps): (&[Run], usize),
+    cached: bool,
+    buf: &'a mut [[u16; OC_BLOCK]],
+) -> Option<&'a [[u16; OC_BLOCK]]> {
+    if !FP16_ARITH || cached || lay.layout != WeightLayout::Blocked || n_taps > buf.len() {
+        return None;
+    }
+    let bits = W::f16_bits(w)?;
+    let (base, per_tap) = lay.block(g, ob);
+    if per_tap != OC_BLOCK {
+        return None;
+    }
+    for run in runs {
+        let start = base + run.linear * OC_BLOCK;
+        let src = bits.get(start..start + run.len * OC_BLOCK)?;
+        let dst = buf.get_mut(run.first..run.first + run.len)?;
+        // A tap at a time (a call to memcpy cost more for these few).
+        for (d, s) in dst.iter_mut().zip(src.as_chunks::<OC_BLOCK>().0) {
+            *d = *s;
+        }
+    }
+    buf.get(..n_taps)
+}
+
+/// `fp16_arith::block` of `reads` (which must be [`Reads::fp16`]) with the
+/// fp16 weights `ws` of a full block; nothing in builds without it.
+#[inline(always)]
+#[allow(unsafe_code)]
+fn apply_half(acc: &mut [[f32; TILE]; OC_BLOCK], reads: &Reads, ws: &[[u16; OC_BLOCK]], n: usize) {
+    #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+    if reads.half_whole {
+        // SAFETY: this code exists only in builds whose target enables
+        // FEAT_FP16; `reads.half_whole` is the kernel's bound.
+        unsafe { fp16_arith::block(acc, reads.half, reads.offsets, reads.ends, ws, n) };
+    }
+    #[cfg(not(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16")))]
+    let _ = (acc, reads, ws, n);
 }
 
 /// How to find the weights of a channel block for one tap.
@@ -1578,6 +1737,15 @@ struct Panel {
     /// The widened weights of one channel block for each tap of a list
     /// (filled by [`flush_super`]; kept here so that no flush zeroes its own).
     weights: [[f32; OC_BLOCK]; PANEL_TAPS],
+    /// The rows in use as fp16 bits (filled by [`flush_super`]) where the
+    /// fp16-arithmetic kernel is built; no room in other builds.
+    half: [u16; HALF_PANEL],
+    /// Where each list's fp16 stretches end ([`stretch_ends`], filled by
+    /// [`flush_super`]); no room in other builds.
+    ends: [[usize; STRETCH_ENDS]; SETS],
+    /// The fp16 weights of one channel block for each tap of a list
+    /// ([`half_weights`]); no room in other builds.
+    half_weights: [[u16; OC_BLOCK]; STRETCH_ENDS],
 }
 
 /// The taps of one set of accumulators of a panel.
@@ -1621,10 +1789,47 @@ const ROW: usize = TILE + HALO;
 /// ms in three sittings with 48 rows and 128 taps against 24 and 64; 72
 /// and 256 gave no more (272.1). Every accumulator still gets its taps in
 /// the same order, so the bits do not change.
-const PANEL_ROWS: usize = if X86_HOST { 48 } else { 24 };
+const PANEL_ROWS: usize = if X86_HOST {
+    48
+} else if FP16_ARITH {
+    // Room for a 1x1 kernel's group of `pointwise::CHUNK` channels (see
+    // [`fp16_group`]).
+    32
+} else {
+    24
+};
 /// Taps a panel's list holds (and a Winograd panel's input channels): 128
 /// on the x86_64 hosts, 64 on the firmware targets (see [`PANEL_ROWS`]).
 const PANEL_TAPS: usize = if X86_HOST { 128 } else { 64 };
+
+/// Whether the full channel blocks of the general and pointwise loops are
+/// computed in fp16 arithmetic (`fp16_arith`: feature `fp16-arith` on an
+/// aarch64 target with FEAT_FP16).
+const FP16_ARITH: bool = cfg!(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"));
+
+/// fp16 copy of a panel's rows for [`FP16_ARITH`] (none in other builds).
+const HALF_PANEL: usize = if FP16_ARITH { PANEL_ROWS * ROW } else { 0 };
+
+/// Ends of a list's fp16 stretches for [`FP16_ARITH`]: at most one per tap.
+const STRETCH_ENDS: usize = if FP16_ARITH { PANEL_TAPS } else { 0 };
+
+/// `buf` with the first `cols` values of each of `rows` narrowed to fp16 bits
+/// into the same places of its start (rows `R` apart; `exact` where the rows
+/// were widened from fp16, so convert back exactly), for the
+/// fp16-arithmetic kernel ([`Reads::with_half`]), which reads no further in
+/// a row; in other builds `buf` has no room.
+#[inline(always)]
+fn half_rows<'a, const R: usize>(rows: &[[f32; R]], cols: usize, exact: bool, buf: &'a mut [u16]) -> &'a [u16] {
+    #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+    for (row, dst) in rows.iter().zip(buf.chunks_exact_mut(R)) {
+        let cols = cols.min(R);
+        let (src, dst) = (row.get(..cols).unwrap_or_default(), dst.get_mut(..cols).unwrap_or_default());
+        fp16_arith::narrow_rows(src, dst, exact);
+    }
+    #[cfg(not(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16")))]
+    let _ = (rows, cols, exact);
+    buf
+}
 
 impl Taps {
     fn new(ksize: usize) -> Self {
@@ -1692,6 +1897,12 @@ impl Taps {
         }
     }
 
+    /// The runs of taps, and how many taps they hold.
+    #[inline(always)]
+    fn run_list(&self) -> (&[Run], usize) {
+        (self.runs.get(..self.n_runs).unwrap_or_default(), self.n_taps)
+    }
+
     /// Whether `other` has the same `(ci, tap)` in the same order (so the
     /// same weights), whatever rows and columns its taps read.
     #[inline(always)]
@@ -1708,6 +1919,9 @@ impl Panel {
             lists: core::array::from_fn(|_| Taps::new(ksize)),
             most_taps: 0,
             weights: [[0.0; OC_BLOCK]; PANEL_TAPS],
+            half: [0; HALF_PANEL],
+            ends: [[0; STRETCH_ENDS]; SETS],
+            half_weights: [[0; OC_BLOCK]; STRETCH_ENDS],
         }
     }
 
@@ -1799,6 +2013,19 @@ struct Reads<'a> {
         allow(dead_code)
     )]
     whole: bool,
+    /// The largest offset.
+    #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+    most: usize,
+    /// The rows of `flat` as fp16 bits, for the fp16-arithmetic kernel
+    /// (empty where the caller gave none: that kernel is then not used).
+    #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+    half: &'a [u16],
+    /// `offset + TILE <= half.len()` for every offset, and stretches given.
+    #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+    half_whole: bool,
+    /// Where the fp16 stretches end (see [`stretch_ends`]).
+    #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+    ends: &'a [usize],
 }
 
 impl<'a> Reads<'a> {
@@ -1806,7 +2033,7 @@ impl<'a> Reads<'a> {
     #[inline(always)]
     fn new(flat: &'a [f32], offsets: &'a [usize]) -> Self {
         let most = offsets.iter().fold(0, |m, &o| m.max(o));
-        Reads { flat, offsets, whole: Self::fits(most, flat) }
+        Self::with_most(flat, offsets, most)
     }
 
     /// The taps of a panel's list, whose largest offset the list keeps
@@ -1814,7 +2041,52 @@ impl<'a> Reads<'a> {
     #[inline(always)]
     fn of_list(flat: &'a [f32], list: &'a Taps) -> Self {
         let offsets = list.offsets.get(..list.n_taps).unwrap_or_default();
-        Reads { flat, offsets, whole: Self::fits(list.most, flat) }
+        Self::with_most(flat, offsets, list.most)
+    }
+
+    /// Offsets whose largest is `most`.
+    #[inline(always)]
+    fn with_most(flat: &'a [f32], offsets: &'a [usize], most: usize) -> Self {
+        Reads {
+            flat,
+            offsets,
+            whole: Self::fits(most, flat),
+            #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+            most,
+            #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+            half: &[],
+            #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+            half_whole: false,
+            #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+            ends: &[],
+        }
+    }
+
+    /// Whether the fp16-arithmetic kernel can apply these reads (see
+    /// [`Reads::with_half`]); never in builds without it.
+    #[inline(always)]
+    fn fp16(&self) -> bool {
+        #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+        return self.half_whole;
+        #[cfg(not(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16")))]
+        false
+    }
+
+    /// These reads with the panel's rows also as fp16 bits, `half` (the
+    /// first rows of `flat`, narrowed), and the ends of the fp16 stretches of
+    /// the taps, where the fp16-arithmetic kernel is built: the full blocks
+    /// whose offsets all have a tile in `half` use it where `ends` are given.
+    #[inline(always)]
+    #[cfg_attr(not(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16")), allow(unused_mut))]
+    fn with_half(mut self, half: &'a [u16], ends: &'a [usize]) -> Self {
+        #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+        {
+            self.half_whole = !ends.is_empty() && self.most.checked_add(TILE).is_some_and(|end| end <= half.len());
+            (self.half, self.ends) = (half, ends);
+        }
+        #[cfg(not(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16")))]
+        let _ = (half, ends);
+        self
     }
 
     /// Whether `most + TILE <= flat.len()`.
@@ -1876,6 +2148,8 @@ fn apply_taps<I: Element, W: Element, const ISA: u8>(
 }
 
 mod depthwise;
+#[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+mod fp16_arith;
 mod phases;
 mod pointwise;
 #[cfg(any(all(feature = "std", target_arch = "x86_64"), all(target_arch = "aarch64", target_feature = "neon")))]

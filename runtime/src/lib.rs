@@ -22,7 +22,11 @@
 //!
 //! Features: `std` (off by default) adds run-time SIMD detection on x86_64
 //! and the [`parallel::Threads`] worker pool; the results are bit-identical
-//! with and without it.
+//! with and without it. `fp16-arith` (off by default; aarch64 targets with
+//! FEAT_FP16, e.g. `-C target-cpu=cortex-a76`) multiplies the general and
+//! pointwise convolutions' full channel blocks in fp16, eight lanes per
+//! instruction, summing at most 32 taps in fp16 before adding in f32: not
+//! bit-identical to the other builds, the same for any number of tasks.
 
 #![no_std]
 #![deny(unsafe_code)]

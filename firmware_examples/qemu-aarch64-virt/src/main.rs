@@ -2,7 +2,8 @@
 //! CGI-Stereo kernel at 64x128 on the embedded Middlebury pair, prints a
 //! checksum, a summary of the disparity, the generic-timer ticks and the
 //! stack it used, and exits (semihosting) with 0 only if the disparity is
-//! bit-identical to the host's result for the same input.
+//! bit-identical to the host's result for the same input (with feature
+//! `fp16-arith`: within [`FP16_ARITH_REL_L2`] of it).
 //!
 //! Startup (`_start`): stack pointer, FP/SIMD enabled (CPACR_EL1.FPEN),
 //! exception vectors that report and exit, `.bss` cleared, stack painted.
@@ -25,6 +26,18 @@ static LEFT: Aligned<[u8; kernel::INPUT_LEN]> = Aligned(*include_bytes!(concat!(
 static RIGHT: Aligned<[u8; kernel::INPUT_LEN]> = Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/right.rgb")));
 static EXPECTED: Aligned<[u8; kernel::OUTPUT_LEN * 4]> =
     Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/expected.f32")));
+
+/// Largest relative L2 difference of the disparity from the host's allowed
+/// in an image built with the runtime's `fp16-arith` feature, from the error
+/// model of the verification suite (`tests/src/tolerance.rs`): the host sums
+/// in f32, this image each stretch of at most `K = 32` taps in fp16, which
+/// adds about `sqrt(K) u / sqrt(3)` relative rms per rounding layer (`u =
+/// 2^-11`); over the disparity's `L = 116` rounding layers of the bundled
+/// fused model, with the suite's factor 2, `2 * 116 * sqrt(32) * 2^-11 /
+/// sqrt(3) = 0.37`. Measured at 64x128: 8.1e-3. The kernel itself is held
+/// bit for bit to a software model of its arithmetic by the runtime's tests.
+#[cfg(feature = "fp16-arith")]
+const FP16_ARITH_REL_L2: f64 = 0.37;
 
 /// Exit codes.
 const PASS: u32 = 0;
@@ -98,9 +111,17 @@ extern "C" fn main() -> u32 {
     line.flush();
     let _ = writeln!(line, "stack: {} of {} bytes used", startup::stack_used(), startup::stack_size());
     line.flush();
-    let _ = writeln!(line, "{check}");
+    // With fp16 arithmetic the result is not the host's bits: held to a
+    // tolerance instead (see FP16_ARITH_REL_L2).
+    #[cfg(feature = "fp16-arith")]
+    let (passed, _) = {
+        let within = check.within(FP16_ARITH_REL_L2);
+        (within.passed(), writeln!(line, "{within}"))
+    };
+    #[cfg(not(feature = "fp16-arith"))]
+    let (passed, _) = (check.passed(), writeln!(line, "{check}"));
     line.flush();
-    if check.passed() {
+    if passed {
         PASS
     } else {
         MISMATCH

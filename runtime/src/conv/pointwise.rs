@@ -14,13 +14,14 @@
 use core::num::NonZeroUsize;
 
 use super::{
-    apply_taps, init_block, load, store, store_activated, Conv, Layout, Part, Reads, Run, OC_BLOCK, SUPER, TILE,
+    apply_half, apply_taps, half_rows, half_weights, init_block, load, store, store_activated, Conv, Layout, Part,
+    Reads, Run, FP16_ARITH, OC_BLOCK, SUPER, TILE,
 };
 use crate::parallel::Rows;
 use crate::{Element, Error};
 
 /// Input channels widened into one panel (8 KiB of f32).
-const CHUNK: usize = 32;
+pub(super) const CHUNK: usize = 32;
 
 /// Weights (input channel, block) of one super-block widened once per call
 /// on the x86_64 hosts (64 KiB of stack), where an fp16 value is widened by
@@ -32,7 +33,10 @@ const WEIGHT_CACHE: usize = if super::X86_HOST { 2048 } else { 0 };
 /// 1x1x1 kernel, unit stride, no padding and one group, that has at most as
 /// many output channels as input channels, rows narrower than a tile, or
 /// (on the x86_64 hosts) the weights of a super-block within
-/// [`WEIGHT_CACHE`]. Without that cache the general loop was faster for the
+/// [`WEIGHT_CACHE`], or (with fp16 arithmetic) every one: its fp16
+/// stretches are [`CHUNK`] input channels whatever the rows, so a layer computed
+/// in row windows (the streamed pair) gives the bits of the whole layer.
+/// Without that cache the general loop was faster for the
 /// expansions of wide rows (one AVX-512 core, best of 30: 24->144 at 64x128
 /// 0.99 against 1.28 ms, 16->96 at 128x256 2.8 against 5.4 ms; 32->192 at
 /// 32x64 0.38 against 0.44), where this kernel won on narrow rows (160->960
@@ -60,7 +64,7 @@ pub(super) const fn applies(p: &Conv, transposed: bool) -> bool {
         && p.input[0] == p.output[0]
         && p.input[1] == p.output[1]
         && p.input[2] == p.output[2]
-        && (p.c_in >= p.c_out || p.output[2] < TILE || cache_fits(p))
+        && (p.c_in >= p.c_out || p.output[2] < TILE || cache_fits(p) || FP16_ARITH)
 }
 
 /// Whether the weights of every super-block of `p` fit [`WEIGHT_CACHE`].
@@ -87,6 +91,12 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     let lay = Layout { layout: p.layout, transposed: false, cin_g: p.c_in, cout_g: p.c_out, ksize: 1 };
     let mut panel = [[0f32; TILE]; CHUNK];
     let mut offsets = [0usize; CHUNK];
+    // A block's fp16 weights for the fp16-arithmetic kernel (none in other builds).
+    let mut ws16 = [[0u16; OC_BLOCK]; if FP16_ARITH { CHUNK } else { 0 }];
+    // Rows widened from fp16 narrow back exactly.
+    let exact = I::SIGNIFICAND_BITS <= 11;
+    // The panel as fp16 bits for the fp16-arithmetic kernel (none in other builds).
+    let mut half = [0u16; if FP16_ARITH { CHUNK * TILE } else { 0 }];
     for (i, o) in offsets.iter_mut().enumerate() {
         *o = i * TILE;
     }
@@ -131,10 +141,20 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                     }
                     load::<I, ISA>(src, row.get_mut(..n).unwrap_or_default());
                 }
-                let reads = Reads::new(panel.as_flattened(), offsets.get(..k).unwrap_or_default());
+                let used = half_rows(panel.get(..k).unwrap_or_default(), n.div_ceil(8) * 8, exact, &mut half);
+                // One fp16 stretch per chunk of input channels.
+                let ends = [k];
+                let reads =
+                    Reads::new(panel.as_flattened(), offsets.get(..k).unwrap_or_default()).with_half(used, &ends);
                 let taps = [Run { first: 0, len: k, linear: c0 }];
                 for (j, a) in acc.iter_mut().enumerate().take(blocks) {
                     let oc0 = sb + j * OC_BLOCK;
+                    if reads.fp16() {
+                        if let Some(ws16) = half_weights(&lay, w, (0, oc0), (&taps, k), cached, &mut ws16) {
+                            apply_half(a, &reads, ws16, n);
+                            continue;
+                        }
+                    }
                     let nb = OC_BLOCK.min(sb_end - oc0);
                     let ws = if cached {
                         let at = j * p.c_in + c0;
