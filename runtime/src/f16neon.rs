@@ -56,27 +56,49 @@ pub fn narrow_mapped(src: &[f32], dst: &mut [u16], f: impl Fn(f32) -> f32 + Copy
     let (src, dst) = (&src[..n], &mut dst[..n]);
     let ((s, s_rest), (d, d_rest)) = (src.as_chunks::<8>(), dst.as_chunks_mut::<8>());
     for (s, d) in s.iter().zip(d) {
-        let s = s.map(f);
-        // SAFETY: both arrays hold 8 elements; the asm only converts registers.
-        // `h` is an `out` operand, so it never shares `b`'s register, which
-        // the second instruction reads after the first wrote `h`.
-        unsafe {
-            let (lo, hi) = (vdupq_n_f32(-65504.0), vdupq_n_f32(65504.0));
-            // fmax / fmin return NaN when an operand is NaN: NaN stays NaN.
-            let a = vminq_f32(vmaxq_f32(vld1q_f32(s.as_ptr()), lo), hi);
-            let b = vminq_f32(vmaxq_f32(vld1q_f32(s.as_ptr().add(4)), lo), hi);
-            let h: uint16x8_t;
-            asm!(
-                "fcvtn {h:v}.4h, {a:v}.4s",
-                "fcvtn2 {h:v}.8h, {b:v}.4s",
-                a = in(vreg) a, b = in(vreg) b, h = out(vreg) h,
-                options(pure, nomem, nostack, preserves_flags),
-            );
-            vst1q_u16(d.as_mut_ptr(), h);
-        }
+        narrow8::<true>(&s.map(f), d);
     }
     for (d, s) in d_rest.iter_mut().zip(s_rest) {
         *d = <f16 as Element>::from_f32(f(*s)).to_bits();
+    }
+}
+
+/// [`narrow`] of values that are fp16 values already (widened from fp16):
+/// `fcvtn` alone converts them exactly, with no saturation first. Used by
+/// the fp16-arithmetic kernel (feature `fp16-arith`), tested in every build.
+#[inline]
+#[cfg_attr(not(all(feature = "fp16-arith", target_feature = "fp16")), allow(dead_code))]
+pub fn narrow_exact(src: &[f32], dst: &mut [u16]) {
+    let n = src.len().min(dst.len());
+    let ((s, s_rest), (d, d_rest)) = (src[..n].as_chunks::<8>(), dst[..n].as_chunks_mut::<8>());
+    for (s, d) in s.iter().zip(d) {
+        narrow8::<false>(s, d);
+    }
+    narrow(s_rest, d_rest);
+}
+
+/// Eight values narrowed by one `fcvtn`/`fcvtn2` pair, saturated at ±65504
+/// first where `SATURATE`.
+#[inline(always)]
+fn narrow8<const SATURATE: bool>(s: &[f32; 8], d: &mut [u16; 8]) {
+    // SAFETY: both arrays hold 8 elements; the asm only converts registers.
+    // `h` is an `out` operand, so it never shares `b`'s register, which the
+    // second instruction reads after the first wrote `h`.
+    unsafe {
+        let (mut a, mut b) = (vld1q_f32(s.as_ptr()), vld1q_f32(s.as_ptr().add(4)));
+        if SATURATE {
+            let (lo, hi) = (vdupq_n_f32(-65504.0), vdupq_n_f32(65504.0));
+            // fmax / fmin return NaN when an operand is NaN: NaN stays NaN.
+            (a, b) = (vminq_f32(vmaxq_f32(a, lo), hi), vminq_f32(vmaxq_f32(b, lo), hi));
+        }
+        let h: uint16x8_t;
+        asm!(
+            "fcvtn {h:v}.4h, {a:v}.4s",
+            "fcvtn2 {h:v}.8h, {b:v}.4s",
+            a = in(vreg) a, b = in(vreg) b, h = out(vreg) h,
+            options(pure, nomem, nostack, preserves_flags),
+        );
+        vst1q_u16(d.as_mut_ptr(), h);
     }
 }
 
@@ -140,6 +162,23 @@ mod tests {
             narrow(&wide[..n], &mut back[..n]);
             assert_eq!(&back[..n], &src[..n], "{n}");
             assert!(back[n..].iter().all(|&b| b == 0xffff), "{n}");
+        }
+    }
+
+    #[test]
+    fn exact_narrowing_gives_every_f16_back() {
+        let bits: [u16; 1 << 16] = core::array::from_fn(|i| i as u16);
+        let mut wide = [0f32; 1 << 16];
+        widen(&bits, &mut wide);
+        let mut back = [0u16; 1 << 16];
+        // 5 values fewer than a whole vector: the scalar tail too.
+        narrow_exact(&wide[..(1 << 16) - 5], &mut back[..(1 << 16) - 5]);
+        for (i, (&h, &g)) in bits.iter().zip(&back).take((1 << 16) - 5).enumerate() {
+            if f16::from_bits(h).is_nan() {
+                assert!(f16::from_bits(g).is_nan(), "{i}");
+            } else {
+                assert_eq!(g, h, "{h:#06x}");
+            }
         }
     }
 

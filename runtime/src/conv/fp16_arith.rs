@@ -33,35 +33,16 @@ pub(super) const STRETCH: usize = 32;
 /// Lanes per fp16 vector.
 const L: usize = 8;
 
-/// `src` narrowed to fp16 bits into `dst` (the shorter's length). Values
-/// widened from fp16 (`exact`) convert exactly with `fcvtn` alone, eight at
-/// a time; others go through [`crate::f16neon::narrow`], which saturates
-/// first as the stores do.
+/// `src` narrowed to fp16 bits into `dst` (the shorter's length): values
+/// widened from fp16 (`exact`) by [`crate::f16neon::narrow_exact`], others by
+/// [`crate::f16neon::narrow`], which saturates first as the stores do.
 #[inline]
 pub(super) fn narrow_rows(src: &[f32], dst: &mut [u16], exact: bool) {
-    if !exact {
-        return crate::f16neon::narrow(src, dst);
+    if exact {
+        crate::f16neon::narrow_exact(src, dst);
+    } else {
+        crate::f16neon::narrow(src, dst);
     }
-    let n = src.len().min(dst.len());
-    let ((s, s_rest), (d, d_rest)) = (src[..n].as_chunks::<8>(), dst[..n].as_chunks_mut::<8>());
-    for (s, d) in s.iter().zip(d) {
-        // SAFETY: both arrays hold 8 elements; the asm only converts
-        // registers. `h` is an `out` operand, so it never shares `b`'s
-        // register, which the second instruction reads after the first
-        // wrote `h`.
-        unsafe {
-            let (a, b) = (vld1q_f32(s.as_ptr()), vld1q_f32(s.as_ptr().add(4)));
-            let h: uint16x8_t;
-            asm!(
-                "fcvtn {h:v}.4h, {a:v}.4s",
-                "fcvtn2 {h:v}.8h, {b:v}.4s",
-                a = in(vreg) a, b = in(vreg) b, h = out(vreg) h,
-                options(pure, nomem, nostack, preserves_flags),
-            );
-            vst1q_u16(d.as_mut_ptr(), h);
-        }
-    }
-    crate::f16neon::narrow(s_rest, d_rest);
 }
 
 /// Add `w[t][o] * x[offsets[t] + lane]` to `acc[o][lane]` for every tap `t`
