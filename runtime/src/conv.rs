@@ -1824,7 +1824,12 @@ fn half_rows<'a, const R: usize>(rows: &[[f32; R]], cols: usize, exact: bool, bu
     for (row, dst) in rows.iter().zip(buf.chunks_exact_mut(R)) {
         let cols = cols.min(R);
         let (src, dst) = (row.get(..cols).unwrap_or_default(), dst.get_mut(..cols).unwrap_or_default());
-        fp16_arith::narrow_rows(src, dst, exact);
+        // Values widened from fp16 need no saturation to convert back exactly.
+        if exact {
+            crate::f16neon::narrow_exact(src, dst);
+        } else {
+            crate::f16neon::narrow(src, dst);
+        }
     }
     #[cfg(not(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16")))]
     let _ = (rows, cols, exact);

@@ -21,18 +21,9 @@ pub fn widen(src: &[u16], dst: &mut [f32]) {
     let (src, dst) = (&src[..n], &mut dst[..n]);
     let (mut s, mut d) = (src.chunks_exact(8), dst.chunks_exact_mut(8));
     for (s, d) in (&mut s).zip(&mut d) {
-        // SAFETY: both chunks hold 8 elements; the asm only converts registers.
-        // `lo` is an `out` operand, so it never shares `x`'s register, which
-        // the second instruction still reads.
+        // SAFETY: both chunks hold 8 elements.
         unsafe {
-            let x = vld1q_u16(s.as_ptr());
-            let (lo, hi): (float32x4_t, float32x4_t);
-            asm!(
-                "fcvtl {lo:v}.4s, {x:v}.4h",
-                "fcvtl2 {hi:v}.4s, {x:v}.8h",
-                x = in(vreg) x, lo = out(vreg) lo, hi = lateout(vreg) hi,
-                options(pure, nomem, nostack, preserves_flags),
-            );
+            let (lo, hi) = widen8(vld1q_u16(s.as_ptr()));
             vst1q_f32(d.as_mut_ptr(), lo);
             vst1q_f32(d.as_mut_ptr().add(4), hi);
         }
@@ -61,6 +52,25 @@ pub fn narrow_mapped(src: &[f32], dst: &mut [u16], f: impl Fn(f32) -> f32 + Copy
     for (d, s) in d_rest.iter_mut().zip(s_rest) {
         *d = <f16 as Element>::from_f32(f(*s)).to_bits();
     }
+}
+
+/// Eight fp16 values (bits) widened by one `fcvtl`/`fcvtl2` pair: lanes 0..4
+/// and 4..8.
+#[inline(always)]
+pub(crate) fn widen8(x: uint16x8_t) -> (float32x4_t, float32x4_t) {
+    let (lo, hi): (float32x4_t, float32x4_t);
+    // SAFETY: the asm only converts registers. `lo` is an `out` operand, so
+    // it never shares `x`'s register, which the second instruction still
+    // reads.
+    unsafe {
+        asm!(
+            "fcvtl {lo:v}.4s, {x:v}.4h",
+            "fcvtl2 {hi:v}.4s, {x:v}.8h",
+            x = in(vreg) x, lo = out(vreg) lo, hi = lateout(vreg) hi,
+            options(pure, nomem, nostack, preserves_flags),
+        );
+    }
+    (lo, hi)
 }
 
 /// [`narrow`] of values that are fp16 values already (widened from fp16):

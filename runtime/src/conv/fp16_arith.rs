@@ -12,7 +12,7 @@
 //! tract (stop 52), the bundled pair's cost volume at 256x512 went from a
 //! relative L2 of 1.7e-3 to 4.8e-3 (tolerance 1.2e-1).
 //!
-//! The panel's rows are narrowed to fp16 once per flush ([`narrow_rows`]),
+//! The panel's rows are narrowed to fp16 once per flush (`conv::half_rows`),
 //! exact where they came from fp16 (the activations of fp16 builds); the
 //! weights are used as stored. The instructions are
 //! inline assembly: stable Rust has no fp16 vector type.
@@ -32,18 +32,6 @@ pub(super) const STRETCH: usize = 32;
 
 /// Lanes per fp16 vector.
 const L: usize = 8;
-
-/// `src` narrowed to fp16 bits into `dst` (the shorter's length): values
-/// widened from fp16 (`exact`) by [`crate::f16neon::narrow_exact`], others by
-/// [`crate::f16neon::narrow`], which saturates first as the stores do.
-#[inline]
-pub(super) fn narrow_rows(src: &[f32], dst: &mut [u16], exact: bool) {
-    if exact {
-        crate::f16neon::narrow_exact(src, dst);
-    } else {
-        crate::f16neon::narrow(src, dst);
-    }
-}
 
 /// Add `w[t][o] * x[offsets[t] + lane]` to `acc[o][lane]` for every tap `t`
 /// (weights as fp16 bits),
@@ -129,18 +117,7 @@ unsafe fn chunk<const V: usize>(
     for (r, a) in r.iter().zip(acc.iter_mut()) {
         for (i, &h) in r.iter().enumerate() {
             let Some(a) = a.get_mut(c + i * L..c + (i + 1) * L) else { continue };
-            let (lo, hi): (float32x4_t, float32x4_t);
-            // SAFETY: widening conversions on registers only. `lo` is an
-            // `out` operand, so it never shares `h`'s register, which the
-            // second instruction still reads.
-            unsafe {
-                asm!(
-                    "fcvtl {lo:v}.4s, {h:v}.4h",
-                    "fcvtl2 {hi:v}.4s, {h:v}.8h",
-                    h = in(vreg) h, lo = out(vreg) lo, hi = lateout(vreg) hi,
-                    options(pure, nomem, nostack, preserves_flags),
-                );
-            }
+            let (lo, hi) = crate::f16neon::widen8(h);
             // SAFETY: `a` holds 8 f32: elements 0..4 and 4..8.
             unsafe {
                 let p = a.as_mut_ptr();
