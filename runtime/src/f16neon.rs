@@ -87,15 +87,63 @@ pub fn narrow_exact(src: &[f32], dst: &mut [u16]) {
     narrow(s_rest, d_rest);
 }
 
+/// Lanes `lanes` of the row of `v` that starts at `row`, narrowed in place
+/// (rounded to nearest even, without [`narrow`]'s saturation: as in the fp16
+/// arithmetic that reads them, a value past ±65504 becomes an infinity;
+/// NaN stays NaN): lane `l` (the f32 `v[row + l]`) becomes the
+/// fp16 value at u16 index `2 * row + l` of `v`'s memory, the first half of
+/// the row's bytes. Lanes past `v`'s end are left out. Front to back, each
+/// value is read before anything is written over it: a lane's u16 slot lies
+/// at half its f32 offset from the row's start, so a group of eight lanes
+/// writes bytes whose f32 lanes were read already (its own or earlier ones).
+/// The fp16-arithmetic Winograd products (feature `fp16-arith`) read their
+/// transformed input so, without a second buffer.
+#[inline(always)]
+#[cfg_attr(not(all(feature = "fp16-arith", target_feature = "fp16")), allow(dead_code))]
+pub(crate) fn narrow_in_place(v: &mut [f32], row: usize, lanes: core::ops::Range<usize>) {
+    let end = lanes.end.min(v.len().saturating_sub(row));
+    let mut l = lanes.start;
+    let base = v.as_mut_ptr();
+    while l + 8 <= end {
+        // SAFETY: f32 lanes `row + l..row + l + 8` lie inside `v` (`row + end
+        // <= v.len()`), and so do u16 indices `2 row + l..2 row + l + 8`
+        // (bytes below `4 row + 2 l + 16 <= 4 (row + l + 8)`); u16's
+        // alignment divides f32's. `narrow8_at` loads its eight values
+        // before it stores.
+        unsafe { narrow8_at::<false>(base.add(row + l), base.cast::<u16>().add(2 * row + l)) };
+        l += 8;
+    }
+    while l < end {
+        // SAFETY: as above, for the one lane `l`: the f32 is read before its
+        // (lower or equal) u16 slot is written.
+        unsafe {
+            let h = f16::from_f32(base.add(row + l).read()).to_bits();
+            base.cast::<u16>().add(2 * row + l).write(h);
+        }
+        l += 1;
+    }
+}
+
 /// Eight values narrowed by one `fcvtn`/`fcvtn2` pair, saturated at ±65504
 /// first where `SATURATE`.
 #[inline(always)]
 fn narrow8<const SATURATE: bool>(s: &[f32; 8], d: &mut [u16; 8]) {
-    // SAFETY: both arrays hold 8 elements; the asm only converts registers.
-    // `h` is an `out` operand, so it never shares `b`'s register, which the
-    // second instruction reads after the first wrote `h`.
+    // SAFETY: both arrays hold 8 elements.
+    unsafe { narrow8_at::<SATURATE>(s.as_ptr(), d.as_mut_ptr()) }
+}
+
+/// [`narrow8`] from and to pointers, which may overlap: all eight values are
+/// loaded before the store.
+///
+/// # Safety
+/// `s` must be valid for reading 8 f32 and `d` for writing 8 u16.
+#[inline(always)]
+unsafe fn narrow8_at<const SATURATE: bool>(s: *const f32, d: *mut u16) {
+    // SAFETY: the caller's bounds; the asm only converts registers. `h` is
+    // an `out` operand, so it never shares `b`'s register, which the second
+    // instruction reads after the first wrote `h`.
     unsafe {
-        let (mut a, mut b) = (vld1q_f32(s.as_ptr()), vld1q_f32(s.as_ptr().add(4)));
+        let (mut a, mut b) = (vld1q_f32(s), vld1q_f32(s.add(4)));
         if SATURATE {
             let (lo, hi) = (vdupq_n_f32(-65504.0), vdupq_n_f32(65504.0));
             // fmax / fmin return NaN when an operand is NaN: NaN stays NaN.
@@ -108,7 +156,7 @@ fn narrow8<const SATURATE: bool>(s: &[f32; 8], d: &mut [u16; 8]) {
             a = in(vreg) a, b = in(vreg) b, h = out(vreg) h,
             options(pure, nomem, nostack, preserves_flags),
         );
-        vst1q_u16(d.as_mut_ptr(), h);
+        vst1q_u16(d, h);
     }
 }
 
@@ -203,6 +251,35 @@ mod tests {
                 assert_eq!(g, f16::from_f32(f(v)).to_bits(), "{n} values, value {i}");
             }
             assert!(got[n..].iter().all(|&b| b == 0xffff), "{n}");
+        }
+    }
+
+    /// Rows narrowed in place piece by piece, as the Winograd transform
+    /// writes them (tile rows of `n` lanes one after another): every u16
+    /// slot `2 row + l` holds the fp16 bits of the row's lane `l` (rounded
+    /// to nearest even, past ±65504 an infinity), whatever the pieces' sizes.
+    #[test]
+    fn narrowing_in_place_keeps_every_lane_of_every_piece() {
+        const LANES: usize = 32;
+        for n in [1, 3, 5, 8, 11, 16, 32] {
+            const ROWS: usize = 4;
+            let mut v: [f32; ROWS * LANES + 8] =
+                core::array::from_fn(|i| (i as f32 * 0.37 - 40.0) * if i % 13 == 0 { 4000.0 } else { 1.0 });
+            let (before, rows) = (v, ROWS);
+            for row in (0..rows).map(|r| r * LANES) {
+                for start in (0..LANES).step_by(n) {
+                    narrow_in_place(&mut v, row, start..(start + n).min(LANES));
+                }
+            }
+            // Little-endian: u16 slot `i` is the low (even `i`) or high half
+            // of f32 `i / 2`.
+            let slot = |i: usize| (v[i / 2].to_bits() >> (16 * (i % 2))) as u16;
+            for r in 0..rows {
+                for l in 0..LANES {
+                    let want = f16::from_f32(before[r * LANES + l]).to_bits();
+                    assert_eq!(slot(2 * r * LANES + l), want, "pieces of {n}, row {r}, lane {l}");
+                }
+            }
         }
     }
 }

@@ -14,7 +14,9 @@
 //!
 //! The panel's rows are narrowed to fp16 once per flush (`conv::half_rows`),
 //! exact where they came from fp16 (the activations of fp16 builds); the
-//! weights are used as stored. The instructions are
+//! weights are used as stored. The Winograd convolutions' products use it
+//! too, on their transformed input narrowed in place
+//! (`winograd::half_products`). The instructions are
 //! inline assembly: stable Rust has no fp16 vector type.
 
 #![allow(unsafe_code)]
@@ -24,10 +26,11 @@ use core::arch::asm;
 
 use super::{OC_BLOCK, TILE};
 
-/// Most taps summed in fp16 before the sum is added in f32: the callers'
-/// stretches are at most this long already (a general loop's group of input
-/// channels fills at most a panel's 32 rows with a row per tap, the
-/// pointwise kernel's chunk is 32 channels; see `conv::fp16_group`).
+/// Most taps summed in fp16 before the sum is added in f32: the general and
+/// pointwise callers' stretches are at most this long already (a general
+/// loop's group of input channels fills at most a panel's 32 rows with a row
+/// per tap, the pointwise kernel's chunk is 32 channels; see
+/// `conv::fp16_group`); a Winograd panel's up to 64 taps are cut here.
 pub(super) const STRETCH: usize = 32;
 
 /// Lanes per fp16 vector.

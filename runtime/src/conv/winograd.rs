@@ -43,7 +43,10 @@
 //! the portable path's bits, and a tile's bits do not depend on the band of
 //! rows it is computed in nor on how a tile row is cut into chunks: tiles
 //! start at even rows and columns of each output slice. The results differ
-//! from the direct form's in rounding only.
+//! from the direct form's in rounding only. With the runtime's feature
+//! `fp16-arith` (FEAT_FP16 targets) the products of full channel blocks are
+//! fp16 arithmetic instead (see `tiles`): the same bits for any split, but
+//! not the portable path's.
 //!
 //! Weights: the blocked layout ([`super::blocked_start`]) with `P` = 16 (36)
 //! kernel positions, the transformed position `e = 4 * i + j` (`6 * i + j`)
@@ -53,8 +56,8 @@ use core::num::NonZeroUsize;
 use core::ops::Range;
 
 use super::{
-    apply_taps, load, store, zero_pad, Conv, Layout, Part, Reads, Run, WeightLayout, BASE_ISA, OC_BLOCK, PANEL_TAPS,
-    TILE,
+    apply_half, apply_taps, load, store, zero_pad, Conv, Layout, Part, Reads, Run, WeightLayout, BASE_ISA, FP16_ARITH,
+    OC_BLOCK, PANEL_TAPS, PORTABLE, TILE,
 };
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 use super::{AVX2, AVX512};
@@ -553,6 +556,10 @@ pub(super) fn tiles<
         (rows.start.max(first) - first) / S..(rows.end.min(first + oh) - first).div_ceil(S)
     };
     let all_rows = oh.div_ceil(S);
+    // The products in fp16 arithmetic (feature `fp16-arith`, NEON) where
+    // every block of the part is full: the transformed input is narrowed in
+    // place as it is computed, and the weights are read as stored.
+    let half = FP16_ARITH && ISA != PORTABLE && channels.start % OC_BLOCK == 0 && channels.len() % OC_BLOCK == 0;
     for ty0 in (0..all_rows).step_by(per_chunk.get()) {
         // Tile rows ty0..ty0 + k, each in lanes `j * n..` of the chunk.
         let k = per_chunk.get().min(all_rows - ty0);
@@ -578,7 +585,11 @@ pub(super) fn tiles<
                 for iz in needed.clone().filter(|iz| !held.contains(iz)) {
                     for j in 0..k {
                         let tiles = (ty0 + j, tx0, n, j * n, count);
-                        transform_input::<I, ISA, S, A, H, C>(p, x, (iz, iz % depth * p.c_in), tiles, work)?;
+                        let tap0 = iz % depth * p.c_in;
+                        transform_input::<I, ISA, S, A, H, C>(p, x, (iz, tap0), tiles, work)?;
+                        if half {
+                            narrow_work(work, (P, taps), (tap0, p.c_in), j * n..j * n + count.min(TILES));
+                        }
                     }
                 }
                 held = needed;
@@ -597,8 +608,16 @@ pub(super) fn tiles<
                     // Each panel's offsets serve all P positions.
                     for t0 in used.clone().step_by(PANEL_TAPS) {
                         let len = PANEL_TAPS.min(used.end - t0);
+                        // In fp16, a row of `TILES` f32 holds its fp16 values in its
+                        // first half: u16 index `2 * row` on.
+                        let scale = if half { 2 } else { 1 };
                         for (t, o) in (t0..).zip(offsets.iter_mut().take(len)) {
-                            *o = if t < wrap { (t + shift) * TILES } else { (t - wrap) * TILES };
+                            *o = scale * if t < wrap { (t + shift) * TILES } else { (t - wrap) * TILES };
+                        }
+                        if half {
+                            let (panels, offsets) = (as_half(work), &offsets[..len]);
+                            half_products(&lay, w, (ob, t0), (panels, offsets), &mut products[..], k * n)?;
+                            continue;
                         }
                         for (e, acc) in products.iter_mut().enumerate() {
                             let run = Run { first: 0, len, linear: e * taps + t0 };
@@ -613,6 +632,72 @@ pub(super) fn tiles<
         }
     }
     Ok(())
+}
+
+/// One panel of taps `t0..` (input channels of the depth taps) of every
+/// transformed position's products of the full block `ob`, in fp16
+/// arithmetic: `panels` is the work as u16 values, its rows narrowed in
+/// place ([`narrow_work`]), `offsets` the panel's rows in it (from position
+/// 0's), and the weights are read as stored (fp16, blocked layout: one run
+/// of `OC_BLOCK` per tap).
+#[inline(always)]
+fn half_products<W: Element>(
+    lay: &Layout,
+    w: &[W],
+    (ob, t0): (usize, usize),
+    (panels, offsets): (&[u16], &[usize]),
+    products: &mut [[[f32; TILE]; OC_BLOCK]],
+    lanes: usize,
+) -> Result<(), Error> {
+    let bad = Error::Shape { kernel: "winograd" };
+    let bits = W::f16_bits(w).ok_or(bad)?;
+    let (base, per_tap) = lay.block(0, ob);
+    let len = offsets.len();
+    if per_tap != OC_BLOCK {
+        return Err(bad);
+    }
+    // One stretch end: the panel's taps, summed in stretches of at most
+    // `fp16_arith::STRETCH`.
+    let ends = [len];
+    for (e, acc) in products.iter_mut().enumerate() {
+        let start = base + (e * lay.cin_g + t0) * OC_BLOCK;
+        let ws = bits.get(start..start + len * OC_BLOCK).ok_or(bad)?.as_chunks::<OC_BLOCK>().0;
+        let panel = panels.get(2 * e * lay.cin_g * TILES..).unwrap_or_default();
+        let reads = Reads::new(&[], offsets).with_half(panel, &ends);
+        if !reads.fp16() {
+            return Err(bad);
+        }
+        apply_half(acc, &reads, ws, lanes);
+    }
+    Ok(())
+}
+
+/// Narrow in place ([`crate::f16neon::narrow_in_place`]) lanes `lanes` of
+/// the rows of taps `tap0..tap0 + c_in` of each of the `positions`
+/// transformed positions (of `taps` taps each), where the fp16 products are
+/// built; nothing in other builds.
+#[inline(always)]
+fn narrow_work(work: &mut [f32], (positions, taps): (usize, usize), (tap0, c_in): (usize, usize), lanes: Range<usize>) {
+    #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+    for e in 0..positions {
+        let first = (e * taps + tap0) * TILES;
+        for row in (first..first + c_in * TILES).step_by(TILES) {
+            crate::f16neon::narrow_in_place(work, row, lanes.clone());
+        }
+    }
+    #[cfg(not(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16")))]
+    let _ = (work, positions, taps, tap0, c_in, lanes);
+}
+
+/// The work's memory as u16 values, twice as many: the rows that
+/// [`narrow_work`] narrowed hold their fp16 values in their first half.
+#[inline(always)]
+#[allow(unsafe_code)]
+fn as_half(work: &[f32]) -> &[u16] {
+    // SAFETY: the pointer and the byte length (`4 * work.len()`) are
+    // `work`'s, u16's alignment divides f32's, every bit pattern is a valid
+    // u16, and the shared borrow of `work` is held for the result's lifetime.
+    unsafe { core::slice::from_raw_parts(work.as_ptr().cast::<u16>(), 2 * work.len()) }
 }
 
 /// Tiles of one tile row of `tiles_x` in a chunk: the whole row where a chunk

@@ -447,3 +447,77 @@ fn only_what_it_computes_is_accepted() {
     assert!(winograd_par(&crate::Sequential, &k, &x, &w, None, &mut y, &mut work[1..]).is_err());
     assert!(winograd_par(&crate::Sequential, &k, &x[1..], &w, None, &mut y, &mut work).is_err());
 }
+
+/// With the feature `fp16-arith` (builds whose target has FEAT_FP16), the
+/// products of full blocks are fp16 arithmetic: the transformed input is
+/// rounded to fp16 (2^-11 of each of its values) and each stretch of at most
+/// `STRETCH` taps is summed in fp16, a rounding of 2^-11 of the partial sum
+/// per multiply-add, so each output is within `(STRETCH + 1) 2^-11` of the
+/// sum of the `|A^T U A| |V|` terms of the exact Winograd result, besides the
+/// f32 path's bound and an underflow allowance of 2^-24 per product. A tap
+/// left out or misplaced moves an output by about a term (the cases have 8-72
+/// taps), far past it. The bits also differ from the f32 path's (the fp16
+/// path ran) and are the same for any split.
+#[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+#[test]
+fn fp16_arith_products_within_the_fp16_bound() {
+    use crate::conv::fp16_arith::STRETCH;
+    let cases = [
+        (params(8, 16, [6, 11], [1, 1], [1, 1], Activation::None), 2),
+        // Two stretches (32 + 8 taps), several tile rows per chunk.
+        (params(40, 16, [9, 20], [1, 1], [1, 1], Activation::Relu), 4),
+        // Two panels (64 + 8 taps) of depth taps, and a part split by channels.
+        (params3d(24, 16, [4, 5, 9], 3, [1, 1]), 2),
+        (params5(8, 16, [8, 12], [2, 2], [2, 2], Activation::None), 2),
+        (params2(16, 8, [3, 4, 6], 2), 2),
+    ];
+    for (i, (p, tile)) in cases.into_iter().enumerate() {
+        let seed = 40 + 3 * i as u64;
+        let k = Winograd { conv: p, bands: 3, tile };
+        let (kd, r) = (p.kernel[0], p.kernel[1]);
+        let x = to_f16(&values(seed, p.x_len()));
+        let w = to_f16(&values(seed + 1, r * r * kd * p.c_in * p.c_out));
+        let (xf, wf) = (f16_to_f64(&x), f16_to_f64(&w));
+        let (wt, exact_u) = to_winograd(&wf, p.c_in, p.c_out, kd, r, tile);
+        let b: Vec<f32> = values(seed + 2, p.c_out);
+        let bias_ref: Vec<f64> = b.iter().map(|v| *v as f64).collect();
+        let mut y = vec![f16::ZERO; p.y_len()];
+        let mut work = vec![f32::NAN; k.work_len()];
+        winograd_par(&crate::Sequential, &k, &x, &wt, Some(&b), &mut y, &mut work).unwrap();
+        let act = |v: f64| if p.act == Activation::Relu { v.max(0.0) } else { v };
+        let n = r + tile - 1;
+        let products = (kd * p.c_in * n * n) as f64;
+        for (j, (g, [_, wino, tol, terms])) in
+            y.iter().zip(reference(&p, tile, &xf, &wf, &exact_u, Some(&bias_ref))).enumerate()
+        {
+            let tol = tol + terms * (STRETCH + 1) as f64 * 2f64.powi(-11) + products * 2f64.powi(-24);
+            let (g, want) = (g.to_f64(), act(wino));
+            assert!((g - want).abs() <= tol, "case {i} {p:?}\n[{j}]: got {g}, want {want} (tol {tol})");
+        }
+        let mut f32_path = vec![f16::ZERO; p.y_len()];
+        let rows = p.output[0] * p.output[1];
+        let mut out = Planes::new(&mut f32_path, 0, rows, p.output[2]);
+        let all = Part { channels: 0..p.c_out, rows: 0..rows };
+        let (xs, ws, bb, mine) = (&x[..], &wt[..], Some(&b[..]), &mut work[..k.band_work_len()]);
+        if r == 5 {
+            tiles::<f16, f16, f16, _, PORTABLE, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(
+                &p, xs, ws, bb, &mut out, all, mine,
+            )
+        } else if r == 2 {
+            tiles::<f16, f16, f16, _, PORTABLE, 2, 3, POSITIONS_2X2, HALF, COLS>(&p, xs, ws, bb, &mut out, all, mine)
+        } else if tile == 4 {
+            tiles::<f16, f16, f16, _, PORTABLE, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(
+                &p, xs, ws, bb, &mut out, all, mine,
+            )
+        } else {
+            tiles::<f16, f16, f16, _, PORTABLE, 2, 4, POSITIONS, HALF, COLS>(&p, xs, ws, bb, &mut out, all, mine)
+        }
+        .unwrap();
+        assert_ne!(bits(&y), bits(&f32_path), "case {i}: the fp16 products did not run");
+        for tasks in [2, 3, 7] {
+            let mut split = vec![f16::ZERO; p.y_len()];
+            winograd_par(&Backwards(tasks), &k, xs, ws, bb, &mut split, &mut work).unwrap();
+            assert_eq!(bits(&split), bits(&y), "case {i}: split over {tasks} tasks");
+        }
+    }
+}
