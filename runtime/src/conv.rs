@@ -1553,14 +1553,15 @@ fn block_weights<'a, W: Element, const ISA: u8>(
 
 /// The weights of the full channel block at channel `ob` of group `g` for
 /// each tap of `runs` (`n_taps` in all), as the fp16 bits they are stored as, copied into
-/// `buf`, for the fp16-arithmetic kernel: where it is built, the weights are
+/// `buf` (or, where one run holds all the taps in order, the stored bits
+/// themselves), for the fp16-arithmetic kernel: where it is built, the weights are
 /// fp16 in the blocked layout, the block is full and no cache holds them
 /// widened. `None` otherwise (then [`block_weights`] widens them for the f32
 /// kernels).
 #[inline(always)]
 fn half_weights<'a, W: Element>(
     lay: &Layout,
-    w: &[W],
+    w: &'a [W],
     (g, ob): (usize, usize),
     (runs, n_taps): (&[Run], usize),
     cached: bool,
@@ -1573,6 +1574,14 @@ fn half_weights<'a, W: Element>(
     let (base, per_tap) = lay.block(g, ob);
     if per_tap != OC_BLOCK {
         return None;
+    }
+    // One run of all the taps (the pointwise kernel's chunks): the stored
+    // weights themselves, no copy.
+    if let [run] = runs {
+        if run.first == 0 && run.len == n_taps {
+            let start = base + run.linear * OC_BLOCK;
+            return Some(bits.get(start..start + n_taps * OC_BLOCK)?.as_chunks::<OC_BLOCK>().0);
+        }
     }
     for run in runs {
         let start = base + run.linear * OC_BLOCK;

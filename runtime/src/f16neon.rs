@@ -90,30 +90,35 @@ pub fn narrow_exact(src: &[f32], dst: &mut [u16]) {
 /// Lanes `lanes` of the row of `v` that starts at `row`, narrowed in place
 /// (rounded to nearest even, without [`narrow`]'s saturation: as in the fp16
 /// arithmetic that reads them, a value past ±65504 becomes an infinity;
-/// NaN stays NaN): lane `l` (the f32 `v[row + l]`) becomes the
-/// fp16 value at u16 index `2 * row + l` of `v`'s memory, the first half of
-/// the row's bytes. Lanes past `v`'s end are left out. Front to back, each
-/// value is read before anything is written over it: a lane's u16 slot lies
-/// at half its f32 offset from the row's start, so a group of eight lanes
-/// writes bytes whose f32 lanes were read already (its own or earlier ones).
-/// The fp16-arithmetic Winograd products (feature `fp16-arith`) read their
-/// transformed input so, without a second buffer.
+/// NaN stays NaN): lane `l` (the f32 `v[row + l]`) becomes the fp16 value at
+/// u16 index `2 * row + l` of `v`'s memory, the first half of the row's
+/// bytes. Front to back, eight lanes at a time, each loaded before anything
+/// is stored over it: a lane's u16 slot lies at half its f32 offset from the
+/// row's start. The last eight may reach past `lanes.end` (where `v` holds
+/// them): slots up to the next multiple of eight get whatever the f32 lanes
+/// after the range hold, and f32 lanes below half that multiple may be
+/// overwritten. So a row written in pieces (the Winograd transform's tile
+/// rows) is narrowed piece by piece in order, each right after it is
+/// written: a later piece's values are written after the slots, and its
+/// slots narrowed after its values. The fp16-arithmetic Winograd products
+/// (feature `fp16-arith`) read their transformed input so, without a second
+/// buffer.
 #[inline(always)]
 #[cfg_attr(not(all(feature = "fp16-arith", target_feature = "fp16")), allow(dead_code))]
 pub(crate) fn narrow_in_place(v: &mut [f32], row: usize, lanes: core::ops::Range<usize>) {
-    let end = lanes.end.min(v.len().saturating_sub(row));
+    let held = v.len().saturating_sub(row);
     let mut l = lanes.start;
     let base = v.as_mut_ptr();
-    while l + 8 <= end {
-        // SAFETY: f32 lanes `row + l..row + l + 8` lie inside `v` (`row + end
-        // <= v.len()`), and so do u16 indices `2 row + l..2 row + l + 8`
+    while l < lanes.end && l + 8 <= held {
+        // SAFETY: f32 lanes `row + l..row + l + 8` lie inside `v` (`row + l +
+        // 8 <= v.len()`), and so do u16 indices `2 row + l..2 row + l + 8`
         // (bytes below `4 row + 2 l + 16 <= 4 (row + l + 8)`); u16's
         // alignment divides f32's. `narrow8_at` loads its eight values
         // before it stores.
         unsafe { narrow8_at::<false>(base.add(row + l), base.cast::<u16>().add(2 * row + l)) };
         l += 8;
     }
-    while l < end {
+    while l < lanes.end.min(held) {
         // SAFETY: as above, for the one lane `l`: the f32 is read before its
         // (lower or equal) u16 slot is written.
         unsafe {
@@ -254,21 +259,25 @@ mod tests {
         }
     }
 
-    /// Rows narrowed in place piece by piece, as the Winograd transform
-    /// writes them (tile rows of `n` lanes one after another): every u16
-    /// slot `2 row + l` holds the fp16 bits of the row's lane `l` (rounded
-    /// to nearest even, past ±65504 an infinity), whatever the pieces' sizes.
+    /// Rows narrowed in place piece by piece as the Winograd transform
+    /// writes them (tile rows of `n` lanes one after another, each written
+    /// and then narrowed, in whole vectors of eight): every u16 slot
+    /// `2 row + l` holds the fp16 bits of the row's lane `l` (rounded to
+    /// nearest even, past ±65504 an infinity), whatever the pieces' sizes.
     #[test]
     fn narrowing_in_place_keeps_every_lane_of_every_piece() {
         const LANES: usize = 32;
         for n in [1, 3, 5, 8, 11, 16, 32] {
             const ROWS: usize = 4;
-            let mut v: [f32; ROWS * LANES + 8] =
+            let before: [f32; ROWS * LANES + 8] =
                 core::array::from_fn(|i| (i as f32 * 0.37 - 40.0) * if i % 13 == 0 { 4000.0 } else { 1.0 });
-            let (before, rows) = (v, ROWS);
+            let (mut v, rows) = ([f32::NAN; ROWS * LANES + 8], ROWS);
+            // As the transform does: each piece written, then narrowed.
             for row in (0..rows).map(|r| r * LANES) {
                 for start in (0..LANES).step_by(n) {
-                    narrow_in_place(&mut v, row, start..(start + n).min(LANES));
+                    let piece = row + start..row + (start + n).min(LANES);
+                    v[piece.clone()].copy_from_slice(&before[piece.clone()]);
+                    narrow_in_place(&mut v, row, piece.start - row..piece.end - row);
                 }
             }
             // Little-endian: u16 slot `i` is the low (even `i`) or high half

@@ -595,9 +595,15 @@ mod tests {
             // A 3x3 producer at stride 2 and a dilated 5x5 consumer (no window reuse).
             (conv2d(3, 16, 1, [12, 9], 3, 2, 1, 1), 16, 5, 1, 4, 2),
         ];
-        for (i, (a, groups, kb, sb, pb, db)) in cases.into_iter().enumerate() {
+        // Both weight layouts: the fp16-arithmetic kernel (feature
+        // `fp16-arith`) takes the blocked one.
+        let layouts = [WeightLayout::Onnx, WeightLayout::Blocked];
+        for (i, ((a, groups, kb, sb, pb, db), layout)) in
+            cases.into_iter().flat_map(|c| layouts.map(|l| (c, l))).enumerate()
+        {
+            let a = Conv { layout, ..a };
             let mut b = conv2d(a.c_out, a.c_out, groups, [a.output[1], a.output[2]], kb, sb, pb, db);
-            b.act = Activation::None;
+            (b.act, b.layout) = (Activation::None, layout);
             let x = to_f16(&values(1 + i as u64, a.x_len()));
             let wa = to_f16(&values(2, a.w_len()));
             let wb = to_f16(&values(3, b.w_len()));
@@ -656,8 +662,10 @@ mod tests {
         let wide_strided = conv2d(3, 8, 1, [6, 75], 3, 2, 1, 1);
         let cases =
             [(a, 4, 2, 1), (a, 3, 2, 1), (a, 2, 2, 0), (strided, 5, 3, 2), (wide, 4, 2, 1), (wide_strided, 3, 2, 1)];
-        for (i, (a, k, s, pad)) in cases.into_iter().enumerate() {
-            let b = transposed(a.c_out, 5, [a.output[1], a.output[2]], k, s, pad);
+        let layouts = [WeightLayout::Onnx, WeightLayout::Blocked];
+        for (i, ((a, k, s, pad), layout)) in cases.into_iter().flat_map(|c| layouts.map(|l| (c, l))).enumerate() {
+            let a = Conv { layout, ..a };
+            let b = Conv { layout, ..transposed(a.c_out, 5, [a.output[1], a.output[2]], k, s, pad) };
             let x = to_f16(&values(7 + i as u64, a.x_len()));
             let wa = to_f16(&values(8, a.w_len()));
             let wb = to_f16(&values(9, b.w_len()));

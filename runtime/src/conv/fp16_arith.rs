@@ -252,7 +252,9 @@ mod tests {
             dilation: [1, 1, 1],
             pad: [k[0] / 2, k[1] / 2, k[2] / 2],
             act: crate::conv::Activation::None,
-            layout: crate::conv::WeightLayout::Onnx,
+            // The fp16-arithmetic kernel's weights are the blocked layout's
+            // (as the generator emits them); random ones serve in any layout.
+            layout: crate::conv::WeightLayout::Blocked,
         }
     }
 
@@ -284,6 +286,37 @@ mod tests {
                 let bits = |v: &[f16]| v.iter().map(|h| h.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&split), bits(&one), "case {i}, {tasks} tasks");
             }
+        }
+    }
+
+    /// The pointwise kernel reads its input's rows in place in fp16 builds
+    /// (`pointwise::half_in_place`) except where a row's tile would reach
+    /// past the input (the last channel's last tile; 4 x 70 pixels in tiles
+    /// of 64), where it builds the panel: the same bits as the general
+    /// loop, whose stretches a 1x1 kernel shares, for whole and partial
+    /// super-blocks, one chunk of input channels and two.
+    #[test]
+    fn a_1x1_layer_read_in_place_gives_the_general_loops_bits() {
+        use crate::conv::{pointwise, run_general, Part, BASE_ISA};
+        use crate::parallel::Planes;
+        for (i, (c_in, c_out)) in [(40, 16), (24, 48), (64, 40)].into_iter().enumerate() {
+            let p = conv_case(c_in, c_out, [1, 4, 70], [1, 1, 1], 1);
+            let x = crate::testutil::to_f16(&values(50 + i as u64, p.x_len()));
+            let w = crate::testutil::to_f16(&values(60 + i as u64, p.w_len()));
+            let b = values(70 + i as u64, p.c_out);
+            let all = Part { channels: 0..p.c_out, rows: 0..p.output[1] };
+            let run = |general: bool| {
+                let mut y = std::vec![f16::ZERO; p.y_len()];
+                let mut out = Planes::new(&mut y, 0, p.output[1], p.output[2]);
+                let (x, w, b, part) = (&x[..], &w[..], Some(&b[..]), all.clone());
+                if general {
+                    run_general::<f16, f16, f16, _, BASE_ISA>(&p, x, w, b, &mut out, false, part).unwrap();
+                } else {
+                    pointwise::run::<f16, f16, f16, _, BASE_ISA>(&p, x, w, b, &mut out, part).unwrap();
+                }
+                y.iter().map(|h| h.to_bits()).collect::<Vec<_>>()
+            };
+            assert_eq!(run(false), run(true), "{c_in} -> {c_out}");
         }
     }
 

@@ -124,6 +124,9 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                 lay.widen_taps::<W, ISA>(w, (0, oc0, OC_BLOCK.min(sb_end - oc0)), &all, ws);
             }
         }
+        // Every block of the super-block full and fp16-arithmetic: see
+        // [`half_in_place`].
+        let direct = FP16_ARITH && !cached && (sb_end - sb).is_multiple_of(OC_BLOCK) && I::f16_bits(x).is_some();
         for q0 in (first..last).step_by(TILE) {
             let n = TILE.min(last - q0);
             for (j, a) in acc.iter_mut().enumerate().take(blocks) {
@@ -132,6 +135,14 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
             }
             for c0 in (0..p.c_in).step_by(CHUNK) {
                 let k = CHUNK.min(p.c_in - c0);
+                if direct {
+                    // The fp16-arithmetic kernel reads the input's rows where they
+                    // are: no widened panel and no narrowed copy of it.
+                    let input = (I::f16_bits(x).unwrap_or_default(), plane);
+                    if half_in_place(&lay, w, input, (c0, q0, k), (sb, blocks), &mut acc, &mut ws16, n) {
+                        continue;
+                    }
+                }
                 for (i, row) in panel.iter_mut().enumerate().take(k) {
                     let at = (c0 + i) * plane + q0;
                     let src = x.get(at..at + n).ok_or(bad)?;
@@ -175,6 +186,54 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
         }
     }
     Ok(())
+}
+
+/// The chunk of `k` input channels from `c0` of the fp16 input `bits`
+/// (planes of `plane` pixels), pixels from `q0`, applied to the `blocks` full blocks of
+/// the super-block at channel `sb` by the fp16-arithmetic kernel, reading the
+/// rows in place (the same fp16 values that the panel would hold narrowed
+/// back exactly; the lanes past `n` that the kernel computes are other
+/// pixels' and never stored). False, with nothing done, where a row's tile
+/// would reach past the input or the weights are not fp16 as stored: the
+/// caller then builds the panel.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn half_in_place<W: Element>(
+    lay: &Layout,
+    w: &[W],
+    (bits, plane): (&[u16], usize),
+    (c0, q0, k): (usize, usize, usize),
+    (sb, blocks): (usize, usize),
+    acc: &mut [[[f32; TILE]; OC_BLOCK]; SUPER],
+    ws16: &mut [[u16; OC_BLOCK]],
+    n: usize,
+) -> bool {
+    let first = c0 * plane + q0;
+    let mut offsets = [0usize; CHUNK];
+    for (i, o) in offsets.iter_mut().enumerate().take(k) {
+        *o = first + i * plane;
+    }
+    let offsets = offsets.get(..k).unwrap_or_default();
+    let ends = [k];
+    let most = first + k.saturating_sub(1) * plane;
+    let reads = Reads::with_most(&[], offsets, most).with_half(bits, &ends);
+    if !reads.fp16() {
+        return false;
+    }
+    let taps = [Run { first: 0, len: k, linear: c0 }];
+    // All blocks' weights first, so that a block that cannot take them
+    // leaves every accumulator as it was.
+    for j in 0..blocks {
+        if half_weights(lay, w, (0, sb + j * OC_BLOCK), (&taps, k), false, ws16).is_none() {
+            return false;
+        }
+    }
+    for (j, a) in acc.iter_mut().enumerate().take(blocks) {
+        if let Some(ws) = half_weights(lay, w, (0, sb + j * OC_BLOCK), (&taps, k), false, ws16) {
+            apply_half(a, &reads, ws, n);
+        }
+    }
+    true
 }
 
 /// Apply the activation to lanes `..n` of the `nb` channels of `acc` and

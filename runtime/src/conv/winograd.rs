@@ -559,7 +559,10 @@ pub(super) fn tiles<
     // The products in fp16 arithmetic (feature `fp16-arith`, NEON) where
     // every block of the part is full: the transformed input is narrowed in
     // place as it is computed, and the weights are read as stored.
-    let half = FP16_ARITH && ISA != PORTABLE && channels.start % OC_BLOCK == 0 && channels.len() % OC_BLOCK == 0;
+    let half = FP16_ARITH
+        && ISA != PORTABLE
+        && channels.start.is_multiple_of(OC_BLOCK)
+        && channels.len().is_multiple_of(OC_BLOCK);
     for ty0 in (0..all_rows).step_by(per_chunk.get()) {
         // Tile rows ty0..ty0 + k, each in lanes `j * n..` of the chunk.
         let k = per_chunk.get().min(all_rows - ty0);
@@ -611,19 +614,29 @@ pub(super) fn tiles<
                         // In fp16, a row of `TILES` f32 holds its fp16 values in its
                         // first half: u16 index `2 * row` on.
                         let scale = if half { 2 } else { 1 };
+                        // The largest offset, the same for every position's reads.
+                        let mut most = 0;
                         for (t, o) in (t0..).zip(offsets.iter_mut().take(len)) {
                             *o = scale * if t < wrap { (t + shift) * TILES } else { (t - wrap) * TILES };
+                            most = most.max(*o);
                         }
+                        let offsets = &offsets[..len];
                         if half {
-                            let (panels, offsets) = (as_half(work), &offsets[..len]);
-                            half_products(&lay, w, (ob, t0), (panels, offsets), &mut products[..], k * n)?;
+                            let reads = (as_half(work), offsets, most);
+                            half_products(&lay, w, (ob, t0), reads, &mut products[..], k * n)?;
                             continue;
                         }
                         for (e, acc) in products.iter_mut().enumerate() {
                             let run = Run { first: 0, len, linear: e * taps + t0 };
                             lay.widen_taps::<W, ISA>(w, (0, ob, nb), &[run], &mut ws[..len]);
                             let panel = work.get(e * taps * TILES..).unwrap_or_default();
-                            apply_taps::<f32, W, ISA>(acc, &Reads::new(panel, &offsets[..len]), &ws[..len], nb, k * n);
+                            apply_taps::<f32, W, ISA>(
+                                acc,
+                                &Reads::with_most(panel, offsets, most),
+                                &ws[..len],
+                                nb,
+                                k * n,
+                            );
                         }
                     }
                     store_tiles::<O, R, ISA, S>(p, &products[..], b, y, (ob, nb), (oz, ty0, k, tx0, n), &rows)?;
@@ -638,14 +651,14 @@ pub(super) fn tiles<
 /// transformed position's products of the full block `ob`, in fp16
 /// arithmetic: `panels` is the work as u16 values, its rows narrowed in
 /// place ([`narrow_work`]), `offsets` the panel's rows in it (from position
-/// 0's), and the weights are read as stored (fp16, blocked layout: one run
-/// of `OC_BLOCK` per tap).
+/// 0's, the largest `most`), and the weights are read as stored (fp16,
+/// blocked layout: one run of `OC_BLOCK` per tap).
 #[inline(always)]
 fn half_products<W: Element>(
     lay: &Layout,
     w: &[W],
     (ob, t0): (usize, usize),
-    (panels, offsets): (&[u16], &[usize]),
+    (panels, offsets, most): (&[u16], &[usize], usize),
     products: &mut [[[f32; TILE]; OC_BLOCK]],
     lanes: usize,
 ) -> Result<(), Error> {
@@ -663,7 +676,7 @@ fn half_products<W: Element>(
         let start = base + (e * lay.cin_g + t0) * OC_BLOCK;
         let ws = bits.get(start..start + len * OC_BLOCK).ok_or(bad)?.as_chunks::<OC_BLOCK>().0;
         let panel = panels.get(2 * e * lay.cin_g * TILES..).unwrap_or_default();
-        let reads = Reads::new(&[], offsets).with_half(panel, &ends);
+        let reads = Reads::with_most(&[], offsets, most).with_half(panel, &ends);
         if !reads.fp16() {
             return Err(bad);
         }

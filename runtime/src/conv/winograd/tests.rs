@@ -253,6 +253,14 @@ fn case(seed: u64, p: Conv, bias: bool) {
 /// Against the direct definition within the fp16 bound; the portable path's
 /// bits on whatever SIMD path ran; the same bits for any split into bands.
 fn case_tiled(seed: u64, p: Conv, bias: bool, tile: usize) {
+    check_tiled(seed, p, bias, tile, None);
+}
+
+/// [`case_tiled`], or with `fp16_stretch` (the fp16-arithmetic products'
+/// longest stretch) within that arithmetic's bound of the exact result
+/// (see `fp16_arith_products_within_the_fp16_bound`) and with bits that
+/// differ from the portable path's.
+fn check_tiled(seed: u64, p: Conv, bias: bool, tile: usize, fp16_stretch: Option<usize>) {
     let k = Winograd { conv: p, bands: 3, tile };
     let x = to_f16(&values(seed, p.x_len()));
     let kd = p.kernel[0];
@@ -267,9 +275,15 @@ fn case_tiled(seed: u64, p: Conv, bias: bool, tile: usize) {
     let mut work = vec![f32::NAN; k.work_len()];
     winograd_par(&crate::Sequential, &k, &x, &wt, bb, &mut y, &mut work).unwrap();
     let act = |v: f64| if p.act == Activation::Relu { v.max(0.0) } else { v };
+    let n = r + tile - 1;
+    let products = (kd * p.c_in * n * n) as f64;
     for (i, (g, [direct, wino, tol, terms])) in
         y.iter().zip(reference(&p, tile, &xf, &wf, &exact_u, bias.then_some(&bias_ref[..]))).enumerate()
     {
+        let tol = match fp16_stretch {
+            Some(k) => tol + terms * (k + 1) as f64 * 2f64.powi(-11) + products * 2f64.powi(-24),
+            None => tol,
+        };
         let (g, want) = (g.to_f64(), act(wino));
         assert!((g - want).abs() <= tol, "{p:?}\n[{i}]: got {g}, want {want} (tol {tol})");
         // The transform itself: rounding the weights moves the result by at most 2^-11 of the terms.
@@ -291,7 +305,11 @@ fn case_tiled(seed: u64, p: Conv, bias: bool, tile: usize) {
         tiles::<f16, f16, f16, _, PORTABLE, 2, 4, POSITIONS, HALF, COLS>(&p, x, w, bb, out, all, mine)
     }
     .unwrap();
-    assert_eq!(bits(&y), bits(&portable), "SIMD path differs from the portable path");
+    if fp16_stretch.is_some() {
+        assert_ne!(bits(&y), bits(&portable), "{p:?}: the fp16 products did not run");
+    } else {
+        assert_eq!(bits(&y), bits(&portable), "SIMD path differs from the portable path");
+    }
     for tasks in [2, 3, 7] {
         let mut split = vec![f16::ZERO; p.y_len()];
         winograd_par(&Backwards(tasks), &k, x, w, bb, &mut split, &mut work).unwrap();
@@ -461,63 +479,12 @@ fn only_what_it_computes_is_accepted() {
 #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
 #[test]
 fn fp16_arith_products_within_the_fp16_bound() {
-    use crate::conv::fp16_arith::STRETCH;
-    let cases = [
-        (params(8, 16, [6, 11], [1, 1], [1, 1], Activation::None), 2),
-        // Two stretches (32 + 8 taps), several tile rows per chunk.
-        (params(40, 16, [9, 20], [1, 1], [1, 1], Activation::Relu), 4),
-        // Two panels (64 + 8 taps) of depth taps, and a part split by channels.
-        (params3d(24, 16, [4, 5, 9], 3, [1, 1]), 2),
-        (params5(8, 16, [8, 12], [2, 2], [2, 2], Activation::None), 2),
-        (params2(16, 8, [3, 4, 6], 2), 2),
-    ];
-    for (i, (p, tile)) in cases.into_iter().enumerate() {
-        let seed = 40 + 3 * i as u64;
-        let k = Winograd { conv: p, bands: 3, tile };
-        let (kd, r) = (p.kernel[0], p.kernel[1]);
-        let x = to_f16(&values(seed, p.x_len()));
-        let w = to_f16(&values(seed + 1, r * r * kd * p.c_in * p.c_out));
-        let (xf, wf) = (f16_to_f64(&x), f16_to_f64(&w));
-        let (wt, exact_u) = to_winograd(&wf, p.c_in, p.c_out, kd, r, tile);
-        let b: Vec<f32> = values(seed + 2, p.c_out);
-        let bias_ref: Vec<f64> = b.iter().map(|v| *v as f64).collect();
-        let mut y = vec![f16::ZERO; p.y_len()];
-        let mut work = vec![f32::NAN; k.work_len()];
-        winograd_par(&crate::Sequential, &k, &x, &wt, Some(&b), &mut y, &mut work).unwrap();
-        let act = |v: f64| if p.act == Activation::Relu { v.max(0.0) } else { v };
-        let n = r + tile - 1;
-        let products = (kd * p.c_in * n * n) as f64;
-        for (j, (g, [_, wino, tol, terms])) in
-            y.iter().zip(reference(&p, tile, &xf, &wf, &exact_u, Some(&bias_ref))).enumerate()
-        {
-            let tol = tol + terms * (STRETCH + 1) as f64 * 2f64.powi(-11) + products * 2f64.powi(-24);
-            let (g, want) = (g.to_f64(), act(wino));
-            assert!((g - want).abs() <= tol, "case {i} {p:?}\n[{j}]: got {g}, want {want} (tol {tol})");
-        }
-        let mut f32_path = vec![f16::ZERO; p.y_len()];
-        let rows = p.output[0] * p.output[1];
-        let mut out = Planes::new(&mut f32_path, 0, rows, p.output[2]);
-        let all = Part { channels: 0..p.c_out, rows: 0..rows };
-        let (xs, ws, bb, mine) = (&x[..], &wt[..], Some(&b[..]), &mut work[..k.band_work_len()]);
-        if r == 5 {
-            tiles::<f16, f16, f16, _, PORTABLE, 2, 6, POSITIONS_5X5, HALF_5X5, COLS_5X5>(
-                &p, xs, ws, bb, &mut out, all, mine,
-            )
-        } else if r == 2 {
-            tiles::<f16, f16, f16, _, PORTABLE, 2, 3, POSITIONS_2X2, HALF, COLS>(&p, xs, ws, bb, &mut out, all, mine)
-        } else if tile == 4 {
-            tiles::<f16, f16, f16, _, PORTABLE, 4, 6, POSITIONS_5X5, QUARTER, COLS_4X4>(
-                &p, xs, ws, bb, &mut out, all, mine,
-            )
-        } else {
-            tiles::<f16, f16, f16, _, PORTABLE, 2, 4, POSITIONS, HALF, COLS>(&p, xs, ws, bb, &mut out, all, mine)
-        }
-        .unwrap();
-        assert_ne!(bits(&y), bits(&f32_path), "case {i}: the fp16 products did not run");
-        for tasks in [2, 3, 7] {
-            let mut split = vec![f16::ZERO; p.y_len()];
-            winograd_par(&Backwards(tasks), &k, xs, ws, bb, &mut split, &mut work).unwrap();
-            assert_eq!(bits(&split), bits(&y), "case {i}: split over {tasks} tasks");
-        }
-    }
+    let stretch = Some(crate::conv::fp16_arith::STRETCH);
+    check_tiled(40, params(8, 16, [6, 11], [1, 1], [1, 1], Activation::None), true, 2, stretch);
+    // Two stretches (32 + 8 taps), several tile rows per chunk.
+    check_tiled(43, params(40, 16, [9, 20], [1, 1], [1, 1], Activation::Relu), true, 4, stretch);
+    // Two panels (64 + 8 taps) of depth taps, and parts split by channels.
+    check_tiled(46, params3d(24, 16, [4, 5, 9], 3, [1, 1]), true, 2, stretch);
+    check_tiled(49, params5(8, 16, [8, 12], [2, 2], [2, 2], Activation::None), true, 2, stretch);
+    check_tiled(52, params2(16, 8, [3, 4, 6], 2), true, 2, stretch);
 }
