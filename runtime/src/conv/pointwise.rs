@@ -221,12 +221,11 @@ fn half_in_place<W: Element>(
         return false;
     }
     let taps = [Run { first: 0, len: k, linear: c0 }];
-    // All blocks' weights first, so that a block that cannot take them
-    // leaves every accumulator as it was.
-    for j in 0..blocks {
-        if half_weights(lay, w, (0, sb + j * OC_BLOCK), (&taps, k), false, ws16).is_none() {
-            return false;
-        }
+    // The last block's weights end past every other's: where they are
+    // there, every block's are, and no accumulator is touched otherwise.
+    let last = sb + blocks.saturating_sub(1) * OC_BLOCK;
+    if half_weights(lay, w, (0, last), (&taps, k), false, ws16).is_none() {
+        return false;
     }
     for (j, a) in acc.iter_mut().enumerate().take(blocks) {
         if let Some(ws) = half_weights(lay, w, (0, sb + j * OC_BLOCK), (&taps, k), false, ws16) {
