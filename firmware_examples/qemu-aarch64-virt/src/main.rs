@@ -7,10 +7,13 @@
 //!
 //! Startup (`_start`): stack pointer, FP/SIMD enabled (CPACR_EL1.FPEN),
 //! exception vectors that report and exit, `.bss` cleared, stack painted.
+//! The image brings its own `memset` and `memcpy` (`mem`), checked before
+//! the inference.
 
 #![no_std]
 #![no_main]
 
+mod mem;
 mod semihosting;
 mod startup;
 
@@ -47,6 +50,7 @@ const FP16_ARITH_REL_L2: f64 = 0.37;
 const PASS: u32 = 0;
 const MISMATCH: u32 = 1;
 const KERNEL_ERROR: u32 = 2;
+const MEM_ERROR: u32 = 4;
 
 /// Generic timer count (CNTVCT_EL0) and frequency (CNTFRQ_EL0).
 fn timer() -> (u64, u64) {
@@ -97,6 +101,11 @@ extern "C" fn main() -> u32 {
         kernel::MACS
     );
     line.flush();
+    if !mem::self_test() {
+        let _ = writeln!(line, "FAIL: memset or memcpy wrote the wrong bytes");
+        line.flush();
+        return MEM_ERROR;
+    }
     let (t0, freq) = timer();
     inference_begin();
     let result = kernel::infer_rgb8(arena, &LEFT.0, &RIGHT.0, disparity);
