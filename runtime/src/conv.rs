@@ -2164,6 +2164,8 @@ fn apply_taps<I: Element, W: Element, const ISA: u8>(
 mod depthwise;
 #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
 mod fp16_arith;
+#[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+mod fp16_depthwise;
 mod phases;
 mod pointwise;
 #[cfg(any(all(feature = "std", target_arch = "x86_64"), all(target_arch = "aarch64", target_feature = "neon")))]

@@ -74,6 +74,14 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     y: &mut R,
     part: Part,
 ) -> Result<(), Error> {
+    // fp16 arithmetic, where built, for the 3x3 layers (not on the portable
+    // path, the reference).
+    #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
+    if ISA != super::PORTABLE && super::fp16_depthwise::applies(p) {
+        if let Some(done) = super::fp16_depthwise::run(p, x, w, b, y, part.clone()) {
+            return done;
+        }
+    }
     let bad = Error::Shape { kernel: "conv" };
     let [Some(sz), Some(sy), Some(sx)] = p.stride.map(NonZeroUsize::new) else { return Err(bad) };
     let [id, ih, iw] = p.input;
