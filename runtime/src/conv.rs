@@ -2162,6 +2162,8 @@ fn apply_taps<I: Element, W: Element, const ISA: u8>(
 }
 
 mod depthwise;
+#[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+mod depthwise3x3;
 #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
 mod fp16_arith;
 #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]

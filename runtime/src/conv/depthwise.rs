@@ -74,13 +74,18 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
     y: &mut R,
     part: Part,
 ) -> Result<(), Error> {
-    // fp16 arithmetic, where built, for the 3x3 layers (not on the portable
-    // path, the reference).
-    #[cfg(all(feature = "fp16-arith", target_arch = "aarch64", target_feature = "fp16"))]
-    if ISA != super::PORTABLE && super::fp16_depthwise::applies(p) {
-        if let Some(done) = super::fp16_depthwise::run(p, x, w, b, y, part.clone()) {
-            return done;
+    // On aarch64 the 3x3 layers by row segments (not on the portable path,
+    // the reference): in fp16 arithmetic where built, else in f32 with the
+    // portable path's bits.
+    #[cfg(all(target_arch = "aarch64", target_feature = "neon"))]
+    if ISA != super::PORTABLE && super::depthwise3x3::applies(p) {
+        #[cfg(all(feature = "fp16-arith", target_feature = "fp16"))]
+        if super::fp16_depthwise::applies(p) {
+            if let Some(done) = super::fp16_depthwise::run(p, x, w, b, y, part.clone()) {
+                return done;
+            }
         }
+        return super::depthwise3x3::run::<I, W, O, R, ISA>(p, x, w, b, y, part);
     }
     let bad = Error::Shape { kernel: "conv" };
     let [Some(sz), Some(sy), Some(sx)] = p.stride.map(NonZeroUsize::new) else { return Err(bad) };

@@ -4,14 +4,10 @@
 //! bias (rounded to fp16) in the order `ky`, `kx`, then the activation in
 //! fp16 and the store, with no widening, ring or per-tap f32 pass.
 //!
-//! The general depthwise loop ([`super::depthwise`]) widens each input row
-//! to f32 and runs a tap over the whole row at a time, which for these
-//! layers' narrow rows (4-64 columns, up to 960 channels, a call per output
-//! row from the streamed pairs) was mostly per-row work: at 64x128 the
-//! Cortex-A76 fp16 image spent about 36 M instructions there for 5 M
-//! multiply-adds. Here a channel's output row takes a few instructions per
-//! tap. Strided rows are split into even and odd columns by the load
-//! itself (`ld2`).
+//! The geometry (which input rows and columns a segment of an output row
+//! reads) and the buffers are [`super::depthwise3x3`]'s, whose f32 form the
+//! other aarch64 builds run; here the buffers hold the fp16 input as stored
+//! and eight lanes take one instruction per tap.
 //!
 //! A sum of nine taps and the bias rounds to fp16 ten times, under the
 //! [`super::fp16_arith::STRETCH`] taps of a stretch that the error model of
@@ -25,19 +21,13 @@
 
 use core::arch::aarch64::*;
 use core::arch::asm;
-use core::num::NonZeroUsize;
 
 use half::f16;
 
-use super::{in_coord, Activation, Conv, Part};
+use super::depthwise3x3::{segments, SEG, SPAN};
+use super::{Activation, Conv, Part};
 use crate::parallel::Rows;
 use crate::{Element, Error};
-
-/// Outputs of a row computed together (eight vectors).
-const SEG: usize = 64;
-/// fp16 input columns a segment reads, with the lanes the last vector's
-/// loads reach past them: `2 (SEG - 1) + 3` at stride 2, plus 16.
-const SPAN: usize = 2 * SEG + 32;
 
 /// The activation as fp16 bounds `(lo, hi)` (`Some(None)` for none, which
 /// keeps NaN; `hi` infinite for ReLU), or `None` where it is not a clamp by
@@ -56,15 +46,10 @@ fn bounds(act: Activation) -> Option<Option<(u16, u16)>> {
     }
 }
 
-/// Whether [`run`] computes `p`: a 3x3 depthwise kernel of one depth, no
-/// dilation, column stride 1 or 2, a clamping activation by fp16 bounds.
+/// Whether [`run`] computes `p`: a layer of [`super::depthwise3x3::applies`]
+/// with a clamping activation by fp16 bounds.
 pub(super) fn applies(p: &Conv) -> bool {
-    p.kernel == [1, 3, 3]
-        && p.dilation == [1, 1, 1]
-        && matches!(p.stride[2], 1 | 2)
-        && p.stride[0] > 0
-        && p.stride[1] > 0
-        && bounds(p.act).is_some()
+    super::depthwise3x3::applies(p) && bounds(p.act).is_some()
 }
 
 /// The output channels and rows of `part` of the depthwise convolution `p`
@@ -85,12 +70,9 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>>(
     Some(rows(p, x, w, b, y, part, clamp))
 }
 
-/// [`run`] on the fp16 bits: output row by output row (the streamed pairs
-/// ask for one at a time), and for each segment of it the input rows and
-/// columns it reads, found once for all channels; each channel then copies
-/// only the columns inside its input rows (the padding columns of the three
-/// buffers are zeroed once per segment). Not inlined: in the convolution
-/// loops' body it was compiled with most of its values on the stack.
+/// [`run`] on the fp16 bits, segment by segment of each output row (see
+/// [`super::depthwise3x3`]). Not inlined: in the convolution loops' body it
+/// was compiled with most of its values on the stack.
 #[inline(never)]
 fn rows<O: Element, R: Rows<O>>(
     p: &Conv,
@@ -102,56 +84,35 @@ fn rows<O: Element, R: Rows<O>>(
     clamp: Option<(u16, u16)>,
 ) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "conv" };
-    let [Some(sz), Some(sy), Some(_)] = p.stride.map(NonZeroUsize::new) else { return Err(bad) };
-    let sx = p.stride[2];
-    let [id, ih, iw] = p.input;
-    let [_, oh, ow] = p.output;
-    let oh_nz = NonZeroUsize::new(oh).ok_or(bad)?;
-    let in_plane = id * ih * iw;
+    let in_plane = p.input[0] * p.input[1] * p.input[2];
     let mut bufs = [[0u16; SPAN]; 3];
     for zy in part.rows.clone() {
-        let (oz, oy) = (zy / oh_nz, zy % oh_nz);
-        // Where in a channel's plane each kernel row's input row starts.
-        let plane_row = |ky: usize| {
-            let iz = in_coord(oz, 0, sz, 1, p.pad[0], id)?;
-            let iy = in_coord(oy, ky, sy, 1, p.pad[1], ih)?;
-            Some((iz * ih + iy) * iw)
-        };
-        let starts = [plane_row(0), plane_row(1), plane_row(2)];
-        for t0 in (0..ow).step_by(SEG) {
-            let nw = SEG.min(ow - t0);
-            let vectors = nw.div_ceil(8);
-            // bufs[ky][j] is input column `first + j`, for `j < len`; the
-            // row's columns are `lo..hi` of them, the others zero.
-            let first = (t0 * sx) as isize - p.pad[2] as isize;
-            let len = ((nw - 1) * sx + 3).min(SPAN);
-            let lo = (-first).max(0).min(len as isize) as usize;
-            let hi = (iw as isize - first).max(lo as isize).min(len as isize) as usize;
-            let src0 = (first + lo as isize) as usize;
+        for s in segments(p, zy) {
             for buf in bufs.iter_mut() {
-                buf.get_mut(..lo).unwrap_or_default().fill(0);
-                buf.get_mut(hi..len).unwrap_or_default().fill(0);
+                buf.get_mut(..s.lo).unwrap_or_default().fill(0);
+                buf.get_mut(s.hi..s.len).unwrap_or_default().fill(0);
             }
+            let vectors = s.nw.div_ceil(8);
             for c in part.channels.clone() {
                 let taps = w.get(c * 9..c * 9 + 9).ok_or(bad)?;
                 let bias = f16::from_f32(b.and_then(|b| b.get(c)).copied().unwrap_or(0.0)).to_bits();
                 let mut acc = [bias; SEG];
-                for (ky, (start, buf)) in starts.iter().zip(bufs.iter_mut()).enumerate() {
+                for (ky, (start, buf)) in s.starts.iter().zip(bufs.iter_mut()).enumerate() {
                     let Some(start) = start else { continue };
-                    let from = c * in_plane + start + src0;
-                    let src = x.get(from..from + (hi - lo)).ok_or(bad)?;
-                    for (d, s) in buf.get_mut(lo..hi).unwrap_or_default().iter_mut().zip(src) {
-                        *d = *s;
+                    let from = c * in_plane + start + s.src0;
+                    let src = x.get(from..from + (s.hi - s.lo)).ok_or(bad)?;
+                    for (d, v) in buf.get_mut(s.lo..s.hi).unwrap_or_default().iter_mut().zip(src) {
+                        *d = *v;
                     }
                     let wk = taps.get(ky * 3..ky * 3 + 3).ok_or(bad)?;
-                    if sx == 1 {
+                    if p.stride[2] == 1 {
                         taps_row::<1>(&mut acc, buf, wk, vectors);
                     } else {
                         taps_row::<2>(&mut acc, buf, wk, vectors);
                     }
                 }
                 let line = y.row_mut(c, zy).ok_or(bad)?;
-                store(&acc, O::f16_bits_mut(line).ok_or(bad)?, t0, nw, clamp)?;
+                store(&acc, O::f16_bits_mut(line).ok_or(bad)?, s.t0, s.nw, clamp)?;
             }
         }
     }
@@ -247,7 +208,7 @@ mod tests {
 
     use half::f16;
 
-    use super::SEG;
+    use crate::conv::depthwise3x3::SEG;
     use crate::conv::{conv, conv_par, run_image_body, Activation, Conv, Part, WeightLayout, PORTABLE};
     use crate::parallel::Planes;
     use crate::testutil::{to_f16, values, Backwards};

@@ -303,7 +303,9 @@ fn f32_values_give_the_portable_bits_on_every_path() {
 /// The depthwise kernel gives the general loop's bits (f16 and f32 values,
 /// stride 1, 2 and 3, rows wider than a tile and than a row segment of the
 /// x86_64 hosts (256 outputs), dilation, 5x5, 3D, every activation, which
-/// the depthwise kernel applies in its fp16 store).
+/// the depthwise kernel applies in its fp16 store). On aarch64 the 3x3
+/// layers of column stride 1 and 2 take `depthwise3x3` (rows of several of
+/// its segments, row stride 2 alone, no padding among them).
 #[test]
 fn depthwise_kernel_gives_the_general_loops_bits() {
     let acts = [
@@ -314,7 +316,7 @@ fn depthwise_kernel_gives_the_general_loops_bits() {
         Activation::None,
     ];
     #[allow(clippy::type_complexity)]
-    let cases: [(usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3], [usize; 3]); 13] = [
+    let cases: [(usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3], [usize; 3]); 15] = [
         (2, [1, 4, 600], [1, 3, 3], [1, 1, 1], [1, 1, 1], [0, 1, 1]),
         // Rows two apart: a row found in the ring is its oldest entry when the
         // next one is widened (the taps listed per output row must keep it).
@@ -330,6 +332,8 @@ fn depthwise_kernel_gives_the_general_loops_bits() {
         (4, [1, 7, 33], [1, 5, 5], [1, 1, 1], [1, 1, 1], [0, 2, 2]),
         (2, [4, 5, 9], [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1]),
         (3, [1, 8, 100], [1, 3, 3], [1, 3, 3], [1, 1, 1], [0, 1, 1]),
+        (2, [1, 9, 37], [1, 3, 3], [1, 2, 1], [1, 1, 1], [0, 1, 1]),
+        (3, [1, 6, 31], [1, 3, 3], [1, 1, 2], [1, 1, 1], [0, 0, 0]),
     ];
     for (seed, (c, input, kernel, stride, dilation, pad)) in cases.into_iter().enumerate() {
         let out = |i: usize| (input[i] + 2 * pad[i] - dilation[i] * (kernel[i] - 1) - 1) / stride[i] + 1;
