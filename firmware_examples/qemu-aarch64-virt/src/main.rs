@@ -39,10 +39,12 @@ static EXPECTED: Aligned<[u8; kernel::OUTPUT_LEN * 4]> =
 /// fused model, with the suite's factor 2, `2 * 116 * sqrt(32) * 2^-11 /
 /// sqrt(3) = 0.37`. The Winograd products in fp16 also round their
 /// transformed input to fp16, one more `u` per value, under the stretch's
-/// `sqrt(32) / sqrt(3) u = 3.3 u`; the bound is kept. Measured at 64x128:
-/// 8.2e-3 (8.1e-3 before the Winograd products were fp16). The kernel itself
-/// is held bit for bit to a software model of its arithmetic by the
-/// runtime's tests, the Winograd products to a bound of fp16 arithmetic.
+/// `sqrt(32) / sqrt(3) u = 3.3 u`; the bound is kept. The depthwise 3x3
+/// layers' sums in fp16 (nine taps and the bias) are within a stretch.
+/// Measured at 64x128: 7.8e-3 (8.2e-3 before the depthwise layers were fp16,
+/// 8.1e-3 before the Winograd products were). The kernel and the depthwise
+/// layers are held bit for bit to software models of their arithmetic by
+/// the runtime's tests, the Winograd products to a bound of fp16 arithmetic.
 #[cfg(feature = "fp16-arith")]
 const FP16_ARITH_REL_L2: f64 = 0.37;
 

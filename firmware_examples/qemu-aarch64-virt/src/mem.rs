@@ -2,8 +2,10 @@
 //! firmware's C library provides them (newlib's and picolibc's aarch64 ones
 //! are assembly too). Without them the image links compiler_builtins'
 //! generic fallbacks (weak symbols, which these replace), which store eight
-//! bytes per three instructions: the runtime's zeroed stack arrays then cost
-//! 7.5 M of the 64x128 inference's guest instructions (2.5 %).
+//! bytes per three instructions: in the Cortex-A76 fp16 image's 64x128
+//! inference, `memset` (mostly the runtime's zeroed stack arrays) and
+//! `memcpy` then ran 7.5 M and 3.1 M guest instructions, with these 1.8 M
+//! and 0.7 M.
 //!
 //! Both handle any length and alignment: a loop of 64 bytes per iteration,
 //! then the last 64 bytes (or, below 64, a first and a last piece of the

@@ -85,7 +85,8 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
                 return done;
             }
         }
-        return super::depthwise3x3::run::<I, W, O, R, ISA>(p, x, w, b, y, part);
+        let mut form = super::depthwise3x3::F32Form::<I, W, O, R, ISA>::new(p, x, w, b, y);
+        return super::depthwise3x3::run(p, part, &mut form);
     }
     let bad = Error::Shape { kernel: "conv" };
     let [Some(sz), Some(sy), Some(sx)] = p.stride.map(NonZeroUsize::new) else { return Err(bad) };

@@ -8,9 +8,10 @@
 //! strided row is split into even and odd columns by the load itself
 //! (`ld2`).
 //!
-//! [`run`] is the f32 form: each tap a fused multiply-add per lane, in the
-//! general loop's order (`ky`, then `kx`, zero-padded columns included), and
-//! the general loop's activated store, so its bits are the portable path's.
+//! [`run`] drives a [`Form`] of the arithmetic. [`F32Form`] is the f32 one:
+//! each tap a fused multiply-add per lane, in the general loop's order
+//! (`ky`, then `kx`, zero-padded columns included), and the general loop's
+//! activated store, so its bits are the portable path's.
 //! The general loop ([`super::depthwise`]) runs a tap over a whole row at a
 //! time with a ring of widened rows that a call of one output row cannot
 //! reuse; at 64x128 the Cortex-A76 image spent about 36 M instructions there
@@ -20,9 +21,10 @@
 #![allow(unsafe_code)]
 
 use core::arch::aarch64::*;
+use core::marker::PhantomData;
 use core::num::NonZeroUsize;
 
-use super::{in_coord, load, store_activated, Conv, Part, TILE};
+use super::{in_coord, load, store_activated, Activation, Conv, Part, TILE};
 use crate::parallel::Rows;
 use crate::{Element, Error};
 
@@ -88,45 +90,89 @@ pub(super) fn segments(p: &Conv, zy: usize) -> impl Iterator<Item = Segment> + '
     })
 }
 
+/// Vectors of one form's values (in the buffers and accumulators) and the
+/// fused multiply-add on them.
+pub(super) trait Lanes {
+    /// A value.
+    type V: Copy + Default;
+    /// A vector of [`Lanes::N`] values.
+    type Vec: Copy;
+    /// Values per vector.
+    const N: usize;
+    /// The vector of `N` values at `p`.
+    ///
+    /// # Safety
+    /// `p` must be valid for reading `N` values.
+    unsafe fn load(p: *const Self::V) -> Self::Vec;
+    /// The even and the odd ones of the `2 N` values at `p`.
+    ///
+    /// # Safety
+    /// `p` must be valid for reading `2 N` values.
+    unsafe fn load_pairs(p: *const Self::V) -> (Self::Vec, Self::Vec);
+    /// Store `v` at `p`.
+    ///
+    /// # Safety
+    /// `p` must be valid for writing `N` values.
+    unsafe fn store(p: *mut Self::V, v: Self::Vec);
+    /// `v` in every lane.
+    fn splat(v: Self::V) -> Self::Vec;
+    /// `r + x * w` lane by lane, one rounding.
+    fn fma(r: Self::Vec, x: Self::Vec, w: Self::Vec) -> Self::Vec;
+}
+
+/// One form of the layer: its input, weights and output as the form's
+/// values.
+pub(super) trait Form {
+    /// The form's values and vectors.
+    type L: Lanes;
+    /// Channel `c`'s accumulators' start (its bias).
+    fn start(&self, c: usize) -> <Self::L as Lanes>::V;
+    /// Channel `c`'s three taps of kernel row `ky`.
+    fn taps(&self, c: usize, ky: usize) -> [<Self::L as Lanes>::V; 3];
+    /// The input from flat index `from` into `dst` (its length); false
+    /// where the input is shorter.
+    fn copy(&self, from: usize, dst: &mut [<Self::L as Lanes>::V]) -> bool;
+    /// Outputs `..nw` of `acc` into row `zy` of channel `c` from column `t0`.
+    fn store(
+        &mut self,
+        acc: &[<Self::L as Lanes>::V; SEG],
+        c: usize,
+        zy: usize,
+        t0: usize,
+        nw: usize,
+    ) -> Result<(), Error>;
+}
+
 /// The output channels and rows of `part` of the depthwise convolution `p`
-/// (which [`applies`]) in f32, the portable path's bits. Not inlined: in the
-/// convolution loops' body it was compiled with most of its values on the
-/// stack.
+/// (which [`applies`]) in the form `f`. Not inlined: in the convolution
+/// loops' body it was compiled with most of its values on the stack.
 #[inline(never)]
-pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>(
-    p: &Conv,
-    x: &[I],
-    w: &[W],
-    b: Option<&[f32]>,
-    y: &mut R,
-    part: Part,
-) -> Result<(), Error> {
+pub(super) fn run<F: Form>(p: &Conv, part: Part, f: &mut F) -> Result<(), Error> {
     let bad = Error::Shape { kernel: "conv" };
     let in_plane = p.input[0] * p.input[1] * p.input[2];
-    let mut bufs = [[0f32; SPAN]; 3];
+    let zero = <F::L as Lanes>::V::default();
+    let mut bufs = [[zero; SPAN]; 3];
     for zy in part.rows.clone() {
         for s in segments(p, zy) {
             for buf in bufs.iter_mut() {
-                buf.get_mut(..s.lo).unwrap_or_default().fill(0.0);
-                buf.get_mut(s.hi..s.len).unwrap_or_default().fill(0.0);
+                buf.get_mut(..s.lo).unwrap_or_default().fill(zero);
+                buf.get_mut(s.hi..s.len).unwrap_or_default().fill(zero);
             }
             for c in part.channels.clone() {
-                let taps = w.get(c * 9..c * 9 + 9).ok_or(bad)?;
-                let mut acc = [b.and_then(|b| b.get(c)).copied().unwrap_or(0.0); SEG];
+                let mut acc = [f.start(c); SEG];
                 for (ky, (start, buf)) in s.starts.iter().zip(bufs.iter_mut()).enumerate() {
                     let Some(start) = start else { continue };
-                    let from = c * in_plane + start + s.src0;
-                    let src = x.get(from..from + (s.hi - s.lo)).ok_or(bad)?;
-                    load::<I, ISA>(src, buf.get_mut(s.lo..s.hi).unwrap_or_default());
-                    let wk = [0, 1, 2].map(|k| taps.get(ky * 3 + k).map_or(0.0, |v| v.to_f32()));
+                    if !f.copy(c * in_plane + start + s.src0, buf.get_mut(s.lo..s.hi).unwrap_or_default()) {
+                        return Err(bad);
+                    }
+                    let wk = f.taps(c, ky);
                     if p.stride[2] == 1 {
-                        taps_row::<1>(&mut acc, buf, wk, s.nw);
+                        taps_row::<F::L, 1>(&mut acc, buf, wk, s.nw);
                     } else {
-                        taps_row::<2>(&mut acc, buf, wk, s.nw);
+                        taps_row::<F::L, 2>(&mut acc, buf, wk, s.nw);
                     }
                 }
-                let line = y.row_mut(c, zy).ok_or(bad)?;
-                store_activated::<O, ISA>(p.act, &acc, line.get_mut(s.t0..s.t0 + s.nw).ok_or(bad)?);
+                f.store(&acc, c, zy, s.t0, s.nw)?;
             }
         }
     }
@@ -137,31 +183,112 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8>
 /// of `acc`, from `buf` (the row's columns the segment reads, at column
 /// stride `SX`, 1 or 2): `acc + x * w`, fused, tap by tap.
 #[inline(always)]
-fn taps_row<const SX: usize>(acc: &mut [f32; SEG], buf: &[f32; SPAN], wk: [f32; 3], nw: usize) {
-    // SAFETY: vector `v < SEG / 4` reads `buf` up to `4 v + 6` at stride 1
-    // and `8 v + 10` at stride 2, below `SPAN`, and writes `acc[4 v..4 v +
-    // 4]`, inside `acc`; NEON is every aarch64 target's.
-    unsafe {
-        let (w0, w1, w2) = (vdupq_n_f32(wk[0]), vdupq_n_f32(wk[1]), vdupq_n_f32(wk[2]));
-        let (a, s) = (acc.as_mut_ptr(), buf.as_ptr());
-        for v in 0..nw.div_ceil(4).min(SEG / 4) {
-            let mut r = vld1q_f32(a.add(4 * v));
+fn taps_row<L: Lanes, const SX: usize>(acc: &mut [L::V; SEG], buf: &[L::V; SPAN], wk: [L::V; 3], nw: usize) {
+    let n = L::N;
+    let (w0, w1, w2) = (L::splat(wk[0]), L::splat(wk[1]), L::splat(wk[2]));
+    let (a, s) = (acc.as_mut_ptr(), buf.as_ptr());
+    for v in 0..nw.div_ceil(n).min(SEG / n) {
+        // SAFETY: with `N` of 4 or 8 and `v < SEG / N`, vector `v` reads
+        // `buf` up to `N (v + 1) + 2` at stride 1 and `2 N (v + 1) + 2` at
+        // stride 2, at most `2 SEG + 2 < SPAN`, and writes `acc[N v..N (v +
+        // 1)]`, inside `acc`.
+        unsafe {
+            let mut r = L::load(a.add(n * v));
             if SX == 1 {
-                let at = s.add(4 * v);
-                r = vfmaq_f32(r, vld1q_f32(at), w0);
-                r = vfmaq_f32(r, vld1q_f32(at.add(1)), w1);
-                r = vfmaq_f32(r, vld1q_f32(at.add(2)), w2);
+                let at = s.add(n * v);
+                r = L::fma(r, L::load(at), w0);
+                r = L::fma(r, L::load(at.add(1)), w1);
+                r = L::fma(r, L::load(at.add(2)), w2);
             } else {
                 // Output column t reads buffer columns 2t, 2t + 1, 2t + 2:
                 // even, odd, then the next even.
-                let at = s.add(8 * v);
-                let float32x4x2_t(even, odd) = vld2q_f32(at);
-                let float32x4x2_t(next, _) = vld2q_f32(at.add(2));
-                r = vfmaq_f32(r, even, w0);
-                r = vfmaq_f32(r, odd, w1);
-                r = vfmaq_f32(r, next, w2);
+                let at = s.add(2 * n * v);
+                let (even, odd) = L::load_pairs(at);
+                let (next, _) = L::load_pairs(at.add(2));
+                r = L::fma(r, even, w0);
+                r = L::fma(r, odd, w1);
+                r = L::fma(r, next, w2);
             }
-            vst1q_f32(a.add(4 * v), r);
+            L::store(a.add(n * v), r);
         }
+    }
+}
+
+/// f32 lanes, four per vector (NEON, every aarch64 target's).
+pub(super) struct F32x4;
+
+impl Lanes for F32x4 {
+    type V = f32;
+    type Vec = float32x4_t;
+    const N: usize = 4;
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> float32x4_t {
+        // SAFETY: the caller's bound.
+        unsafe { vld1q_f32(p) }
+    }
+    #[inline(always)]
+    unsafe fn load_pairs(p: *const f32) -> (float32x4_t, float32x4_t) {
+        // SAFETY: the caller's bound.
+        let float32x4x2_t(even, odd) = unsafe { vld2q_f32(p) };
+        (even, odd)
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: float32x4_t) {
+        // SAFETY: the caller's bound.
+        unsafe { vst1q_f32(p, v) }
+    }
+    #[inline(always)]
+    fn splat(v: f32) -> float32x4_t {
+        // SAFETY: registers only.
+        unsafe { vdupq_n_f32(v) }
+    }
+    #[inline(always)]
+    fn fma(r: float32x4_t, x: float32x4_t, w: float32x4_t) -> float32x4_t {
+        // SAFETY: registers only.
+        unsafe { vfmaq_f32(r, x, w) }
+    }
+}
+
+/// The f32 form: the input widened, the weights and bias as f32, the
+/// general loop's activated store, so the portable path's bits.
+pub(super) struct F32Form<'a, I, W, O, R, const ISA: u8> {
+    x: &'a [I],
+    w: &'a [W],
+    b: Option<&'a [f32]>,
+    y: &'a mut R,
+    act: Activation,
+    out: PhantomData<O>,
+}
+
+impl<'a, I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8> F32Form<'a, I, W, O, R, ISA> {
+    /// The form of layer `p`'s data.
+    pub(super) fn new(p: &Conv, x: &'a [I], w: &'a [W], b: Option<&'a [f32]>, y: &'a mut R) -> Self {
+        F32Form { x, w, b, y, act: p.act, out: PhantomData }
+    }
+}
+
+impl<I: Element, W: Element, O: Element, R: Rows<O>, const ISA: u8> Form for F32Form<'_, I, W, O, R, ISA> {
+    type L = F32x4;
+    #[inline(always)]
+    fn start(&self, c: usize) -> f32 {
+        self.b.and_then(|b| b.get(c)).copied().unwrap_or(0.0)
+    }
+    #[inline(always)]
+    fn taps(&self, c: usize, ky: usize) -> [f32; 3] {
+        // With one channel per group both weight layouts are `[c, 1, 3, 3]`.
+        [0, 1, 2].map(|k| self.w.get(c * 9 + ky * 3 + k).map_or(0.0, |v| v.to_f32()))
+    }
+    #[inline(always)]
+    fn copy(&self, from: usize, dst: &mut [f32]) -> bool {
+        let Some(src) = self.x.get(from..from + dst.len()) else { return false };
+        load::<I, ISA>(src, dst);
+        true
+    }
+    #[inline(always)]
+    fn store(&mut self, acc: &[f32; SEG], c: usize, zy: usize, t0: usize, nw: usize) -> Result<(), Error> {
+        let bad = Error::Shape { kernel: "conv" };
+        let line = self.y.row_mut(c, zy).ok_or(bad)?;
+        store_activated::<O, ISA>(self.act, acc, line.get_mut(t0..t0 + nw).ok_or(bad)?);
+        Ok(())
     }
 }

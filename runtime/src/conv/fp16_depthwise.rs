@@ -7,24 +7,28 @@
 //! The geometry (which input rows and columns a segment of an output row
 //! reads) and the buffers are [`super::depthwise3x3`]'s, whose f32 form the
 //! other aarch64 builds run; here the buffers hold the fp16 input as stored
-//! and eight lanes take one instruction per tap.
+//! (no widening) and eight lanes take one instruction per tap. At 64x128
+//! the Cortex-A76 `fp16-arith` image ran 264.2 M instructions with the f32
+//! form and 261.9 M with this one (measured before the two shared their
+//! driver, [`depthwise3x3::run`]).
 //!
 //! A sum of nine taps and the bias rounds to fp16 ten times, under the
 //! [`super::fp16_arith::STRETCH`] taps of a stretch that the error model of
 //! `fp16-arith` allows for (see the firmware's `FP16_ARITH_REL_L2`). The
 //! activation's bounds must be fp16 values, so that clamping the rounded sum
 //! is rounding the clamped one. A value past ±65504 becomes an infinity, as
-//! in every fp16 sum of this mode. Other kernels, activations, element types
-//! and the portable path keep the general loop.
+//! in every fp16 sum of this mode. Other activations and element types take
+//! the f32 form; other kernels and the portable path the general loop.
 
 #![allow(unsafe_code)]
 
 use core::arch::aarch64::*;
 use core::arch::asm;
+use core::marker::PhantomData;
 
 use half::f16;
 
-use super::depthwise3x3::{segments, SEG, SPAN};
+use super::depthwise3x3::{self, Form, Lanes, SEG};
 use super::{Activation, Conv, Part};
 use crate::parallel::Rows;
 use crate::{Element, Error};
@@ -54,7 +58,7 @@ pub(super) fn applies(p: &Conv) -> bool {
 
 /// The output channels and rows of `part` of the depthwise convolution `p`
 /// (which [`applies`]), `None` where an element type is not f16 (then the
-/// general loop runs).
+/// f32 form runs).
 pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>>(
     p: &Conv,
     x: &[I],
@@ -67,137 +71,115 @@ pub(super) fn run<I: Element, W: Element, O: Element, R: Rows<O>>(
     // O is f16 exactly when its empty slice has fp16 bits.
     O::f16_bits_mut(&mut [])?;
     let clamp = bounds(p.act)?;
-    Some(rows(p, x, w, b, y, part, clamp))
+    Some(depthwise3x3::run(p, part, &mut HalfForm { x, w, b, y, clamp, out: PhantomData }))
 }
 
-/// [`run`] on the fp16 bits, segment by segment of each output row (see
-/// [`super::depthwise3x3`]). Not inlined: in the convolution loops' body it
-/// was compiled with most of its values on the stack.
-#[inline(never)]
-fn rows<O: Element, R: Rows<O>>(
-    p: &Conv,
-    x: &[u16],
-    w: &[u16],
-    b: Option<&[f32]>,
-    y: &mut R,
-    part: Part,
-    clamp: Option<(u16, u16)>,
-) -> Result<(), Error> {
-    let bad = Error::Shape { kernel: "conv" };
-    let in_plane = p.input[0] * p.input[1] * p.input[2];
-    let mut bufs = [[0u16; SPAN]; 3];
-    for zy in part.rows.clone() {
-        for s in segments(p, zy) {
-            for buf in bufs.iter_mut() {
-                buf.get_mut(..s.lo).unwrap_or_default().fill(0);
-                buf.get_mut(s.hi..s.len).unwrap_or_default().fill(0);
-            }
-            let vectors = s.nw.div_ceil(8);
-            for c in part.channels.clone() {
-                let taps = w.get(c * 9..c * 9 + 9).ok_or(bad)?;
-                let bias = f16::from_f32(b.and_then(|b| b.get(c)).copied().unwrap_or(0.0)).to_bits();
-                let mut acc = [bias; SEG];
-                for (ky, (start, buf)) in s.starts.iter().zip(bufs.iter_mut()).enumerate() {
-                    let Some(start) = start else { continue };
-                    let from = c * in_plane + start + s.src0;
-                    let src = x.get(from..from + (s.hi - s.lo)).ok_or(bad)?;
-                    for (d, v) in buf.get_mut(s.lo..s.hi).unwrap_or_default().iter_mut().zip(src) {
-                        *d = *v;
-                    }
-                    let wk = taps.get(ky * 3..ky * 3 + 3).ok_or(bad)?;
-                    if p.stride[2] == 1 {
-                        taps_row::<1>(&mut acc, buf, wk, vectors);
-                    } else {
-                        taps_row::<2>(&mut acc, buf, wk, vectors);
-                    }
-                }
-                let line = y.row_mut(c, zy).ok_or(bad)?;
-                store(&acc, O::f16_bits_mut(line).ok_or(bad)?, s.t0, s.nw, clamp)?;
-            }
-        }
+/// fp16 lanes (as bits), eight per vector, in fp16 arithmetic.
+struct F16x8;
+
+impl Lanes for F16x8 {
+    type V = u16;
+    type Vec = uint16x8_t;
+    const N: usize = 8;
+    #[inline(always)]
+    unsafe fn load(p: *const u16) -> uint16x8_t {
+        // SAFETY: the caller's bound.
+        unsafe { vld1q_u16(p) }
     }
-    Ok(())
-}
-
-/// One input row's three taps `wk` on the first `vectors` vectors of `acc`,
-/// from `buf` (the row's columns the segment reads, at column stride `SX`,
-/// 1 or 2).
-#[inline(always)]
-fn taps_row<const SX: usize>(acc: &mut [u16; SEG], buf: &[u16; SPAN], wk: &[u16], vectors: usize) {
-    let [w0, w1, w2] = [0, 1, 2].map(|k| wk.get(k).copied().unwrap_or(0));
-    // SAFETY (both loops): vector `v < SEG / 8` reads `buf` up to u16 `8 v +
-    // 10` at stride 1 and `16 v + 34` at stride 2, both below `SPAN`, and
-    // writes `acc[8 v..8 v + 8]`, inside `acc`; FEAT_FP16 is the build's
-    // (this module exists only where its target enables it).
-    unsafe {
-        let (w0, w1, w2) = (vdupq_n_u16(w0), vdupq_n_u16(w1), vdupq_n_u16(w2));
-        let (a, s) = (acc.as_mut_ptr(), buf.as_ptr());
-        for v in 0..vectors.min(SEG / 8) {
-            let mut r = vld1q_u16(a.add(8 * v));
-            if SX == 1 {
-                let at = s.add(8 * v);
-                r = fmla(r, vld1q_u16(at), w0);
-                r = fmla(r, vld1q_u16(at.add(1)), w1);
-                r = fmla(r, vld1q_u16(at.add(2)), w2);
-            } else {
-                // Output column t reads columns 2t, 2t + 1, 2t + 2 of `buf`:
-                // even, odd, then the next even.
-                let at = s.add(16 * v);
-                let uint16x8x2_t(even, odd) = vld2q_u16(at);
-                let uint16x8x2_t(next, _) = vld2q_u16(at.add(2));
-                r = fmla(r, even, w0);
-                r = fmla(r, odd, w1);
-                r = fmla(r, next, w2);
-            }
-            vst1q_u16(a.add(8 * v), r);
-        }
+    #[inline(always)]
+    unsafe fn load_pairs(p: *const u16) -> (uint16x8_t, uint16x8_t) {
+        // SAFETY: the caller's bound.
+        let uint16x8x2_t(even, odd) = unsafe { vld2q_u16(p) };
+        (even, odd)
     }
-}
-
-/// `r + x * w` lane by lane in fp16, fused (one rounding).
-#[inline(always)]
-fn fmla(r: uint16x8_t, x: uint16x8_t, w: uint16x8_t) -> uint16x8_t {
-    let mut r = r;
-    // SAFETY: registers only; FEAT_FP16 is the build's target feature.
-    unsafe {
-        asm!(
-            "fmla {r:v}.8h, {x:v}.8h, {w:v}.8h",
-            r = inout(vreg) r, x = in(vreg) x, w = in(vreg) w,
-            options(pure, nomem, nostack, preserves_flags),
-        );
+    #[inline(always)]
+    unsafe fn store(p: *mut u16, v: uint16x8_t) {
+        // SAFETY: the caller's bound.
+        unsafe { vst1q_u16(p, v) }
     }
-    r
-}
-
-/// Lanes `..nw` of `acc`, clamped to `[lo, hi]` where `clamp` has them (NaN
-/// becomes `lo`, as the f32 path's `max` then `min` do), into `out[t0..t0 +
-/// nw]`.
-#[inline(always)]
-fn store(acc: &[u16; SEG], out: &mut [u16], t0: usize, nw: usize, clamp: Option<(u16, u16)>) -> Result<(), Error> {
-    let dst = out.get_mut(t0..t0 + nw).ok_or(Error::Shape { kernel: "conv" })?;
-    let (chunks, rest) = dst.as_chunks_mut::<8>();
-    let mut last = [0u16; 8];
-    for (i, d) in chunks.iter_mut().chain(core::iter::once(&mut last)).enumerate() {
-        let Some(v) = acc.get(8 * i..8 * i + 8) else { break };
-        // SAFETY: `v` and `d` hold 8 u16; registers otherwise; FEAT_FP16 as above.
+    #[inline(always)]
+    fn splat(v: u16) -> uint16x8_t {
+        // SAFETY: registers only.
+        unsafe { vdupq_n_u16(v) }
+    }
+    /// `fmla .8h`: fp16 arithmetic, one rounding.
+    #[inline(always)]
+    fn fma(r: uint16x8_t, x: uint16x8_t, w: uint16x8_t) -> uint16x8_t {
+        let mut r = r;
+        // SAFETY: registers only; FEAT_FP16 is the build's target feature
+        // (this module exists only where its target enables it).
         unsafe {
-            let mut r = vld1q_u16(v.as_ptr());
-            if let Some((lo, hi)) = clamp {
-                let (l, h) = (vdupq_n_u16(lo), vdupq_n_u16(hi));
-                asm!(
-                    "fmaxnm {r:v}.8h, {r:v}.8h, {l:v}.8h",
-                    "fminnm {r:v}.8h, {r:v}.8h, {h:v}.8h",
-                    r = inout(vreg) r, l = in(vreg) l, h = in(vreg) h,
-                    options(pure, nomem, nostack, preserves_flags),
-                );
-            }
-            vst1q_u16(d.as_mut_ptr(), r);
+            asm!(
+                "fmla {r:v}.8h, {x:v}.8h, {w:v}.8h",
+                r = inout(vreg) r, x = in(vreg) x, w = in(vreg) w,
+                options(pure, nomem, nostack, preserves_flags),
+            );
         }
+        r
     }
-    for (d, s) in rest.iter_mut().zip(&last) {
-        *d = *s;
+}
+
+/// The fp16 form: input and weights as stored, the bias rounded to fp16,
+/// the clamp in fp16.
+struct HalfForm<'a, O, R> {
+    x: &'a [u16],
+    w: &'a [u16],
+    b: Option<&'a [f32]>,
+    y: &'a mut R,
+    clamp: Option<(u16, u16)>,
+    out: PhantomData<O>,
+}
+
+impl<O: Element, R: Rows<O>> Form for HalfForm<'_, O, R> {
+    type L = F16x8;
+    #[inline(always)]
+    fn start(&self, c: usize) -> u16 {
+        f16::from_f32(self.b.and_then(|b| b.get(c)).copied().unwrap_or(0.0)).to_bits()
     }
-    Ok(())
+    #[inline(always)]
+    fn taps(&self, c: usize, ky: usize) -> [u16; 3] {
+        // With one channel per group both weight layouts are `[c, 1, 3, 3]`.
+        [0, 1, 2].map(|k| self.w.get(c * 9 + ky * 3 + k).copied().unwrap_or(0))
+    }
+    #[inline(always)]
+    fn copy(&self, from: usize, dst: &mut [u16]) -> bool {
+        let Some(src) = self.x.get(from..from + dst.len()) else { return false };
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = *s;
+        }
+        true
+    }
+    /// Lanes `..nw` of `acc`, clamped to `[lo, hi]` where the form has them
+    /// (NaN becomes `lo`, as the f32 path's `max` then `min` do).
+    #[inline(always)]
+    fn store(&mut self, acc: &[u16; SEG], c: usize, zy: usize, t0: usize, nw: usize) -> Result<(), Error> {
+        let bad = Error::Shape { kernel: "conv" };
+        let line = self.y.row_mut(c, zy).ok_or(bad)?;
+        let dst = O::f16_bits_mut(line).ok_or(bad)?.get_mut(t0..t0 + nw).ok_or(bad)?;
+        let (chunks, rest) = dst.as_chunks_mut::<8>();
+        let mut last = [0u16; 8];
+        for (i, d) in chunks.iter_mut().chain(core::iter::once(&mut last)).enumerate() {
+            let Some(v) = acc.get(8 * i..8 * i + 8) else { break };
+            // SAFETY: `v` and `d` hold 8 u16; registers otherwise; FEAT_FP16 as above.
+            unsafe {
+                let mut r = vld1q_u16(v.as_ptr());
+                if let Some((lo, hi)) = self.clamp {
+                    let (l, h) = (vdupq_n_u16(lo), vdupq_n_u16(hi));
+                    asm!(
+                        "fmaxnm {r:v}.8h, {r:v}.8h, {l:v}.8h",
+                        "fminnm {r:v}.8h, {r:v}.8h, {h:v}.8h",
+                        r = inout(vreg) r, l = in(vreg) l, h = in(vreg) h,
+                        options(pure, nomem, nostack, preserves_flags),
+                    );
+                }
+                vst1q_u16(d.as_mut_ptr(), r);
+            }
+        }
+        for (d, s) in rest.iter_mut().zip(&last) {
+            *d = *s;
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
