@@ -150,7 +150,8 @@ pub fn self_test() -> bool {
             let mut dst = [0xeeu8; BUF];
             // SAFETY: `at + len <= 16 + MAX_LEN < BUF`: inside `dst`.
             unsafe { core::ptr::write_bytes(dst.as_mut_ptr().add(at), 0x5a, len) };
-            let set_ok = dst.iter().enumerate().all(|(i, &v)| v == if (at..at + len).contains(&i) { 0x5a } else { 0xee });
+            let set_ok =
+                dst.iter().enumerate().all(|(i, &v)| v == if (at..at + len).contains(&i) { 0x5a } else { 0xee });
             let mut dst = [0xeeu8; BUF];
             let from = 31 - at;
             // SAFETY: `at + len` and `from + len` are at most `31 + MAX_LEN
