@@ -24,28 +24,17 @@ gcc -O2 -shared -fPIC -o "$work/libtbprof.so" "$here/tbprof.c"
 . "$here/markers.sh"
 markers "$elf"
 "$@" -plugin "$work/libtbprof.so,begin=$begin,end=$end,out=$work/blocks.txt" -d plugin -kernel "$elf" >/dev/null
-awk '{ print "0x" $1 }' "$work/blocks.txt" | "$a2l" -e "$elf" -f -i -C -a > "$work/lines.txt"
-python3 - "$top" "$work/blocks.txt" "$work/lines.txt" <<'PY'
+python3 - "$here" "$a2l" "$elf" "$top" "$work/blocks.txt" <<'PY'
 import collections, re, sys
-top, blocks, lines = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+sys.path.insert(0, sys.argv[1])
+from frames import frames as frames_of
+a2l, elf, top, blocks = sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5]
 insns = collections.Counter()
 for line in open(blocks):
     pc, n, runs = line.split()
     insns[int(pc, 16)] += int(n) * int(runs)
 total = sum(insns.values())
-# lines.txt: per block an "0x..." line, then (function, file:line) per inlined
-# frame, innermost first.
-frames, pc = {}, None
-text = open(lines).read().splitlines()
-i = 0
-while i < len(text):
-    if text[i].startswith("0x"):
-        pc = int(text[i], 16)
-        frames[pc] = []
-        i += 1
-    else:
-        frames[pc].append((text[i], text[i + 1] if i + 1 < len(text) else ""))
-        i += 2
+frames = frames_of(a2l, elf, insns)
 by_fn, by_line = collections.Counter(), collections.Counter()
 for pc, n in insns.items():
     fr = frames.get(pc) or [("?", "?")]

@@ -2,9 +2,9 @@
 # profile-layers.sh ELF TOP QEMU-COMMAND...
 #
 # Where the guest instructions of one inference go, layer by layer: runs the
-# image under the given QEMU command with the layerprof.c plugin, which gives
-# every instruction between the inference markers to the layer call of the
-# generated `kernel::run` in progress, maps each call site to its line of the
+# image under the given QEMU command with the tbprof.c plugin in its call-site
+# mode, which gives every instruction between the inference markers to the
+# layer call of the generated `kernel::run` in progress, maps each call site to its line of the
 # generated kernel source, and prints the TOP calls (count, share, line, the
 # layer's parameters) and the totals per kind of layer (calls, count). Needs
 # the image's line tables (build it with
@@ -20,7 +20,7 @@ a2l=$(command -v llvm-addr2line || command -v aarch64-linux-gnu-addr2line || tru
 bin="$(rustc --print sysroot)/lib/rustlib/$(rustc -vV | sed -n 's/^host: //p')/bin"
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-gcc -O2 -shared -fPIC -o "$work/liblayerprof.so" "$here/layerprof.c"
+gcc -O2 -shared -fPIC -o "$work/libtbprof.so" "$here/tbprof.c"
 . "$here/markers.sh"
 markers "$elf"
 # The generated `kernel::run`: its address range (the Thumb bit cleared).
@@ -28,30 +28,20 @@ read -r lo size < <("$bin/llvm-nm" -S "$elf" | awk '$4 ~ /6kernel3run/ { print "
 [ -n "${lo:-}" ] || { echo "no kernel::run in $elf" >&2; exit 2; }
 lo=$(printf '0x%x' $(( lo & ~1 )))
 hi=$(printf '0x%x' $(( lo + size )))
-"$@" -plugin "$work/liblayerprof.so,begin=$begin,end=$end,lo=$lo,hi=$hi,out=$work/sites.txt" -d plugin -kernel "$elf" >/dev/null
-awk '{ print "0x" $1 }' "$work/sites.txt" | "$a2l" -e "$elf" -f -i -C -a > "$work/lines.txt"
-python3 - "$top" "$work/sites.txt" "$work/lines.txt" <<'PY'
+"$@" -plugin "$work/libtbprof.so,begin=$begin,end=$end,out=$work/blocks.txt,lo=$lo,hi=$hi,sites=$work/sites.txt" \
+    -d plugin -kernel "$elf" >/dev/null
+python3 - "$here" "$a2l" "$elf" "$top" "$work/sites.txt" <<'PY'
 import collections, re, sys
-top, sites, lines = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+sys.path.insert(0, sys.argv[1])
+from frames import frames as frames_of
+a2l, elf, top, sites = sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5]
 counts = {}
 for line in open(sites):
     pc, n = line.split()
     counts[int(pc, 16)] = int(n)
 total = sum(counts.values())
-# lines.txt: per site an "0x..." line, then (function, file:line) per inlined
-# frame, innermost first; the outermost frame in the generated kernel.rs is
-# the layer call.
-frames, pc = {}, None
-text = open(lines).read().splitlines()
-i = 0
-while i < len(text):
-    if text[i].startswith("0x"):
-        pc = int(text[i], 16)
-        frames[pc] = []
-        i += 1
-    else:
-        frames[pc].append(text[i + 1] if i + 1 < len(text) else "")
-        i += 2
+# The outermost frame in the generated kernel.rs is the layer call.
+frames = frames_of(a2l, elf, counts)
 sources = {}
 def source(path):
     if path not in sources:
@@ -69,7 +59,7 @@ def layer_line(path, num):
     return j
 by_layer = collections.Counter()
 for pc, n in counts.items():
-    loc = next((l for l in reversed(frames.get(pc, [])) if re.search(r"/kernel\.rs:\d+", l)), None)
+    loc = next((l for _, l in reversed(frames.get(pc, [])) if re.search(r"/kernel\.rs:\d+", l)), None)
     if loc is None:
         by_layer[("", -1)] += n
         continue

@@ -1,6 +1,6 @@
 /*
- * The few entry points of QEMU's TCG plugin API (version 4) that icount.c,
- * tbprof.c and layerprof.c use, declared here so that no QEMU headers are needed.
+ * The few entry points of QEMU's TCG plugin API (version 4) that icount.c and
+ * tbprof.c use, declared here so that no QEMU headers are needed.
  */
 #ifndef QEMU_PLUGIN_API_H
 #define QEMU_PLUGIN_API_H
@@ -25,7 +25,7 @@ extern uint64_t qemu_plugin_insn_vaddr(const struct qemu_plugin_insn *);
 extern void qemu_plugin_register_atexit_cb(qemu_plugin_id_t, void (*)(qemu_plugin_id_t, void *), void *);
 extern void qemu_plugin_outs(const char *);
 
-/* The `begin=` and `end=` arguments every plugin takes: the entry addresses
+/* The `begin=` and `end=` arguments both plugins take: the entry addresses
  * of the image's two marker functions. Returns 0 when both are given. */
 static inline int marker_args(int argc, char **argv, uint64_t *begin, uint64_t *end) {
     for (int i = 0; i < argc; i++) {
