@@ -14,8 +14,8 @@
 //! activated store, so its bits are the portable path's.
 //! The general loop ([`super::depthwise`]) runs a tap over a whole row at a
 //! time with a ring of widened rows that a call of one output row cannot
-//! reuse; at 64x128 the Cortex-A76 image spent about 36 M instructions there
-//! for 6.6 M multiply-adds. The `fp16-arith` builds have an fp16 form
+//! reuse; at 64x128 the Cortex-A76 fp16 image spent about 34 M instructions
+//! there for 6.6 M multiply-adds. The `fp16-arith` builds have an fp16 form
 //! (`fp16_depthwise`) on the same geometry.
 
 #![allow(unsafe_code)]
